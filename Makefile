@@ -41,8 +41,10 @@ clean:
 fuzz: $(STAMP)
 	$(PY) tools/fuzz_node.py --messages 100000
 
+# the issue's rate; `make soak SOAK_RATE=500` runs the 30 minutes at the rate this 2-core machine sustains
+SOAK_RATE ?= 1000
 soak: $(STAMP)
-	$(PY) tools/soak.py --seconds 1800
+	$(PY) tools/soak.py --seconds 1800 --rate $(SOAK_RATE) --json out/soak.json
 
 # The issue's full rate for the CI-length fault tests: `make test` runs kill -9 and the 60 s soak at
 # 4 x 250 Hz (what the recording node sustains on the shared 2-core machine); this runs them at 4 x 1 kHz.

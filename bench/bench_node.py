@@ -17,7 +17,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from dataclasses import dataclass
 
@@ -55,7 +54,7 @@ def echo_main() -> int:
             pub.publish(out)
 
         def on_state(msg, echo_one=echo_one, slot=len(keep)):
-            # the same batch draining as the tyre node (node._drain), so the floor is fair
+            # the same batch draining as the tyre node (node.drain_queued), so the floor is fair
             echo_one(msg)
             sub = keep[slot]
             for _ in range(DRAIN_MAX):
@@ -92,101 +91,50 @@ class RunResult:
 
 
 class Driver:
-    """Publishes states for all wheels at a rate, collects fused outputs' latencies."""
+    """The shared load generator (`harness.LoadDriver`), with the slip varying per tick, and the
+    node's CPU measured over each run."""
 
     def __init__(self) -> None:
-        import rclpy
-        from geometry_msgs.msg import WrenchStamped
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from sensor_msgs.msg import JointState
-
-        from tyre_node.ros.node import reliable_qos
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node(f"bench_driver_{os.getpid()}", context=self.context)
-        qos = reliable_qos(DEPTH)
-        self.JointState = JointState
-        self.pubs = {w: self.node.create_publisher(JointState, f"wheels/{w}/state", qos)
-                     for w in WHEELS}
-        self.latencies: list[int] = []
-        self.lock = threading.Lock()
-        self.subs = [self.node.create_subscription(WrenchStamped, f"wheels/{w}/force/fused",
-                                                   self._on_output, qos) for w in WHEELS]
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        try:
-            self.executor.spin()
-        except Exception:
-            pass
-
-    def _on_output(self, msg) -> None:
-        now = time.time_ns()
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        with self.lock:
-            self.latencies.append(now - stamp)
+        from tyre_node.ros.harness import LoadDriver
+        self.load = LoadDriver(WHEELS, depth=DEPTH)
 
     def wait_matched(self, timeout: float = 20.0) -> None:
         deadline = time.monotonic() + timeout
+        node = self.load.node
         while time.monotonic() < deadline:
-            if all(p.get_subscription_count() > 0 for p in self.pubs.values()) and all(
-                    self.node.count_publishers(f"/wheels/{w}/force/fused") > 0 for w in WHEELS):
+            if self.load.ready() and all(node.count_publishers(f"/wheels/{w}/force/fused") > 0
+                                         for w in WHEELS):
                 time.sleep(0.5)
                 return
             time.sleep(0.05)
         raise TimeoutError("the node under test did not come up")
 
+    def _vary(self, k: int) -> None:
+        for i, w in enumerate(WHEELS):
+            self.load.positions[w] = (0.1 * ((k % 20) - 10) / 10, 0.02 * (i - 1.5), 4000.0 + 10 * i, 20.0)
+
     def run(self, rate: int, seconds: float, pid: int) -> RunResult:
         import psutil
-        from builtin_interfaces.msg import Time
         proc = psutil.Process(pid)
-        with self.lock:
-            self.latencies.clear()
-        msgs = {}
-        for w in WHEELS:
-            m = self.JointState()
-            m.name = ["slip_ratio", "slip_angle", "vertical_load", "longitudinal_speed"]
-            msgs[w] = m
-        n_ticks = int(rate * seconds)
+        self.load.take_latencies()
         cpu0, t0 = proc.cpu_times(), time.monotonic()
-        start = time.perf_counter()
-        for k in range(n_ticks):
-            target = start + k / rate
-            delay = target - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-            for i, w in enumerate(WHEELS):
-                m = msgs[w]
-                m.position = [0.1 * ((k % 20) - 10) / 10, 0.02 * (i - 1.5), 4000.0 + 10 * i, 20.0]
-                now = time.time_ns()
-                m.header.stamp = Time(sec=now // 1_000_000_000, nanosec=now % 1_000_000_000)
-                self.pubs[w].publish(m)
-        sent = n_ticks * len(WHEELS)
+        sent = len(self.load.run_paced(seconds, rate, before_tick=self._vary)) * len(WHEELS)
+        lat: list[float] = []
         deadline = time.monotonic() + 3.0
-        while time.monotonic() < deadline:
-            with self.lock:
-                if len(self.latencies) >= sent:
-                    break
+        while time.monotonic() < deadline and len(lat) < sent:
+            lat += self.load.take_latencies()
             time.sleep(0.01)
+        lat += self.load.take_latencies()
         cpu1, t1 = proc.cpu_times(), time.monotonic()
         busy = (cpu1.user + cpu1.system) - (cpu0.user + cpu0.system)
-        with self.lock:
-            lat = sorted(self.latencies)
-        p50 = statistics.median(lat) / 1e6 if lat else float("nan")
-        p99 = lat[min(len(lat) - 1, int(0.99 * len(lat)))] / 1e6 if lat else float("nan")
+        lat.sort()
+        p50 = 1e3 * statistics.median(lat) if lat else float("nan")
+        p99 = 1e3 * lat[min(len(lat) - 1, int(0.99 * len(lat)))] if lat else float("nan")
         elapsed = min(t1 - t0, seconds + 3.0)
         return RunResult(rate, sent, len(lat), p50, p99, 100.0 * busy / max(elapsed, 1e-9))
 
     def close(self) -> None:
-        import rclpy
-        self.executor.shutdown(timeout_sec=1.0)
-        rclpy.try_shutdown(context=self.context)
-        self.thread.join(timeout=2.0)
-        self.node.destroy_node()
+        self.load.close()
 
 
 def start(cmd: list[str]) -> subprocess.Popen:

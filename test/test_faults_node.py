@@ -95,11 +95,11 @@ def test_kill_9_while_recording_loses_at_most_the_last_flush_period(tmp_path):
     >= 99.9 % of those must be in the bag. The node's /diagnostics input counts are printed too:
     with reliable in-order delivery and no loss in DDS they give the same set."""
     from tyre_node.bag.reader import BagReader
-    from soak import Driver
+    from tyre_node.ros.harness import LoadDriver
 
     bags = tmp_path / "bags"
     with NodeProcess(record_args(bags)) as proc:
-        driver = Driver(WHEELS, outputs=True, keep_answers=True)
+        driver = LoadDriver(WHEELS, outputs=True, keep_answers=True)
         try:
             driver.wait_ready(alive=proc.alive)
             stamps = driver.run_paced(4.0, KILL_RATE_HZ)

@@ -4,6 +4,7 @@ output on every byte that serializer defines (it leaves the alignment padding un
 from __future__ import annotations
 
 import math
+import struct
 
 import pytest
 from geometry_msgs.msg import WrenchStamped
@@ -47,3 +48,113 @@ def test_packed_bytes_are_what_rclpy_reads_and_writes(frame, values):
 def test_nul_in_frame_id_is_refused():
     with pytest.raises(ValueError):
         wrench_stamped_packer("a\0b")
+
+
+# ----------------------------------------------------------------------------- JointState in
+from hypothesis import given, settings, strategies as st  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+
+from tyre_node.ros.cdr import decode_joint_state  # noqa: E402
+from tyre_node.ros.node import read_joint_state  # noqa: E402
+
+ASCII_NAME = st.text(st.characters(min_codepoint=1, max_codepoint=127), max_size=24)
+ANY_NAME = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\0"), max_size=12)
+DOUBLES = st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), max_size=9)
+
+
+def _joint_state(sec, nanosec, frame, names, position, velocity, effort) -> bytes:
+    m = JointState()
+    m.header.stamp.sec, m.header.stamp.nanosec = sec, nanosec
+    m.header.frame_id = frame
+    m.name, m.position, m.velocity, m.effort = names, position, velocity, effort
+    return serialize_message(m)
+
+
+def _bits(values) -> list[str]:
+    return [float(v).hex() if v == v else repr(struct.pack("<d", v)) for v in values]
+
+
+MESSAGES = st.builds(_joint_state, st.integers(-2**31, 2**31 - 1), st.integers(0, 2**32 - 1),
+                     st.one_of(ASCII_NAME, ANY_NAME), st.lists(st.one_of(ASCII_NAME, ANY_NAME), max_size=10),
+                     DOUBLES, DOUBLES, DOUBLES)
+
+
+def _agrees_with_rclpy(data: bytes) -> None:
+    """The direct decoder either defers (None) or returns exactly what rclpy reads."""
+    fast = decode_joint_state(data)
+    if fast is None:
+        return
+    msg = deserialize_message(data, JointState)  # must not raise: fast accepted it
+    assert fast[:2] == (msg.header.stamp.sec, msg.header.stamp.nanosec)
+    assert list(fast[2]) == list(msg.name)
+    assert _bits(fast[3]) == _bits(msg.position)
+
+
+
+@settings(max_examples=400, deadline=None)
+@given(MESSAGES)
+def test_direct_decoder_reads_what_rclpy_reads(data):
+    _agrees_with_rclpy(data)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(-2**31, 2**31 - 1), st.integers(0, 2**32 - 1), ASCII_NAME, st.lists(ASCII_NAME, max_size=10),
+       DOUBLES, DOUBLES, DOUBLES)
+def test_plain_messages_take_the_direct_path(sec, nanosec, frame, names, position, velocity, effort):
+    data = _joint_state(sec, nanosec, frame, names, position, velocity, effort)
+    assert decode_joint_state(data) is not None
+    assert read_joint_state(data)[2] == tuple(names)
+
+
+@settings(max_examples=1000, deadline=None)
+@given(MESSAGES, st.data())
+def test_mutated_bytes_never_make_the_decoders_disagree(data, draw):
+    """Flip, cut or extend the bytes: the direct decoder defers or agrees, never invents."""
+    buf = bytearray(data)
+    for _ in range(draw.draw(st.integers(1, 4))):
+        kind = draw.draw(st.sampled_from(["flip", "cut", "extend", "count"]))
+        if kind == "flip" and buf:
+            i = draw.draw(st.integers(0, len(buf) - 1))
+            buf[i] = draw.draw(st.integers(0, 255))
+        elif kind == "cut":
+            del buf[draw.draw(st.integers(0, len(buf))):]
+        elif kind == "extend":
+            buf += draw.draw(st.binary(max_size=16))
+        elif kind == "count" and len(buf) >= 24:  # a length or count word set to something odd
+            i = draw.draw(st.integers(12, len(buf) - 4)) & ~3
+            buf[i:i + 4] = struct.pack("<I", draw.draw(st.sampled_from([0, 1, 2, 7, 2**31, 2**32 - 1])))
+    _agrees_with_rclpy(bytes(buf))
+
+
+def test_garbage_is_refused_by_both_paths():
+    for data in (b"", b"\x00", b"\x00\x01\x00\x00", b"\xff" * 64, b"\x00\x01\x00\x00" + b"\xff" * 60):
+        assert decode_joint_state(data) is None
+        with pytest.raises(Exception):
+            read_joint_state(data)
+
+
+@pytest.mark.parametrize("value", [0x00, 0x01, 0x41, 0x7f, 0x80, 0xff])
+def test_every_single_byte_change_keeps_the_decoders_agreeing(value):
+    """Exhaustive over the bytes of a typical state (lengths, NUL terminators, counts, padding)."""
+    data = _joint_state(12, 345, "wheel_fl", ["slip_ratio", "slip_angle", "vertical_load", "longitudinal_speed"],
+                        [0.03, 0.02, 4000.0, 16.7], [1.0], [])
+    for i in range(len(data)):
+        buf = bytearray(data)
+        buf[i] = value
+        _agrees_with_rclpy(bytes(buf))
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(-2**31, 2**31 - 1), st.integers(0, 2**32 - 1), st.lists(ANY_NAME, max_size=10), ANY_NAME,
+       st.data())
+def test_packed_states_are_what_rclpy_reads(sec, nanosec, names, frame, draw):
+    from tyre_node.ros.cdr import joint_state_packer
+
+    positions = draw.draw(st.lists(st.floats(width=64), min_size=len(names), max_size=len(names)))
+    data = joint_state_packer(names, frame)(sec, nanosec, positions)
+    msg = deserialize_message(data, JointState)
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id) == (sec, nanosec, frame)
+    assert list(msg.name) == names and _bits(msg.position) == _bits(positions)
+    assert list(msg.velocity) == [] and list(msg.effort) == []
+    fields = read_joint_state(data)
+    assert (*fields[:2], tuple(fields[2])) == (sec, nanosec, tuple(names)) and _bits(fields[3]) == _bits(positions)

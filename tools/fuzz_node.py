@@ -147,14 +147,14 @@ def _raw_garbage(rng: np.random.Generator, valid: bytes) -> bytes:
 class _Outputs:
     """Counts every output per (wheel, model) and every non-finite value."""
 
-    def __init__(self, node, qos) -> None:
+    def __init__(self, driver, qos) -> None:
         from geometry_msgs.msg import WrenchStamped
         self.lock = threading.Lock()
         self.counts: Counter = Counter()
         self.non_finite = 0
-        self.subs = [node.create_subscription(WrenchStamped, f"/wheels/{w}/force/{m}",
-                                              lambda msg, k=(w, m): self._on(k, msg), qos)
-                     for w in WHEELS for m in MODELS]
+        for w in WHEELS:
+            for m in MODELS:
+                driver.subscribe(WrenchStamped, f"/wheels/{w}/force/{m}", lambda msg, k=(w, m): self._on(k, msg), qos)
 
     def per_model(self) -> Counter:
         with self.lock:
@@ -174,8 +174,9 @@ def fuzz(n_messages: int, seed: int = 0, raw_share: float = 0.2, progress: bool 
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import JointState
 
-    from soak import Driver, diag_counters
-    from tyre_node.ros.harness import NodeProcess, wait_for_count
+    from soak import diag_counters
+
+    from tyre_node.ros.harness import LoadDriver, NodeProcess, wait_for_count
     from tyre_node.ros.node import reliable_qos
     from tyre_node.ros.state_msg import DROP_REASONS, ChannelDefaults, InputLimits, parse_state
 
@@ -185,8 +186,8 @@ def fuzz(n_messages: int, seed: int = 0, raw_share: float = 0.2, progress: bool 
     t_start = time.monotonic()
     with NodeProcess(["-p", "qos.depth:=1000", "-p", "diagnostics.period:=0.2",
                       "-p", "diagnostics.log_throttle:=60.0"]) as proc:
-        driver = Driver(WHEELS, outputs=False)
-        outputs = _Outputs(driver.node, reliable_qos(1000))
+        driver = LoadDriver(WHEELS, outputs=False)
+        outputs = _Outputs(driver, reliable_qos(1000))
         try:
             driver.wait_ready(alive=proc.alive)
             from tyre_node.physics.tir import read_tir

@@ -23,7 +23,8 @@ average 5-8), 60 s each, `TYRE_SOAK_RATE_HZ=<rate> pytest test/test_soak.py -s`:
   publisher's KEEP_LAST 1000 history is overwritten while the node lags seconds behind), p50 2-2.8 s:
   FAIL. `make soak` keeps the 1 kHz criteria; `make test` runs 250 Hz (test/test_soak.py).
 
-`Driver` is also the load generator of tools/fuzz_node.py and test/test_faults_node.py.
+The load generator is `tyre_node.ros.harness.LoadDriver` (also used by tools/fuzz_node.py,
+test/test_faults_node.py and bench/bench_node.py).
 """
 from __future__ import annotations
 
@@ -33,7 +34,6 @@ import os
 import statistics
 import sys
 import tempfile
-import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -44,142 +44,11 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-WHEELS = ("fl", "fr", "rl", "rr")
-STATE_NAMES = ["slip_ratio", "slip_angle", "vertical_load", "longitudinal_speed"]
+from tyre_node.ros.harness import WHEELS  # noqa: E402 - after the path set-up
+
 P99_FLOOR_S = 0.002
 RSS_GROWTH_LIMIT = 0.05
 P99_FACTOR = 3.0
-
-
-class Driver:
-    """An rclpy node in its own context and executor thread: state publishers for every wheel
-    (messages reused, stamp = publish wall time) and, optionally, force/fused subscriptions that
-    record latencies, plus a /diagnostics subscription."""
-
-    def __init__(self, wheels=WHEELS, namespace: str = "", depth: int = 1000, outputs: bool = True,
-                 keep_answers: bool = False) -> None:
-        import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
-        from geometry_msgs.msg import WrenchStamped
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
-        from sensor_msgs.msg import JointState
-
-        from tyre_node.ros.node import reliable_qos
-
-        self.wheels = list(wheels)
-        self.ns = namespace.rstrip("/")
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = Node(f"soak_driver_{os.getpid()}_{id(self) % 10000}", context=self.context)
-        qos = reliable_qos(depth)
-        self.lock = threading.Lock()
-        self.pubs = {w: self.node.create_publisher(JointState, f"{self.ns}/wheels/{w}/state", qos)
-                     for w in self.wheels}
-        self.msgs = {}
-        for w in self.wheels:
-            m = JointState()
-            m.name = list(STATE_NAMES)
-            m.position = [0.03, 0.02, 4000.0, 16.7]
-            self.msgs[w] = m
-        self.latencies: list[float] = []
-        self.received = {w: 0 for w in self.wheels}
-        self.keep_answers = keep_answers
-        self.answers: dict[str, list[tuple[int, int]]] = {w: [] for w in self.wheels}  # (stamp, receive) ns
-        self.diagnostics: list = []
-        self._subs = [self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, reliable_qos(100))]
-        if outputs:
-            for w in self.wheels:
-                self._subs.append(self.node.create_subscription(
-                    WrenchStamped, f"{self.ns}/wheels/{w}/force/fused", lambda m, w=w: self._on_out(w, m), qos))
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        try:
-            self.executor.spin()
-        except Exception:  # noqa: BLE001 - the context was shut down under the executor
-            pass
-
-    def _on_out(self, wheel: str, msg) -> None:
-        now = time.time_ns()
-        stamp = msg.header.stamp
-        lat = (now - (stamp.sec * 1_000_000_000 + stamp.nanosec)) * 1e-9
-        with self.lock:
-            self.received[wheel] += 1
-            self.latencies.append(lat)
-            if self.keep_answers:
-                self.answers[wheel].append((stamp.sec * 1_000_000_000 + stamp.nanosec, now))
-
-    def _on_diag(self, msg) -> None:
-        with self.lock:
-            self.diagnostics.append(msg)
-
-    def ready(self) -> bool:
-        return all(p.get_subscription_count() > 0 for p in self.pubs.values())
-
-    def wait_ready(self, timeout: float = 30.0, alive=lambda: True) -> None:
-        deadline = time.monotonic() + timeout
-        while not self.ready():
-            if not alive():
-                raise RuntimeError("the node exited before it subscribed")
-            if time.monotonic() > deadline:
-                raise TimeoutError("the node did not subscribe to the state topics")
-            time.sleep(0.05)
-        time.sleep(0.5)  # reverse discovery: the node's outputs to our subscriptions
-
-    def publish_tick(self, stamp_ns: int | None = None, wheels=None) -> int:
-        """One state per wheel; returns the stamp used (default: now)."""
-        stamp_ns = time.time_ns() if stamp_ns is None else stamp_ns
-        sec, nsec = divmod(stamp_ns, 1_000_000_000)
-        for w in (wheels or self.wheels):
-            m = self.msgs[w]
-            m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
-            self.pubs[w].publish(m)
-        return stamp_ns
-
-    def run_paced(self, seconds: float, rate_hz: float = 1000.0, stop=None, wheels=None) -> list[int]:
-        """Publish ticks at `rate_hz` for `seconds` (bursting to catch up when late); the stamps."""
-        period = 1.0 / rate_hz
-        start = time.monotonic()
-        stamps: list[int] = []
-        i = 0
-        while True:
-            now = time.monotonic()
-            if now - start >= seconds or (stop is not None and stop()):
-                break
-            due = int((now - start) / period) + 1
-            while i < due:
-                stamps.append(self.publish_tick(wheels=wheels))
-                i += 1
-            time.sleep(max(0.0, start + i * period - time.monotonic()))
-        return stamps
-
-    def take_latencies(self) -> list[float]:
-        with self.lock:
-            out, self.latencies = self.latencies, []
-        return out
-
-    def total_received(self) -> int:
-        with self.lock:
-            return sum(self.received.values())
-
-    def latest_diagnostics(self, after_ns: int = 0):
-        with self.lock:
-            for msg in reversed(self.diagnostics):
-                if msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec > after_ns:
-                    return msg
-        return None
-
-    def close(self) -> None:
-        import rclpy
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=2.0)
 
 
 def diag_counters(msg) -> dict[str, dict[str, str]]:
@@ -249,14 +118,14 @@ def soak(seconds: float, window_s: float = 60.0, rate_hz: float = 1000.0, warmup
     """Run the node under load for `seconds`; returns the per-window figures."""
     import psutil
 
-    from tyre_node.ros.harness import NodeProcess, wait_for_count
+    from tyre_node.ros.harness import LoadDriver, NodeProcess, wait_for_count
 
     record_dir = Path(record_dir or tempfile.mkdtemp(prefix="tyre_soak_"))
     args = ["-p", "record.enabled:=true", "-p", f"record.dir:={record_dir}", "-p", "record.flush_period:=0.5",
             "-p", "qos.depth:=1000", "-p", "diagnostics.period:=1.0"]
     result = SoakResult(seconds, rate_hz, warmup_s)
     with NodeProcess(args) as proc:
-        driver = Driver()
+        driver = LoadDriver()
         try:
             driver.wait_ready(alive=proc.alive)
             ps = psutil.Process(proc.pid)
@@ -355,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
               f"p50 median {statistics.median(x.p50_ms for x in w):.3f} ms; "
               f"p99 first {w[0].p99_ms:.3f} / worst {max(x.p99_ms for x in w):.3f} ms")
     if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({**asdict(result), "failures": failures}, indent=2))
     print("PASS" if not failures else "FAIL: " + "; ".join(failures))
     return 0 if not failures else 1

@@ -43,7 +43,8 @@ from tyre_node.bag import cdr_size, frames, schema
 from tyre_node.bag.qos import qos_yaml as default_qos_yaml
 from tyre_node.bag.writer_process import COMPRESSION, PROFILE, PROVENANCE_RECORD  # noqa: F401 - re-exported
 
-_IDLE_SLEEP_S = 0.002  # feeder poll period when the queue is empty: the latency to the pipe
+_IDLE_SLEEP_S = 0.02  # feeder poll period when the queue is empty: the latency to the pipe. Not
+# shorter: each wake-up takes the GIL from the serving thread (a 2 ms period cost it ~25 % of its time)
 _BATCH_MESSAGES = 4096  # messages per pipe write at most
 _BATCH_BYTES = 1 << 20
 _PIPE_BYTES = 1 << 20  # kernel pipe buffer asked for (Linux default max); messages in it survive a kill -9
@@ -225,7 +226,13 @@ class Recorder:
             if self._state != "recording" or len(queue) >= self._queue_size:
                 self._count_drop()
                 return False
-            queue.append((topic, msg, log_time_ns, publish_time_ns))
+            entry = self._topics.get(topic) if msg.__class__ is bytes else None
+            if entry is not None and publish_time_ns is None and log_time_ns.__class__ is int:
+                # the common case, CDR bytes on a declared topic: framed here at once, so that the
+                # feeder thread (which competes with the caller for the GIL) only joins and writes
+                queue.append(frames.message_header(entry.topic_id, log_time_ns, log_time_ns, len(msg)) + msg)
+            else:
+                queue.append((topic, msg, log_time_ns, publish_time_ns))
             return True
         except Exception:  # noqa: BLE001 - the caller's force path must never see an exception
             self._count_drop()
@@ -373,6 +380,11 @@ class Recorder:
 
     def _encode(self, item: tuple, out: list[bytes]) -> int:
         """Append one message's frame to out; its size in bytes (0 if dropped)."""
+        if item.__class__ is bytes:  # framed by write()
+            if self._control:
+                out.extend(self._take_control())
+            out.append(item)
+            return len(item)
         topic_name, msg, log_time_ns, publish_time_ns = item
         topic = self._topics.get(topic_name) or self._topic_for(topic_name, msg)
         if topic is None:

@@ -31,6 +31,9 @@ __all__ = ["CheckpointError", "LearnedFusion", "load_fusion"]
 
 MAGNITUDE_EPS = 1e-9  # as network.MAGNITUDE_EPS (not imported: that module needs torch)
 GAIN_LIMIT = 0.5      # as network.GAIN_LIMIT
+# A hidden unit with this pre-activation is exactly 1.0 after tanh (1 - tanh(40) ~ 4e-35, far below
+# half an ulp of 1.0): the constant input that carries the next layer's bias (`_FoldedMirrorMLP`).
+BIAS_UNIT_PREACTIVATION = 40.0
 
 
 def _fxfymz(forces: Sequence[float] | np.ndarray) -> np.ndarray:
@@ -63,8 +66,7 @@ class LearnedFusion:
         self.force_bound, self.moment_bound = (float(v) for v in t["guard.bounds"])
         self._feature_signs = FEATURE_SIGNS[:, None, :]
         self._output_signs = NET_OUTPUT_SIGNS[:, None, :]
-        self._feature_signs_2d = FEATURE_SIGNS.copy()
-        self._output_signs_2d = NET_OUTPUT_SIGNS.copy()
+        self._folded = _FoldedMirrorMLP(self._weights, self._biases, self._center, self._inv_scale)
 
     @property
     def version(self) -> str:
@@ -108,34 +110,94 @@ class LearnedFusion:
 
     def fuse(self, inp: Any, pacejka: Sequence[float], brush: Sequence[float], kappa_relaxed: float,
              alpha_relaxed: float) -> tuple[float, float, float]:
-        """Fused (Fx, Fy, Mz) for one wheel sample (the node's hot path: python floats, 2-D matmuls)."""
+        """Fused (Fx, Fy, Mz) for one wheel sample (the node's hot path: python floats and the folded
+        network `_FoldedMirrorMLP`; equal to `fuse_batch` up to float64 rounding)."""
         pfx, pfy, pmz = _three(pacejka)
         bfx, bfy, bmz = _three(brush)
         c = self.constants
         Fz, mu = float(inp.Fz), float(inp.road_friction)
-        S = max(mu * Fz, FORCE_SCALE_FLOOR)
+        # Conditional expressions instead of max()/min(): a builtin max costs ~0.3 us here, more than
+        # the arithmetic; each is written to return exactly what max/min would (NaN included).
+        S = mu * Fz
+        S = FORCE_SCALE_FLOOR if FORCE_SCALE_FLOOR > S else S             # max(mu Fz, floor)
         ms = S * c.R0
-        slip_unit = max(mu, MU_FLOOR) * SLIP_SCALE
+        slip_unit = (MU_FLOOR if MU_FLOOR > mu else mu) * SLIP_SCALE      # max(mu, MU_FLOOR) * SLIP_SCALE
         atan = math.atan
+        # the raw features in FEATURES order (as build_features), then the constant 1 that carries the bias
         x = np.array([atan(inp.kappa / slip_unit), atan(math.tan(inp.alpha) / slip_unit),
                       atan(kappa_relaxed / slip_unit), atan(math.tan(alpha_relaxed) / slip_unit),
                       inp.gamma, inp.phit, Fz / c.FNOMIN, inp.P / c.NOMPRES,
-                      pfx / S, pfy / S, pmz / ms, bfx / S, bfy / S, bmz / ms], dtype=float)
-        h = ((x - self._center) * self._inv_scale) * self._feature_signs_2d      # (4, F)
-        last = len(self._weights) - 1
-        for i, (w, b) in enumerate(zip(self._weights, self._biases)):
-            h = h @ w + b
-            if i < last:
-                h = np.tanh(h)
-        dx, dy, dm, gx, gy, gm = ((h * self._output_signs_2d).sum(axis=0) * 0.25).tolist()
+                      pfx / S, pfy / S, pmz / ms, bfx / S, bfy / S, bmz / ms, 1.0], dtype=float)
+        dx, dy, dm, gx, gy, gm = self._folded.correction(x)
         tanh = math.tanh
         Fx = pfx * (1.0 + GAIN_LIMIT * tanh(gx / GAIN_LIMIT)) + S * dx
         Fy = pfy * (1.0 + GAIN_LIMIT * tanh(gy / GAIN_LIMIT)) + S * dy
         Mz = pmz * (1.0 + GAIN_LIMIT * tanh(gm / GAIN_LIMIT)) + ms * dm
         magnitude = math.sqrt(Fx * Fx + Fy * Fy + MAGNITUDE_EPS ** 2)
-        radial = min(self.force_bound * S / magnitude, 1.0)
+        radial = self.force_bound * S / magnitude
+        radial = 1.0 if 1.0 < radial else radial                             # min(radial, 1)
         limit = self.moment_bound * ms
-        return Fx * radial, Fy * radial, min(max(Mz, -limit), limit)
+        Mz = -limit if -limit > Mz else Mz                                   # min(max(Mz, -limit), limit)
+        Mz = limit if limit < Mz else Mz
+        return Fx * radial, Fy * radial, Mz
+
+
+class _FoldedMirrorMLP:
+    """`LearnedFusion.correction` for one sample, with the normalisation, the four mirrors, the
+    biases and the 1/4 of the group average folded into the weights once, so that a call is three
+    matrix products and two tanh (at this size each numpy call costs more than its arithmetic).
+
+    The network (`network.FusionNet.correction`) with M_s = diag(FEATURE_SIGNS[s]),
+    T_s = diag(NET_OUTPUT_SIGNS[s]), D = diag(1 / scale), c = center, layers l = 1..L:
+        h_s^0 = M_s D (x - c),   h_s^l = tanh(W_l h_s^(l-1) + b_l),
+        (d, g)(x) = 1/4 sum_s T_s (W_L h_s^(L-1) + b_L).
+    Folded:
+    - every layer input carries a constant 1 (homogeneous coordinates), so a bias is one more row
+      of its layer's matrix: [x, 1] for the features, and for the hidden layers one more unit whose
+      pre-activation is BIAS_UNIT_PREACTIVATION, i.e. tanh = 1.0 exactly;
+    - layer 1, all mirrors in one product of [x, 1] with a ((F+1) x 4(H_1+1)) matrix, because
+          W_1 h_s^0 + b_1 = (W_1 M_s D) x + (b_1 - W_1 M_s D c);
+    - hidden layers 2..L-1: W_l is the same for every mirror, so the (4, H+1) stack (one row per
+      mirror) times the layer's matrix is one product, without a block diagonal's 4x wasted work;
+    - last layer: 1/4 sum_s T_s (W_L h_s + b_L) = vec(h) A_L, block s of A_L = [W_L^T; b_L^T] T_s / 4.
+    Only the float64 rounding order differs from `correction` (a test holds `fuse` equal to `fuse_batch`),
+    except that a non-finite feature makes every output NaN (0 * inf on the bias unit's column); the
+    node rejects non-finite states before they get here.
+    The products are `ndarray.dot`, not `@`: at these sizes `@` (the matmul ufunc) measured 2-3x slower.
+    """
+
+    def __init__(self, weights: Sequence[np.ndarray], biases: Sequence[np.ndarray], center: np.ndarray,
+                 inv_scale: np.ndarray) -> None:
+        # weights[l] is W_l^T (inputs x outputs), as LearnedFusion stores them
+        if len(weights) < 2:
+            raise CheckpointError("the fusion network needs at least one hidden layer")
+        if np.any(np.tanh(np.full(9, BIAS_UNIT_PREACTIVATION)) != 1.0):          # SIMD body and tail
+            raise RuntimeError("this numpy's tanh does not saturate to 1.0; the bias unit needs it")
+        w_first, b_first = weights[0], biases[0]
+        self.first = np.hstack([_affine(msd[:, None] * w_first, b_first - (msd * center) @ w_first, True)
+                                for msd in FEATURE_SIGNS * inv_scale])           # msd = diagonal of M_s D
+        self.n_mirrors = len(FEATURE_SIGNS)
+        self.hidden = [_affine(w, b, True) for w, b in zip(weights[1:-1], biases[1:-1])]
+        last = _affine(weights[-1], biases[-1], False)
+        self.last = np.ascontiguousarray(np.vstack([last * (t / self.n_mirrors) for t in NET_OUTPUT_SIGNS]))
+
+    def correction(self, x: np.ndarray) -> list[float]:
+        """(dFx, dFy, dMz, raw gain Fx, Fy, Mz) for the augmented raw features x = [features, 1]."""
+        h = np.tanh(x.dot(self.first)).reshape(self.n_mirrors, -1)    # (4, H_1 + 1): a row per mirror
+        for w in self.hidden:
+            h = np.tanh(h.dot(w))
+        return h.ravel().dot(self.last).tolist()
+
+
+def _affine(w: np.ndarray, b: np.ndarray, bias_unit: bool) -> np.ndarray:
+    """[[w], [b]] ((inputs + 1) x outputs): the layer x -> x w + b on [x, 1]; with `bias_unit` one more
+    output column, 0 but for BIAS_UNIT_PREACTIVATION on the constant input (the next layer's 1)."""
+    affine = np.vstack([w, b])
+    if bias_unit:
+        carry = np.zeros((affine.shape[0], 1))
+        carry[-1, 0] = BIAS_UNIT_PREACTIVATION
+        affine = np.hstack([affine, carry])
+    return np.ascontiguousarray(affine)
 
 
 def _three(forces: Sequence[float]) -> tuple[float, float, float]:

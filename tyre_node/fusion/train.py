@@ -288,6 +288,17 @@ def _versions() -> dict[str, str]:
             "safetensors": safetensors.__version__, "python": platform.python_version()}
 
 
+def portable_path(path: str) -> str:
+    """`path` relative to the working directory when it lies below it (as the bag paths are
+    recorded), so a checkpoint's provenance does not name the machine that trained it."""
+    if not path:
+        return path
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
 def run_training(job: TrainJob) -> TrainOutcome:
     """Replay, split, fit, evaluate every model on held-out data, write checkpoint (+ report)."""
     from tyre_node.fusion.checkpoint import Checkpoint, save_checkpoint
@@ -316,7 +327,7 @@ def run_training(job: TrainJob) -> TrainOutcome:
     info = {
         "architecture_note": "fused = MF * (1 + bounded gain) + S * correction, mirror-averaged MLP, friction-circle guard "
                              "(see tyre_node/fusion/network.py)",
-        "tyre": {"name": job.tyre.name, "sha256": job.tyre.sha256}, "profile": job.profile,
+        "tyre": {"name": job.tyre.name, "sha256": job.tyre.sha256}, "profile": portable_path(job.profile),
         "training": {"seed": job.config.seed, "bags": train_hashes, "eval_bags": eval_hashes,
                      "samples_fit": int(len(fit_idx)), "samples_early_stopping": int(len(val_idx)),
                      "best_epoch": result.best_epoch, "epochs_run": result.epochs_run,

@@ -39,3 +39,126 @@ def wrench_stamped_packer(frame_id: str) -> Callable[[int, int, Sequence[float]]
         return pack(ENCAPSULATION_CDR_LE, sec, nanosec, length, frame, fx, fy, fz, mx, my, mz)
 
     return pack_wrench
+
+
+def joint_state_packer(names: Sequence[str], frame_id: str = "") -> Callable[[int, int, Sequence[float]], bytes]:
+    """A function (sec, nanosec, positions) -> CDR bytes of a JointState with these channel names
+    and frame_id, and no velocity or effort (the state a simulator or load generator sends).
+    `positions` must have one value per name. Layout as `decode_joint_state` reads it."""
+    encoded = [n.encode("utf-8") for n in names]
+    frame = frame_id.encode("utf-8")
+    if any(b"\x00" in n for n in [frame, *encoded]):
+        raise ValueError(f"a channel name or the frame_id contains a NUL character: {list(names)}, {frame_id!r}")
+    parts = [b"", struct.pack("<I", len(frame) + 1) + frame + b"\x00"]   # the stamp is packed per call
+    size = 4 + 8 + 4 + len(frame) + 1
+
+    def align(n: int) -> None:
+        nonlocal size
+        pad = -(size - 4) % n
+        parts.append(b"\x00" * pad)
+        size += pad
+
+    align(4)
+    parts.append(struct.pack("<I", len(encoded)))
+    size += 4
+    for name in encoded:
+        align(4)
+        parts.append(struct.pack("<I", len(name) + 1) + name + b"\x00")
+        size += 4 + len(name) + 1
+    align(4)
+    parts.append(struct.pack("<I", len(encoded)))
+    size += 4
+    if encoded:
+        align(8)
+    middle = b"".join(parts)
+    values = struct.Struct(f"<{len(encoded)}d")
+    stamp = struct.Struct("<4siI")
+    tail = struct.pack("<II", 0, 0)                      # velocity, effort: empty
+
+    def pack_state(sec: int, nanosec: int, positions: Sequence[float]) -> bytes:
+        return stamp.pack(ENCAPSULATION_CDR_LE, sec, nanosec) + middle + values.pack(*positions) + tail
+
+    return pack_state
+
+
+# --------------------------------------------------------------------------- JointState in
+# sensor_msgs/JointState (XCDR1, little endian; alignment counts from the end of the header):
+#     int32 sec, uint32 nanosec, string frame_id       header
+#     uint32 n, string[n]                              name (each: uint32 len incl. NUL, bytes)
+#     uint32 n, pad to 8, float64[n]                   position, then velocity, then effort
+# A string is "plain" when it is ASCII with exactly one NUL, at its end. For a message whose
+# strings are all plain and whose sequences all fit, rclpy's reading is plain too, so the fast path
+# returns exactly what `deserialize_message` would. Anything else (another encapsulation, a
+# non-ASCII or odd string, a count running past the end) is left to rclpy, which is the one judge
+# of what is a JointState: `decode_joint_state` returns None for those.
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")  # header.stamp: sec, nanosec
+_DOUBLES: dict[int, struct.Struct] = {}    # count -> its struct, made once per count seen
+
+
+def _doubles(count: int) -> struct.Struct:
+    layout = _DOUBLES.get(count)
+    if layout is None:
+        layout = struct.Struct(f"<{count}d")
+        if len(_DOUBLES) < 64:
+            _DOUBLES[count] = layout
+    return layout
+
+
+def _string_at(data: bytes, off: int, end: int) -> tuple[str, int] | None:
+    """(text, offset after it) of the plain CDR string at `off` (aligned), else None."""
+    off += -(off - 4) % 4
+    if off + 4 > end:
+        return None
+    (length,) = _U32.unpack_from(data, off)
+    off += 4
+    stop = off + length
+    if length == 0 or stop > end or data[stop - 1] != 0:
+        return None
+    raw = data[off:stop - 1]
+    if not raw.isascii() or b"\x00" in raw:
+        return None
+    return raw.decode("ascii"), stop
+
+
+def decode_joint_state(data: bytes) -> tuple[int, int, tuple[str, ...], tuple[float, ...]] | None:
+    """(sec, nanosec, names, positions) of a plain CDR JointState, or None: then ask rclpy.
+
+    Offsets are absolute; CDR alignment is relative to byte 4, hence the `(off - 4)`."""
+    end = len(data)
+    if end < 24 or data[:4] != ENCAPSULATION_CDR_LE:
+        return None
+    sec, nanosec = _STAMP.unpack_from(data, 4)
+    item = _string_at(data, 12, end)               # header.frame_id (not used, but must be plain)
+    if item is None:
+        return None
+    off = item[1] + -(item[1] - 4) % 4
+    if off + 4 > end:
+        return None
+    (count,) = _U32.unpack_from(data, off)
+    off += 4
+    if 5 * count > end - off:                      # a string is >= 5 bytes: bound before looping
+        return None
+    names = []
+    for _ in range(count):
+        item = _string_at(data, off, end)
+        if item is None:
+            return None
+        names.append(item[0])
+        off = item[1]
+    sequences = []
+    for _ in range(3):                             # position, velocity, effort must all fit
+        off += -(off - 4) % 4
+        if off + 4 > end:
+            return None
+        (count,) = _U32.unpack_from(data, off)
+        off += 4
+        if count:
+            off += -(off - 4) % 8
+            if off + 8 * count > end:
+                return None
+            sequences.append(_doubles(count).unpack_from(data, off))
+            off += 8 * count
+        else:
+            sequences.append(())
+    return sec, nanosec, tuple(names), sequences[0]

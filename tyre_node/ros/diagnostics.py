@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import time
+from array import array
 from collections import Counter, OrderedDict, deque
 from dataclasses import dataclass, field
 from typing import Iterable, Sequence
@@ -26,7 +27,9 @@ class ReferenceTracker:
     """Pairs outputs with references by stamp and keeps a sliding window of errors."""
 
     def __init__(self, window: int) -> None:
-        self._outputs: OrderedDict[int, tuple[Six, Six, Six]] = OrderedDict()
+        # unpaired outputs as flat array('d') of 18: arrays are invisible to the cyclic garbage
+        # collector, nested tuples are not (4 x 4096 of them made its full passes take ~20 ms)
+        self._outputs: OrderedDict[int, array] = OrderedDict()
         self._references: OrderedDict[int, Six] = OrderedDict()
         self._errors: deque[np.ndarray] = deque(maxlen=window)
         self.pairs = 0
@@ -37,11 +40,12 @@ class ReferenceTracker:
             self._errors = deque(self._errors, maxlen=window)
 
     def add_output(self, stamp_ns: int, pacejka: Six, brush: Six, fused: Six) -> None:
+        outputs = array("d", (*pacejka, *brush, *fused))
         ref = self._references.pop(stamp_ns, None)
         if ref is not None:
-            self._pair(ref, (pacejka, brush, fused))
+            self._pair(ref, outputs)
             return
-        self._outputs[stamp_ns] = (pacejka, brush, fused)
+        self._outputs[stamp_ns] = outputs
         if len(self._outputs) > _PENDING_MAX:
             self._outputs.popitem(last=False)
 
@@ -55,9 +59,9 @@ class ReferenceTracker:
         if len(self._references) > _PENDING_MAX:
             self._references.popitem(last=False)
 
-    def _pair(self, reference: Six, outputs: tuple[Six, Six, Six]) -> None:
+    def _pair(self, reference: Six, outputs: array) -> None:
         self.pairs += 1
-        self._errors.append(np.subtract(outputs, reference))  # (model, channel)
+        self._errors.append(np.subtract(np.frombuffer(outputs).reshape(3, 6), reference))  # (model, channel)
 
     def rmse(self) -> np.ndarray | None:
         """RMSE per (model, channel) over the window, or None without pairs."""

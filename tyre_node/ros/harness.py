@@ -4,11 +4,13 @@ Used by the node's tests, its benchmark and the `tyre demo` sweep. `NodeProcess`
 `python -m tyre_node node --ros-args ...` and stops it with a signal; `ForceClient` is an rclpy
 node in this process (own context, own executor thread) that publishes wheel states and
 references, collects every output and /diagnostics message, and sets the node's parameters.
+`LoadDriver` is the cheap load generator for throughput work (soak, fuzz, faults, benchmark).
 """
 from __future__ import annotations
 
 import os
 import signal
+import struct
 import subprocess
 import sys
 import tempfile
@@ -19,6 +21,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 import rclpy
+import rclpy.exceptions
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
@@ -28,6 +31,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
+from tyre_node.ros.cdr import joint_state_packer
 from tyre_node.ros.node import NODE_NAME, reliable_qos
 
 MODELS: tuple[str, ...] = ("pacejka", "brush", "fused")
@@ -140,6 +144,155 @@ def wait_for_count(count: Callable[[], int], target: int, alive: Callable[[], bo
         elif time.monotonic() - since > stall_s:
             return
         time.sleep(0.1)
+
+
+WHEELS: tuple[str, ...] = ("fl", "fr", "rl", "rr")
+LOAD_CHANNELS: tuple[str, ...] = ("slip_ratio", "slip_angle", "vertical_load", "longitudinal_speed")
+LOAD_POSITIONS: tuple[float, ...] = (0.03, 0.02, 4000.0, 16.7)
+_STAMP = struct.Struct("<iI")  # header.stamp, right after the 4-byte CDR encapsulation
+POLL_S = 0.0005  # LoadDriver: how often arrived outputs are taken (adds at most this to latencies)
+
+
+class LoadDriver:
+    """A load generator for the node, light enough to leave it the CPU: states go out as CDR
+    packed directly (`cdr.joint_state_packer`, stamp = wall-clock publish time unless given) and
+    force/fused comes back on raw subscriptions taken by a polling thread, so only the stamp
+    is read. Its own rclpy context. Used by the soak, the fuzzer, the fault
+    tests and the node benchmark. `latencies` are receive time - stamp, in seconds."""
+
+    def __init__(self, wheels: Sequence[str] = WHEELS, namespace: str = "", depth: int = 1000,
+                 outputs: bool = True, keep_answers: bool = False,
+                 channels: Sequence[str] = LOAD_CHANNELS) -> None:
+        self.wheels = list(wheels)
+        self.ns = namespace.rstrip("/")
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = Node(f"load_driver_{os.getpid()}_{id(self) % 10000}", context=self.context)
+        qos = reliable_qos(depth)
+        self.lock = threading.Lock()
+        self.pubs = {w: self.node.create_publisher(JointState, f"{self.ns}/wheels/{w}/state", qos)
+                     for w in self.wheels}
+        self.pack = joint_state_packer(channels)
+        self.positions = {w: LOAD_POSITIONS for w in self.wheels}
+        self.latencies: list[float] = []
+        self.received = {w: 0 for w in self.wheels}
+        self.keep_answers = keep_answers
+        self.answers: dict[str, list[tuple[int, int]]] = {w: [] for w in self.wheels}  # (stamp, receive) ns
+        self.diagnostics: list[DiagnosticArray] = []
+        self._polled: list[tuple[Any, Callable[[Any], None], bool]] = []  # (subscription, callback, raw)
+        self.subscribe(DiagnosticArray, "/diagnostics", self._on_diag, reliable_qos(100))
+        if outputs:
+            for w in self.wheels:
+                self.subscribe(WrenchStamped, f"{self.ns}/wheels/{w}/force/fused",
+                               lambda data, w=w: self._on_out(w, data), qos, raw=True)
+        self._running = True
+        self._thread = threading.Thread(target=self._poll, name="load-driver", daemon=True)
+        self._thread.start()
+
+    def subscribe(self, msg_type: Any, topic: str, callback: Callable[[Any], None], qos,
+                  raw: bool = False) -> None:
+        """Another subscription served by the polling thread (message objects, or bytes if raw)."""
+        sub = self.node.create_subscription(msg_type, topic, lambda _: None, qos, raw=raw)
+        self._polled.append((sub, callback, raw))
+
+    def _poll(self) -> None:
+        """Take what has arrived every POLL_S, without an executor: rclpy's wait-set round per
+        message would cost this process more CPU than the node under test gets."""
+        try:
+            while self._running:
+                for sub, callback, raw in list(self._polled):
+                    while (taken := _take(sub, raw)) is not None:
+                        callback(taken)
+                time.sleep(POLL_S)
+        except (rclpy.exceptions.InvalidHandle, RuntimeError):  # closed under the thread
+            pass
+
+    def _on_out(self, wheel: str, data: bytes) -> None:
+        now = time.time_ns()
+        sec, nanosec = _STAMP.unpack_from(data, 4)
+        stamp = sec * 1_000_000_000 + nanosec
+        with self.lock:
+            self.received[wheel] += 1
+            self.latencies.append((now - stamp) * 1e-9)
+            if self.keep_answers:
+                self.answers[wheel].append((stamp, now))
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        with self.lock:
+            self.diagnostics.append(msg)
+
+    def ready(self) -> bool:
+        return all(p.get_subscription_count() > 0 for p in self.pubs.values())
+
+    def wait_ready(self, timeout: float = 30.0, alive: Callable[[], bool] = lambda: True) -> None:
+        deadline = time.monotonic() + timeout
+        while not self.ready():
+            if not alive():
+                raise RuntimeError("the node exited before it subscribed")
+            if time.monotonic() > deadline:
+                raise TimeoutError("the node did not subscribe to the state topics")
+            time.sleep(0.05)
+        time.sleep(0.5)  # reverse discovery: the node's outputs to our subscriptions
+
+    def publish_tick(self, stamp_ns: int | None = None, wheels: Sequence[str] | None = None) -> int:
+        """One state per wheel (values from `positions[wheel]`); returns the stamp (default: now)."""
+        stamp_ns = time.time_ns() if stamp_ns is None else stamp_ns
+        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+        for w in (wheels or self.wheels):
+            self.pubs[w].publish(self.pack(sec, nanosec, self.positions[w]))
+        return stamp_ns
+
+    def run_paced(self, seconds: float, rate_hz: float = 1000.0, stop: Callable[[], bool] | None = None,
+                  wheels: Sequence[str] | None = None,
+                  before_tick: Callable[[int], None] | None = None) -> list[int]:
+        """Publish ticks at `rate_hz` for `seconds` (bursting to catch up when late); the stamps.
+        `before_tick(i)` may set `positions` for tick i."""
+        period = 1.0 / rate_hz
+        start = time.monotonic()
+        stamps: list[int] = []
+        i = 0
+        while True:
+            now = time.monotonic()
+            if now - start >= seconds or (stop is not None and stop()):
+                break
+            due = int((now - start) / period) + 1
+            while i < due:
+                if before_tick is not None:
+                    before_tick(i)
+                stamps.append(self.publish_tick(wheels=wheels))
+                i += 1
+            time.sleep(max(0.0, start + i * period - time.monotonic()))
+        return stamps
+
+    def take_latencies(self) -> list[float]:
+        with self.lock:
+            out, self.latencies = self.latencies, []
+        return out
+
+    def total_received(self) -> int:
+        with self.lock:
+            return sum(self.received.values())
+
+    def latest_diagnostics(self, after_ns: int = 0) -> DiagnosticArray | None:
+        with self.lock:
+            for msg in reversed(self.diagnostics):
+                if msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec > after_ns:
+                    return msg
+        return None
+
+    def close(self) -> None:
+        self._running = False
+        self._thread.join(timeout=2.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def _take(sub, raw: bool):
+    """The next queued message of `sub` (bytes if `raw`), or None."""
+    with sub.handle:
+        taken = sub.handle.take_message(sub.msg_type, raw)
+    return None if taken is None else taken[0]
+
 
 @dataclass(frozen=True, slots=True)
 class Received:

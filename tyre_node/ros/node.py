@@ -12,6 +12,7 @@ output comes entirely from the old or entirely from the new bundle.
 """
 from __future__ import annotations
 
+import gc
 import json
 import math
 import signal
@@ -19,7 +20,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import rclpy
 import rclpy.exceptions
@@ -37,7 +38,7 @@ from sensor_msgs.msg import JointState
 
 from tyre_node import __version__
 from tyre_node.ros import diagnostics as diag
-from tyre_node.ros.cdr import wrench_stamped_packer
+from tyre_node.ros.cdr import decode_joint_state, wrench_stamped_packer
 from tyre_node.ros.models import ModelBuildError, ModelBundle, build_bundle
 from tyre_node.ros.params import PARAMETERS, ConfigError, NodeConfig, ParamSpec, \
     config_from_values, params_files_from_ros_args
@@ -63,6 +64,8 @@ class WheelContext:
     index: int
     name: str
     state_sub: Any = None
+    handle_state: Callable[[bytes], None] | None = None      # bound to this wheel (drained batches)
+    handle_reference: Callable[[bytes], None] | None = None
     state_topic: str = ""
     reference_topic: str = ""
     reference_sub: Any = None
@@ -146,6 +149,8 @@ class TyreNode(Node):
         # raw: the callbacks get the CDR bytes as received. The recorder stores those bytes, and
         # the node deserializes them itself, so a message that does not deserialize is a counted
         # drop (malformed_cdr) instead of something the executor silently loses.
+        ctx.handle_state = lambda data: self._handle_state(ctx, data)
+        ctx.handle_reference = lambda data: self._handle_reference(ctx, data)
         ctx.state_sub = self.create_subscription(
             JointState, ctx.state_topic, lambda data, c=ctx: self._on_state(c, data), self._qos,
             raw=True)
@@ -155,12 +160,14 @@ class TyreNode(Node):
 
     # ------------------------------------------------------------------ hot path
     def _on_state(self, ctx: WheelContext, data: bytes) -> None:
-        """Evaluate this state, then any more already queued on the same subscription (up to
-        DRAIN_MAX): under load one executor wake-up then serves a batch, in arrival order, instead
-        of paying the executor's per-message overhead for each. Taking is what the executor does
-        itself (`Subscription.handle.take_message`)."""
+        """Evaluate this state, then what is already queued on this and every other wheel's state
+        subscription (up to DRAIN_MAX each): under load one executor wake-up then serves a batch,
+        in arrival order per wheel, instead of paying the executor's per-message overhead for
+        each (a sim publishes all wheels at once). Taking is what the executor does itself
+        (`Subscription.handle.take_message`), see `drain_queued`."""
         self._handle_state(ctx, data)
-        _drain(ctx.state_sub, JointState, lambda d: self._handle_state(ctx, d))
+        for wheel in self._wheels:
+            drain_queued(wheel.state_sub, JointState, wheel.handle_state)
 
     def _handle_state(self, ctx: WheelContext, data: bytes) -> None:
         bundle = self._bundle  # read once: this message is evaluated by exactly this bundle
@@ -170,18 +177,16 @@ class TyreNode(Node):
         if recorder is not None:
             recorder.write(ctx.state_topic, data, time.time_ns())
         try:
-            msg = deserialize_message(data, JointState)
+            sec, nanosec, names, positions = read_joint_state(data)
         except Exception as exc:  # noqa: BLE001 - any byte string may arrive on a raw subscription
             self._drop(ctx, "malformed_cdr", f"not a JointState: {exc}", bundle)
             return
-        parsed = parse_state(msg.name, msg.position, bundle.defaults, bundle.config.limits)
+        parsed = parse_state(names, positions, bundle.defaults, bundle.config.limits)
         if parsed.unknown:
             self._warn_unknown(ctx, parsed.unknown)
         if parsed.values is None:
             self._drop(ctx, parsed.reason, parsed.detail, bundle)
             return
-        stamp = msg.header.stamp
-        sec, nanosec = stamp.sec, stamp.nanosec
         stamp_ns = sec * 1_000_000_000 + nanosec
         last = stats.last_stamp_ns
         if last is not None and stamp_ns < last:
@@ -222,7 +227,8 @@ class TyreNode(Node):
 
     def _on_reference(self, ctx: WheelContext, data: bytes) -> None:
         self._handle_reference(ctx, data)
-        _drain(ctx.reference_sub, WrenchStamped, lambda d: self._handle_reference(ctx, d))
+        for wheel in self._wheels:
+            drain_queued(wheel.reference_sub, WrenchStamped, wheel.handle_reference)
 
     def _handle_reference(self, ctx: WheelContext, data: bytes) -> None:
         recorder = self._recorder
@@ -391,8 +397,18 @@ class TyreNode(Node):
             recorder.close()
 
 
-def _drain(sub, msg_type, handle) -> None:
-    """Serve up to DRAIN_MAX more raw messages already queued on `sub`."""
+def read_joint_state(data: bytes) -> tuple[int, int, Sequence[str], Sequence[float]]:
+    """(sec, nanosec, names, positions) of JointState CDR bytes; raises if they are not one.
+    Plain messages take the direct decoder (a third of rclpy's cost); the rest go to rclpy."""
+    fields = decode_joint_state(data)
+    if fields is not None:
+        return fields
+    msg = deserialize_message(data, JointState)
+    return msg.header.stamp.sec, msg.header.stamp.nanosec, msg.name, msg.position
+
+
+def drain_queued(sub, msg_type, handle: Callable[[bytes], None]) -> None:
+    """Serve up to DRAIN_MAX more raw messages already queued on the raw subscription `sub`."""
     try:
         for _ in range(DRAIN_MAX):
             with sub.handle:
@@ -456,6 +472,7 @@ def run_node(ros_args: Sequence[str]) -> int:
     try:
         profile_dirs = [f.parent for f in params_files_from_ros_args(ros_args)]
         try:
+            executor = SingleThreadedExecutor()
             node = TyreNode(profile_dirs=profile_dirs)
         except (KeyboardInterrupt, ExternalShutdownException):
             return 0  # stopped while starting up: nothing was served yet, a clean stop
@@ -468,8 +485,11 @@ def run_node(ros_args: Sequence[str]) -> int:
         except rclpy.exceptions.InvalidParameterTypeException as exc:
             print(f"tyre node: {exc} (write floats with a decimal point)", file=sys.stderr)
             return 2
-        executor = SingleThreadedExecutor()
         executor.add_node(node)
+        # Start-up objects (modules, models, rclpy) are never garbage: freezing them keeps the
+        # cyclic collector's full passes short (unfrozen, one took 84 ms and stalled serving).
+        gc.collect()
+        gc.freeze()
         try:
             while not stop.requested and rclpy.ok():
                 executor.spin_once(timeout_sec=STOP_POLL_S)
