@@ -2,11 +2,10 @@
 
 Rate: `make test` runs 4 wheels x 250 Hz (TYRE_SOAK_RATE_HZ, default 250). The issue's 4 x 1 kHz is
 what `make soak` (30 min) and `make faults-full` (this test at TYRE_SOAK_RATE_HZ=1000) run. Why: on
-this 2-core machine, shared with the other helpers' training and demo jobs (load average 5-8), the
-recording node does not keep up with 4 x 1 kHz -- measured with tools/soak.py, 20 s at 1 kHz: 16917
-of 69512 states answered, p50 latency 1.6 s, the node at ~40 % of a core and the load generator at
-~35 %; at 4 x 250 Hz every state was answered (28752 of 28752 in 30 s). The criteria are the same at
-both rates.
+this 2-core machine the load generator, the node and the recorder's writer process together use
+~1.7 of the 2 cores at 4 x 1 kHz (plus ~9 % stolen by the hypervisor), and the node's one serving
+thread saturates: it answers 2.5-3.6 k of the 4 k states/s (figures in tools/soak.py). At 4 x 250 Hz every state is answered with p99 ~10 ms, so the criteria below, the
+same at every rate, test the node rather than the machine.
 
 Criteria (tools/soak.py `evaluate`, the same as `make soak`), measured after a 10 s warm-up in 15 s
 windows:

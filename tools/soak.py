@@ -15,13 +15,16 @@ The summary's verdict uses the criteria of test/test_soak.py (`evaluate()`):
   recorder drops; a late answer is not a drop (the run waits for stragglers, latency is the p99's);
 - p99 stable: no window's p99 above max(3 x the first post-warm-up window's p99, p99 floor of 2 ms).
 
-Measured on the team's shared 2-core machine (other helpers' training/demo jobs running, load
-average 5-8), 60 s each, `TYRE_SOAK_RATE_HZ=<rate> pytest test/test_soak.py -s`:
-- 4 x 250 Hz: 55860 of 55860 states answered, 0 node / recorder drops, RSS 126.8 -> 129.8 MB,
-  p99 per 15 s window 0.96 / 1.98 / 0.42 / 1.66 s (CPU contention, not the node's 146 us/state): PASS;
-- 4 x 1 kHz: the node takes ~1.7 k of the 4 k states/s; 138604 states never reached it (the
-  publisher's KEEP_LAST 1000 history is overwritten while the node lags seconds behind), p50 2-2.8 s:
-  FAIL. `make soak` keeps the 1 kHz criteria; `make test` runs 250 Hz (test/test_soak.py).
+Measured on this project's 2-core machine (2026-12-17, quiet; `python tools/soak.py --seconds 30
+--window 10 --rate <rate>`; the load generator costs ~45 % of a core at 1 kHz, the writer process ~20 %):
+- 4 x 250 Hz (the `make test` version, 60 s): 59652 of 59652 answered, 0 drops, RSS 119.5 -> 123.1 MB,
+  p99 per 15 s window 9.0 / 10.7 / 9.0 / 9.7 ms: PASS;
+- 4 x 500 Hz: 59464 of 59464 answered, 0 drops, p99 89 -> 168 ms: PASS; over 30 minutes (`make soak
+  SOAK_RATE=500`, stopped after 17) every one of 2.0 M states answered, RSS 121.8 -> 127.1 MB, p99 8-42 ms
+  per minute until minute 14, then 0.19-0.78 s: the node's serving thread runs at ~100 % of a core there;
+- 4 x 1 kHz: the node answers 2.5-3.6 k of the 4 k states/s (spread between runs), its serving thread
+  saturated; states pile up until the publisher's KEEP_LAST 1000 history overwrites them: FAIL.
+`make soak` keeps the issue's 1 kHz; `SOAK_RATE=500` runs the half-rate soak.
 
 The load generator is `tyre_node.ros.harness.LoadDriver` (also used by tools/fuzz_node.py,
 test/test_faults_node.py and bench/bench_node.py).
@@ -73,6 +76,27 @@ class Window:
     node_dropped: int
     recorder_dropped: int
     recorder_state: str
+    steal_pct: float = float("nan")  # CPU time the hypervisor took from this VM in the window
+    idle_pct: float = float("nan")
+
+
+def _cpu_counters() -> list[int] | None:
+    """The aggregate `cpu` line of /proc/stat (user nice system idle iowait irq softirq steal ...)."""
+    try:
+        with open("/proc/stat") as f:
+            return [int(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+
+
+def _cpu_shares(before: list[int] | None, after: list[int] | None) -> tuple[float, float]:
+    """(steal %, idle %) between two `_cpu_counters` readings: a slow window with high steal is the
+    machine's, not the node's."""
+    if not before or not after or len(before) < 8 or len(after) < 8:
+        return float("nan"), float("nan")
+    delta = [b - a for a, b in zip(before, after)]
+    total = sum(delta[:8]) or 1
+    return 100.0 * delta[7] / total, 100.0 * delta[3] / total
 
 
 @dataclass
@@ -141,6 +165,7 @@ def soak(seconds: float, window_s: float = 60.0, rate_hz: float = 1000.0, warmup
                 span = min(window_s, seconds - (time.monotonic() - t0))
                 rss = []
                 stamps = []
+                cpu_before = _cpu_counters()
                 w_start = time.monotonic()
                 while time.monotonic() - w_start < span:
                     stamps += driver.run_paced(min(1.0, span - (time.monotonic() - w_start)), rate_hz)
@@ -151,12 +176,13 @@ def soak(seconds: float, window_s: float = 60.0, rate_hz: float = 1000.0, warmup
                 dropped, rec_dropped, rec_state = node_drops(values)
                 win = Window(round(time.monotonic() - t0, 1), published, driver.total_received() - received0,
                              statistics.median(rss), 1e3 * _percentile(lat, 0.5), 1e3 * _percentile(lat, 0.99),
-                             dropped, rec_dropped, rec_state)
+                             dropped, rec_dropped, rec_state, *_cpu_shares(cpu_before, _cpu_counters()))
                 result.windows.append(win)
                 if progress:
                     print(f"[{win.t_end_s:7.1f} s] rss {win.rss_mb:7.1f} MB  p50 {win.p50_ms:6.3f} ms  "
                           f"p99 {win.p99_ms:6.3f} ms  published {win.published}  received {win.received}  "
-                          f"node drops {dropped}  recorder {rec_state} drops {rec_dropped}", flush=True)
+                          f"node drops {dropped}  recorder {rec_state} drops {rec_dropped}  "
+                          f"cpu steal {win.steal_pct:4.1f} % idle {win.idle_pct:4.1f} %", flush=True)
             # late is not lost: wait for the last outputs (latency is judged by p99, loss by this count)
             wait_for_count(driver.total_received, warmup_published + published, alive=proc.alive,
                            stall_s=5.0, timeout_s=120.0)
