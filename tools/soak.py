@@ -24,7 +24,11 @@ Measured on this project's 2-core machine (2026-12-17, quiet; `python tools/soak
   per minute until minute 14, then 0.19-0.78 s: the node's serving thread runs at ~100 % of a core there;
 - 4 x 1 kHz: the node answers 2.5-3.6 k of the 4 k states/s (spread between runs), its serving thread
   saturated; states pile up until the publisher's KEEP_LAST 1000 history overwrites them: FAIL.
-`make soak` keeps the issue's 1 kHz; `SOAK_RATE=500` runs the half-rate soak.
+- 4 x 250 Hz over 30 minutes (`make soak SOAK_RATE=250`, stopped after 19): every one of 1.13 M states
+  answered, 0 drops, p99 4.6-9.8 ms per minute (stable), but RSS 116.7 -> 125.8 MB (+7.8 %): FAIL on
+  RSS. The node's own RSS is flat (93.6 MB over the last 8 minutes); the writer process grows ~0.3 MB/min,
+  the MCAP summary it keeps for the open file (a chunk index per 0.5 s flush), bounded by rotation.
+`make soak` keeps the issue's 1 kHz; `SOAK_RATE=<Hz>` runs another rate.
 
 The load generator is `tyre_node.ros.harness.LoadDriver` (also used by tools/fuzz_node.py,
 test/test_faults_node.py and bench/bench_node.py).

@@ -46,7 +46,7 @@ from tyre_node.ros.state_msg import DROP_REASONS, parse_state
 
 NODE_NAME = "tyre_node"
 OUTPUT_MODELS: tuple[str, ...] = ("fused", "pacejka", "brush")  # publish order: fused first
-DRAIN_MAX = 32  # queued states of one wheel served per executor wake-up (bounds timer/service delay)
+DRAIN_MAX = 32  # messages taken per subscription and executor wake-up (bounds timer/service delay)
 
 
 def reliable_qos(depth: int) -> QoSProfile:
