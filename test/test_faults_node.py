@@ -53,23 +53,14 @@ def publish_paced(client: ForceClient, wheels, seconds: float, rate_hz: float = 
                   stamp_of=lambda wheel, i: T0 + i * 1_000_000, stop=None) -> tuple[int, list[int]]:
     """Publish one state per wheel per tick at `rate_hz` (catching up in bursts when late).
     Returns (ticks published, wall-clock ns of each tick)."""
-    period = 1.0 / rate_hz
-    t_start = time.monotonic()
+    from tyre_node.ros.harness import run_paced
     walls: list[int] = []
-    i = 0
-    while True:
-        now = time.monotonic()
-        if now - t_start >= seconds or (stop is not None and stop()):
-            break
-        due = int((now - t_start) / period) + 1
-        while i < due:
-            wall = time.time_ns()
-            for w in wheels:
-                client.publish_state(w, STATE, stamp_ns=stamp_of(w, start_index + i))
-            walls.append(wall)
-            i += 1
-        time.sleep(max(0.0, t_start + i * period - time.monotonic()))
-    return i, walls
+
+    def tick(i: int) -> None:
+        walls.append(time.time_ns())
+        for w in wheels:
+            client.publish_state(w, STATE, stamp_ns=stamp_of(w, start_index + i))
+    return run_paced(tick, seconds, rate_hz, stop), walls
 
 
 def ros_now_ns() -> int:

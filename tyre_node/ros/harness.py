@@ -146,6 +146,24 @@ def wait_for_count(count: Callable[[], int], target: int, alive: Callable[[], bo
         time.sleep(0.1)
 
 
+def run_paced(tick: Callable[[int], None], seconds: float, rate_hz: float,
+              stop: Callable[[], bool] | None = None) -> int:
+    """Call tick(0), tick(1), ... at `rate_hz` for `seconds` or until stop(); when late, the missed
+    ticks are caught up in a burst (so the count matches the rate). Returns the number of ticks."""
+    period = 1.0 / rate_hz
+    start = time.monotonic()
+    i = 0
+    while True:
+        now = time.monotonic()
+        if now - start >= seconds or (stop is not None and stop()):
+            return i
+        due = int((now - start) / period) + 1
+        while i < due:
+            tick(i)
+            i += 1
+        time.sleep(max(0.0, start + i * period - time.monotonic()))
+
+
 WHEELS: tuple[str, ...] = ("fl", "fr", "rl", "rr")
 LOAD_CHANNELS: tuple[str, ...] = ("slip_ratio", "slip_angle", "vertical_load", "longitudinal_speed")
 LOAD_POSITIONS: tuple[float, ...] = (0.03, 0.02, 4000.0, 16.7)
@@ -245,23 +263,15 @@ class LoadDriver:
     def run_paced(self, seconds: float, rate_hz: float = 1000.0, stop: Callable[[], bool] | None = None,
                   wheels: Sequence[str] | None = None,
                   before_tick: Callable[[int], None] | None = None) -> list[int]:
-        """Publish ticks at `rate_hz` for `seconds` (bursting to catch up when late); the stamps.
+        """Publish ticks at `rate_hz` for `seconds` (see `run_paced`); the stamps.
         `before_tick(i)` may set `positions` for tick i."""
-        period = 1.0 / rate_hz
-        start = time.monotonic()
         stamps: list[int] = []
-        i = 0
-        while True:
-            now = time.monotonic()
-            if now - start >= seconds or (stop is not None and stop()):
-                break
-            due = int((now - start) / period) + 1
-            while i < due:
-                if before_tick is not None:
-                    before_tick(i)
-                stamps.append(self.publish_tick(wheels=wheels))
-                i += 1
-            time.sleep(max(0.0, start + i * period - time.monotonic()))
+
+        def tick(i: int) -> None:
+            if before_tick is not None:
+                before_tick(i)
+            stamps.append(self.publish_tick(wheels=wheels))
+        run_paced(tick, seconds, rate_hz, stop)
         return stamps
 
     def take_latencies(self) -> list[float]:
