@@ -96,6 +96,11 @@ _STAMP = struct.Struct("<iI")  # header.stamp: sec, nanosec
 _DOUBLES: dict[int, struct.Struct] = {}    # count -> its struct, made once per count seen
 
 
+def read_stamp(data: bytes) -> tuple[int, int]:
+    """header.stamp (sec, nanosec) of any stamped message's CDR bytes (it follows the encapsulation)."""
+    return _STAMP.unpack_from(data, 4)
+
+
 def _doubles(count: int) -> struct.Struct:
     layout = _DOUBLES.get(count)
     if layout is None:

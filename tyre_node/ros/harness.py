@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import signal
-import struct
 import subprocess
 import sys
 import tempfile
@@ -31,8 +30,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
-from tyre_node.ros.cdr import joint_state_packer
-from tyre_node.ros.node import NODE_NAME, reliable_qos
+from tyre_node.ros.cdr import joint_state_packer, read_stamp
+from tyre_node.ros.node import NODE_NAME, reliable_qos, take_one
 
 MODELS: tuple[str, ...] = ("pacejka", "brush", "fused")
 
@@ -167,7 +166,6 @@ def run_paced(tick: Callable[[int], None], seconds: float, rate_hz: float,
 WHEELS: tuple[str, ...] = ("fl", "fr", "rl", "rr")
 LOAD_CHANNELS: tuple[str, ...] = ("slip_ratio", "slip_angle", "vertical_load", "longitudinal_speed")
 LOAD_POSITIONS: tuple[float, ...] = (0.03, 0.02, 4000.0, 16.7)
-_STAMP = struct.Struct("<iI")  # header.stamp, right after the 4-byte CDR encapsulation
 POLL_S = 0.0005  # LoadDriver: how often arrived outputs are taken (adds at most this to latencies)
 
 
@@ -219,7 +217,7 @@ class LoadDriver:
         try:
             while self._running:
                 for sub, callback, raw in list(self._polled):
-                    while (taken := _take(sub, raw)) is not None:
+                    while (taken := take_one(sub, raw)) is not None:
                         callback(taken)
                 time.sleep(POLL_S)
         except (rclpy.exceptions.InvalidHandle, RuntimeError):  # closed under the thread
@@ -227,7 +225,7 @@ class LoadDriver:
 
     def _on_out(self, wheel: str, data: bytes) -> None:
         now = time.time_ns()
-        sec, nanosec = _STAMP.unpack_from(data, 4)
+        sec, nanosec = read_stamp(data)
         stamp = sec * 1_000_000_000 + nanosec
         with self.lock:
             self.received[wheel] += 1
@@ -295,13 +293,6 @@ class LoadDriver:
         self._thread.join(timeout=2.0)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
-
-
-def _take(sub, raw: bool):
-    """The next queued message of `sub` (bytes if `raw`), or None."""
-    with sub.handle:
-        taken = sub.handle.take_message(sub.msg_type, raw)
-    return None if taken is None else taken[0]
 
 
 @dataclass(frozen=True, slots=True)

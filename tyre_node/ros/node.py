@@ -167,7 +167,7 @@ class TyreNode(Node):
         (`Subscription.handle.take_message`), see `drain_queued`."""
         self._handle_state(ctx, data)
         for wheel in self._wheels:
-            drain_queued(wheel.state_sub, JointState, wheel.handle_state)
+            drain_queued(wheel.state_sub, wheel.handle_state)
 
     def _handle_state(self, ctx: WheelContext, data: bytes) -> None:
         bundle = self._bundle  # read once: this message is evaluated by exactly this bundle
@@ -228,7 +228,7 @@ class TyreNode(Node):
     def _on_reference(self, ctx: WheelContext, data: bytes) -> None:
         self._handle_reference(ctx, data)
         for wheel in self._wheels:
-            drain_queued(wheel.reference_sub, WrenchStamped, wheel.handle_reference)
+            drain_queued(wheel.reference_sub, wheel.handle_reference)
 
     def _handle_reference(self, ctx: WheelContext, data: bytes) -> None:
         recorder = self._recorder
@@ -407,15 +407,21 @@ def read_joint_state(data: bytes) -> tuple[int, int, Sequence[str], Sequence[flo
     return msg.header.stamp.sec, msg.header.stamp.nanosec, msg.name, msg.position
 
 
-def drain_queued(sub, msg_type, handle: Callable[[bytes], None]) -> None:
+def take_one(sub, raw: bool = True):
+    """The next message queued on `sub` (CDR bytes if `raw`), or None; what the executor does."""
+    with sub.handle:
+        taken = sub.handle.take_message(sub.msg_type, raw)
+    return None if taken is None else taken[0]
+
+
+def drain_queued(sub, handle: Callable[[bytes], None]) -> None:
     """Serve up to DRAIN_MAX more raw messages already queued on the raw subscription `sub`."""
     try:
         for _ in range(DRAIN_MAX):
-            with sub.handle:
-                taken = sub.handle.take_message(msg_type, True)
-            if taken is None:
+            data = take_one(sub)
+            if data is None:
                 return
-            handle(taken[0])
+            handle(data)
     except (rclpy.exceptions.InvalidHandle, RuntimeError):  # shutting down mid-drain
         return
 
