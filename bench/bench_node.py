@@ -37,7 +37,8 @@ def echo_main() -> int:
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from sensor_msgs.msg import JointState
 
-    from tyre_node.ros.node import DRAIN_MAX, reliable_qos
+    from tyre_node.ros.node import reliable_qos
+    from tyre_node.ros.serving import DRAIN_MAX
 
     rclpy.init()
     node = rclpy.create_node("echo_node")
@@ -54,7 +55,7 @@ def echo_main() -> int:
             pub.publish(out)
 
         def on_state(msg, echo_one=echo_one, slot=len(keep)):
-            # the same batch draining as the tyre node (node.drain_queued), so the floor is fair
+            # the same batch draining as the tyre node (serving.drain_queued), so the floor is fair
             echo_one(msg)
             sub = keep[slot]
             for _ in range(DRAIN_MAX):
@@ -219,20 +220,26 @@ def callback_cost(n: int = 3000) -> tuple[float, float]:
         data = [serialize_message(msg)]
 
         def node_call():
-            node._handle_state(ctx, data[0])
+            node._handle_states([(ctx, data[0])])
+
+        four = [(wheel, data[0]) for wheel in node._wheels]  # one wake-up's batch: a state per wheel
+
+        def node_batch_call():
+            node._handle_states(four)
         node_us = per_call(node_call)
+        batch_us = per_call(node_batch_call) / len(four)
         echo_us = per_call(lambda: echo(msg))
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)
-    return node_us, echo_us
+    return node_us, batch_us, echo_us
 
 
 def main() -> None:
-    node_us, echo_us = callback_cost()
-    print(f"in-process cost per state: node {node_us:.1f} us (parse + MF + brush + learned "
-          "fusion + 3 "
-          f"publishes) vs echo callback {echo_us:.1f} us (floor, same run)")
+    node_us, batch_us, echo_us = callback_cost()
+    print(f"in-process cost per state: node {node_us:.1f} us alone, {batch_us:.1f} us in a batch of "
+          "4 wheels (parse + MF + brush + learned fusion + 3 publishes) vs echo callback "
+          f"{echo_us:.1f} us (floor, same run)")
     py = sys.executable
     # the default profile (learned fusion); recording off here, on in its own run below
     node_cmd = [py, "-m", "tyre_node", "node", "--ros-args", "-p", f"qos.depth:={DEPTH}"]

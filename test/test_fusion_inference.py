@@ -75,6 +75,25 @@ def test_single_sample_path_equals_batch(saved, data):
         assert fusion.fuse(inp, tuple(pac[i]), tuple(bru[i]), rel[i, 0], rel[i, 1]) == pytest.approx(one, rel=1e-15)
 
 
+@pytest.mark.parametrize("n", [1, 2, 7, 32])
+def test_fuse_many_equals_fuse_per_sample(saved, data, n):
+    """The node fuses a wake-up's states in one pass; each row must be what `fuse` gives alone (a
+    row of a matrix product depends only on its own features; only the BLAS summation order may
+    differ between the vector and the matrix product)."""
+    fusion = load_fusion(saved[0])
+    op, pac, bru, rel = data
+    rows = range(5, 5 + 13 * n, 13)
+    samples = [(Inp(**{k: float(v[i]) for k, v in op.items()}), tuple(pac[i]), tuple(bru[i]), rel[i, 0], rel[i, 1])
+               for i in rows]
+    many = fusion.fuse_many(samples)
+    assert len(many) == n
+    for sample, fused in zip(samples, many):
+        scale = max(sample[0].road_friction * sample[0].Fz, 1.0)
+        np.testing.assert_allclose(fused, fusion.fuse(*sample), rtol=0, atol=1e-13 * scale)
+    # a row's result does not depend on its neighbours or its place in the batch
+    np.testing.assert_allclose(fusion.fuse_many(samples[::-1])[::-1], many, rtol=0, atol=1e-13 * 1e4)
+
+
 def test_fuse_output_takes_a_wheel_output(saved, data):
     fusion = load_fusion(saved[0])
     op, pac, bru, rel = data

@@ -94,7 +94,13 @@ def _publish_and_check(proc, client, seed: int, base_ns: int) -> None:
         for m in MODELS:
             assert [r.stamp_ns for r in got[(w, m)]] == sent[w][1]
             for k, r in enumerate(got[(w, m)]):
-                assert r.values == tuple(expected[k][m]), (w, m, k)  # exact
+                if m == "fused":
+                    # the node fuses all the states of a wake-up in one matrix product: each row is
+                    # the same arithmetic, but BLAS may sum in another order than for one sample
+                    np.testing.assert_allclose(r.values, expected[k][m], rtol=1e-13, atol=1e-9,
+                                               err_msg=str((w, m, k)))
+                else:
+                    assert r.values == tuple(expected[k][m]), (w, m, k)  # exact
     fused = np.array([r.values for r in got[("fl", "fused")]])
     pacejka = np.array([r.values for r in got[("fl", "pacejka")]])
     assert np.any(np.abs(fused[:, [0, 1]] - pacejka[:, [0, 1]]) > 1.0)  # the net does something

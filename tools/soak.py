@@ -148,7 +148,7 @@ def soak(seconds: float, window_s: float = 60.0, rate_hz: float = 1000.0, warmup
 
     from tyre_node.ros.harness import LoadDriver, NodeProcess, wait_for_count
 
-    record_dir = Path(record_dir or tempfile.mkdtemp(prefix="tyre_soak_"))
+    record_dir = Path(record_dir or tempfile.mkdtemp(prefix="tyre_soak_"))  # a library caller's to delete
     args = ["-p", "record.enabled:=true", "-p", f"record.dir:={record_dir}", "-p", "record.flush_period:=0.5",
             "-p", "qos.depth:=1000", "-p", "diagnostics.period:=1.0"]
     result = SoakResult(seconds, rate_hz, warmup_s)
@@ -240,10 +240,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--window", type=float, default=60.0, help="seconds per reported window")
     parser.add_argument("--rate", type=float, default=1000.0, help="states per wheel per second")
     parser.add_argument("--warmup", type=float, default=10.0, help="seconds of load before measuring")
-    parser.add_argument("--record-dir", type=Path, default=None, help="where the node records (default: a temp dir)")
+    parser.add_argument("--record-dir", type=Path, default=None,
+                        help="where the node records, kept after the run (default: a temp dir, deleted after "
+                             "the run; 30 minutes at 4 x 1 kHz write about 0.7 GB)")
     parser.add_argument("--json", type=Path, default=None, help="write the figures here")
     args = parser.parse_args(argv)
-    result = soak(args.seconds, args.window, args.rate, args.warmup, args.record_dir)
+    with tempfile.TemporaryDirectory(prefix="tyre_soak_") as scratch:
+        result = soak(args.seconds, args.window, args.rate, args.warmup, args.record_dir or Path(scratch))
     failures = evaluate(result)
     w = result.windows
     print(f"soak {args.seconds:.0f} s at {len(WHEELS)} wheels x {args.rate:.0f} Hz, recording: "

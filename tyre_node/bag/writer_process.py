@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import mcap
+from mcap.data_stream import RecordBuilder
 from mcap.writer import CompressionType, Writer
 
 from tyre_node import __version__
@@ -93,6 +94,56 @@ def media_type(data: bytes) -> str:
     return "text/plain"
 
 
+class CompactChunkIndexes(list):
+    """A stand-in for the mcap Writer's list of chunk indexes that keeps each one as the bytes of
+    its summary record (about 300 B) instead of a ChunkIndex object with a dict of offsets (about
+    3 KB). The Writer keeps one per chunk until `finish()` writes the summary; with a chunk every
+    flush period (0.5 s) the objects grew the writer process by about 0.3 MB per minute. The summary
+    written is byte for byte the same (tested)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._records = bytearray()
+        self._count = 0
+
+    def append(self, chunk_index) -> None:  # the Writer's only mutation of its list
+        builder = RecordBuilder()
+        chunk_index.write(builder)
+        self._records += builder.end()
+        self._count += 1
+
+    def __iter__(self):  # the Writer's only read: `for index in ...: index.write(builder)`
+        return iter([_SerializedRecords(bytes(self._records))] if self._count else [])
+
+    def __len__(self) -> int:
+        return self._count
+
+
+class _SerializedRecords:
+    """Records already serialized: `write()` copies them into a RecordBuilder as they are."""
+
+    __slots__ = ("data",)
+
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+
+    def write(self, builder: RecordBuilder) -> None:
+        builder.write(self.data)
+
+
+_WRITER_CHUNK_INDEXES = "_Writer__chunk_indices"  # mcap 1.6's private list (mcap is pinned)
+
+
+def compact_chunk_indexes(writer: Writer) -> bool:
+    """Give `writer` a CompactChunkIndexes; False (and nothing changed) if this mcap version does
+    not keep its chunk indexes where 1.6 does."""
+    current = getattr(writer, _WRITER_CHUNK_INDEXES, None)
+    if current.__class__ is not list or current:
+        return False
+    setattr(writer, _WRITER_CHUNK_INDEXES, CompactChunkIndexes())
+    return True
+
+
 class OpenFile:
     """One MCAP file being written: its Writer, channel ids and stats."""
 
@@ -102,6 +153,7 @@ class OpenFile:
         self.stream = open(path, "xb")
         try:
             self.writer = Writer(self.stream, chunk_size=cfg.chunk_size, compression=COMPRESSION[cfg.compression])
+            compact_chunk_indexes(self.writer)
             self.writer.start(profile=PROFILE, library=f"tyre_node {__version__}, mcap {mcap.__version__}")
             self.writer.add_metadata(PROVENANCE_RECORD, provenance)
             now = time.time_ns()

@@ -4,6 +4,7 @@
     out = tyre_node.physics.wheel.step(model, state, inp, stamp_ns)
     Fx, Fy, Mz = fusion.fuse_output(inp, out)                    # one wheel sample (the node)
     Fx, Fy, Mz = fusion.fuse(inp, out.pacejka, out.brush, out.kappa_relaxed, out.alpha_relaxed)
+    [(Fx, Fy, Mz), ...] = fusion.fuse_many([(inp, out.pacejka, out.brush, kr, ar), ...])  # one pass
     fused = fusion.fuse_batch(op, pacejka, brush, relaxed)       # (N, 3), the trainer / tests
 
 `inp` is anything with the attributes Fz, kappa, alpha, gamma, Vx, P, phit, road_friction (e.g.
@@ -110,8 +111,23 @@ class LearnedFusion:
 
     def fuse(self, inp: Any, pacejka: Sequence[float], brush: Sequence[float], kappa_relaxed: float,
              alpha_relaxed: float) -> tuple[float, float, float]:
-        """Fused (Fx, Fy, Mz) for one wheel sample (the node's hot path: python floats and the folded
-        network `_FoldedMirrorMLP`; equal to `fuse_batch` up to float64 rounding)."""
+        """Fused (Fx, Fy, Mz) for one wheel sample (python floats; equal to `fuse_batch` up to
+        float64 rounding)."""
+        return self.fuse_many(((inp, pacejka, brush, kappa_relaxed, alpha_relaxed),))[0]
+
+    def fuse_many(self, samples: Sequence[tuple[Any, Sequence[float], Sequence[float], float, float]]
+                  ) -> list[tuple[float, float, float]]:
+        """`fuse` for each (inp, pacejka, brush, kappa_relaxed, alpha_relaxed), with one pass of the
+        folded network `_FoldedMirrorMLP` for all of them (the node's hot path: the states of one
+        wake-up; the network's numpy calls then cost the same for 1 sample or 30)."""
+        rows = [self._features(*sample) for sample in samples]
+        corrections = self._folded.correction(np.array([features for features, _ in rows], dtype=float))
+        return [self._guarded_one(scales, correction) for (_, scales), correction in zip(rows, corrections)]
+
+    def _features(self, inp: Any, pacejka: Sequence[float], brush: Sequence[float], kappa_relaxed: float,
+                  alpha_relaxed: float) -> tuple[list[float], tuple[float, float, float, float, float]]:
+        """The raw features in FEATURES order (as build_features) and the constant 1 that carries the
+        bias; and (S, S R0, Pacejka Fx, Fy, Mz) for the guard."""
         pfx, pfy, pmz = _three(pacejka)
         bfx, bfy, bmz = _three(brush)
         c = self.constants
@@ -123,12 +139,17 @@ class LearnedFusion:
         ms = S * c.R0
         slip_unit = (MU_FLOOR if MU_FLOOR > mu else mu) * SLIP_SCALE      # max(mu, MU_FLOOR) * SLIP_SCALE
         atan = math.atan
-        # the raw features in FEATURES order (as build_features), then the constant 1 that carries the bias
-        x = np.array([atan(inp.kappa / slip_unit), atan(math.tan(inp.alpha) / slip_unit),
-                      atan(kappa_relaxed / slip_unit), atan(math.tan(alpha_relaxed) / slip_unit),
-                      inp.gamma, inp.phit, Fz / c.FNOMIN, inp.P / c.NOMPRES,
-                      pfx / S, pfy / S, pmz / ms, bfx / S, bfy / S, bmz / ms, 1.0], dtype=float)
-        dx, dy, dm, gx, gy, gm = self._folded.correction(x)
+        features = [atan(inp.kappa / slip_unit), atan(math.tan(inp.alpha) / slip_unit),
+                    atan(kappa_relaxed / slip_unit), atan(math.tan(alpha_relaxed) / slip_unit),
+                    inp.gamma, inp.phit, Fz / c.FNOMIN, inp.P / c.NOMPRES,
+                    pfx / S, pfy / S, pmz / ms, bfx / S, bfy / S, bmz / ms, 1.0]
+        return features, (S, ms, pfx, pfy, pmz)
+
+    def _guarded_one(self, scales: tuple[float, float, float, float, float],
+                     correction: Sequence[float]) -> tuple[float, float, float]:
+        """`_guarded` for one sample, on python floats."""
+        S, ms, pfx, pfy, pmz = scales
+        dx, dy, dm, gx, gy, gm = correction
         tanh = math.tanh
         Fx = pfx * (1.0 + GAIN_LIMIT * tanh(gx / GAIN_LIMIT)) + S * dx
         Fy = pfy * (1.0 + GAIN_LIMIT * tanh(gy / GAIN_LIMIT)) + S * dy
@@ -143,7 +164,7 @@ class LearnedFusion:
 
 
 class _FoldedMirrorMLP:
-    """`LearnedFusion.correction` for one sample, with the normalisation, the four mirrors, the
+    """`LearnedFusion.correction` for the node's few samples at a time, with the normalisation, the four mirrors, the
     biases and the 1/4 of the group average folded into the weights once, so that a call is three
     matrix products and two tanh (at this size each numpy call costs more than its arithmetic).
 
@@ -181,12 +202,14 @@ class _FoldedMirrorMLP:
         last = _affine(weights[-1], biases[-1], False)
         self.last = np.ascontiguousarray(np.vstack([last * (t / self.n_mirrors) for t in NET_OUTPUT_SIGNS]))
 
-    def correction(self, x: np.ndarray) -> list[float]:
-        """(dFx, dFy, dMz, raw gain Fx, Fy, Mz) for the augmented raw features x = [features, 1]."""
-        h = np.tanh(x.dot(self.first)).reshape(self.n_mirrors, -1)    # (4, H_1 + 1): a row per mirror
+    def correction(self, x: np.ndarray) -> list[list[float]]:
+        """(dFx, dFy, dMz, raw gain Fx, Fy, Mz) per row of the augmented raw features x (N, F + 1),
+        each row [features, 1]."""
+        n = x.shape[0]
+        h = np.tanh(x.dot(self.first)).reshape(n * self.n_mirrors, -1)   # (4N, H_1 + 1): a row per mirror
         for w in self.hidden:
             h = np.tanh(h.dot(w))
-        return h.ravel().dot(self.last).tolist()
+        return h.reshape(n, -1).dot(self.last).tolist()
 
 
 def _affine(w: np.ndarray, b: np.ndarray, bias_unit: bool) -> np.ndarray:

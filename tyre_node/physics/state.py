@@ -103,30 +103,63 @@ def _rejected(reason: str, detail: str, unknown: tuple[str, ...] = ()) -> ParseR
     return ParseResult(None, reason, detail, unknown)
 
 
+@dataclass(frozen=True, slots=True)
+class _Layout:
+    """What a JointState's `name` list alone decides: a rejection, or where each channel is."""
+    rejection: tuple[str, str] | None  # (reason, detail): duplicate_channel or missing_channel
+    unknown: tuple[str, ...]
+    index: tuple[int, ...]             # position index per CHANNEL_FIELDS channel, -1 if absent
+
+
+_LAYOUTS: dict[tuple[str, ...], _Layout] = {}
+_LAYOUTS_MAX = 64
+# parse_state unpacks _Layout.index in this order
+assert tuple(CHANNEL_FIELDS.values()) == ("kappa", "alpha", "Fz", "gamma", "Vx", "P", "phit",
+                                          "road_friction", "omega")
+
+
+def _layout(names: Sequence[str]) -> _Layout:
+    """The layout of `names` (remembered: a sender's names are the same in every message)."""
+    key = names if names.__class__ is tuple else tuple(names)
+    layout = _LAYOUTS.get(key)
+    if layout is None:
+        layout = _new_layout(key)
+        if len(_LAYOUTS) < _LAYOUTS_MAX:
+            _LAYOUTS[key] = layout
+    return layout
+
+
+def _new_layout(names: tuple[str, ...]) -> _Layout:
+    where = {name: i for i, name in enumerate(names)}
+    if len(where) != len(names):
+        return _Layout(("duplicate_channel", "a channel is named more than once"), (), ())
+    unknown = () if KNOWN_CHANNELS.issuperset(where) else \
+        tuple(sorted(k for k in where if k not in KNOWN_CHANNELS))
+    for channel in REQUIRED_CHANNELS:
+        if channel not in where:
+            return _Layout(("missing_channel", f"required channel {channel!r} is absent"), unknown, ())
+    return _Layout(None, unknown, tuple(where.get(channel, -1) for channel in CHANNEL_FIELDS))
+
+
 def parse_state(names: Sequence[str], positions: Sequence[float], defaults: ChannelDefaults,
                 limits: InputLimits) -> ParseResult:
     """Turn a JointState's `name`/`position` into `StateValues`, or say why it cannot be used."""
     if len(names) != len(positions):
         return _rejected("length_mismatch", f"{len(names)} names but {len(positions)} positions")
-    record = dict(zip(names, positions))
-    if len(record) != len(names):
-        return _rejected("duplicate_channel", "a channel is named more than once")
-    unknown = () if KNOWN_CHANNELS.issuperset(record) else \
-        tuple(sorted(k for k in record if k not in KNOWN_CHANNELS))
-    try:
-        kappa = float(record["slip_ratio"])
-        alpha = float(record["slip_angle"])
-        Fz = float(record["vertical_load"])
-    except KeyError as missing:
-        return _rejected("missing_channel", f"required channel {missing.args[0]!r} is absent", unknown)
-    get = record.get
-    gamma = float(get("inclination_angle", defaults.inclination_angle))
-    Vx = float(get("longitudinal_speed", defaults.longitudinal_speed))
-    P = float(get("pressure", defaults.pressure))
-    phit = float(get("turn_slip", defaults.turn_slip))
-    mu = float(get("road_friction", defaults.road_friction))
-    omega_raw = get("angular_speed")
-    omega = None if omega_raw is None else float(omega_raw)
+    layout = _layout(names)
+    unknown = layout.unknown
+    if layout.rejection is not None:
+        return _rejected(*layout.rejection, unknown)
+    i_kappa, i_alpha, i_Fz, i_gamma, i_Vx, i_P, i_phit, i_mu, i_omega = layout.index  # CHANNEL_FIELDS order
+    kappa = float(positions[i_kappa])
+    alpha = float(positions[i_alpha])
+    Fz = float(positions[i_Fz])
+    gamma = float(positions[i_gamma] if i_gamma >= 0 else defaults.inclination_angle)
+    Vx = float(positions[i_Vx] if i_Vx >= 0 else defaults.longitudinal_speed)
+    P = float(positions[i_P] if i_P >= 0 else defaults.pressure)
+    phit = float(positions[i_phit] if i_phit >= 0 else defaults.turn_slip)
+    mu = float(positions[i_mu] if i_mu >= 0 else defaults.road_friction)
+    omega = float(positions[i_omega]) if i_omega >= 0 else None
     isfinite = math.isfinite
     if not (isfinite(kappa) and isfinite(alpha) and isfinite(Fz) and isfinite(gamma) and isfinite(Vx)
             and isfinite(P) and isfinite(phit) and isfinite(mu) and (omega is None or isfinite(omega))):

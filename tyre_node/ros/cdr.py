@@ -126,14 +126,17 @@ def _string_at(data: bytes, off: int, end: int) -> tuple[str, int] | None:
     return raw.decode("ascii"), stop
 
 
-def decode_joint_state(data: bytes) -> tuple[int, int, tuple[str, ...], tuple[float, ...]] | None:
-    """(sec, nanosec, names, positions) of a plain CDR JointState, or None: then ask rclpy.
+# (bytes 12.. up to the end of `name`, names) of recently decoded messages: a sender's frame_id and
+# channel names are the same in every message, so their bytes are compared instead of decoded again
+_NAME_PREFIXES: list[tuple[bytes, tuple[str, ...]]] = []
+_NAME_PREFIXES_MAX = 16
 
-    Offsets are absolute; CDR alignment is relative to byte 4, hence the `(off - 4)`."""
-    end = len(data)
-    if end < 24 or data[:4] != ENCAPSULATION_CDR_LE:
-        return None
-    sec, nanosec = _STAMP.unpack_from(data, 4)
+
+def _names(data: bytes, end: int) -> tuple[tuple[str, ...], int] | None:
+    """(names, offset after `name`) of a plain frame_id + name sequence at byte 12, else None."""
+    for prefix, names in _NAME_PREFIXES:
+        if data.startswith(prefix, 12):
+            return names, 12 + len(prefix)
     item = _string_at(data, 12, end)               # header.frame_id (not used, but must be plain)
     if item is None:
         return None
@@ -144,13 +147,32 @@ def decode_joint_state(data: bytes) -> tuple[int, int, tuple[str, ...], tuple[fl
     off += 4
     if 5 * count > end - off:                      # a string is >= 5 bytes: bound before looping
         return None
-    names = []
+    decoded = []
     for _ in range(count):
         item = _string_at(data, off, end)
         if item is None:
             return None
-        names.append(item[0])
+        decoded.append(item[0])
         off = item[1]
+    names = tuple(decoded)
+    if len(_NAME_PREFIXES) >= _NAME_PREFIXES_MAX:  # e.g. a fuzzer's every message is new
+        _NAME_PREFIXES.pop(0)
+    _NAME_PREFIXES.append((data[12:off], names))
+    return names, off
+
+
+def decode_joint_state(data: bytes) -> tuple[int, int, tuple[str, ...], tuple[float, ...]] | None:
+    """(sec, nanosec, names, positions) of a plain CDR JointState, or None: then ask rclpy.
+
+    Offsets are absolute; CDR alignment is relative to byte 4, hence the `(off - 4)`."""
+    end = len(data)
+    if end < 24 or data[:4] != ENCAPSULATION_CDR_LE:
+        return None
+    sec, nanosec = _STAMP.unpack_from(data, 4)
+    item = _names(data, end)
+    if item is None:
+        return None
+    names, off = item
     sequences = []
     for _ in range(3):                             # position, velocity, effort must all fit
         off += -(off - 4) % 4
@@ -166,4 +188,4 @@ def decode_joint_state(data: bytes) -> tuple[int, int, tuple[str, ...], tuple[fl
             off += 8 * count
         else:
             sequences.append(())
-    return sec, nanosec, tuple(names), sequences[0]
+    return sec, nanosec, names, sequences[0]

@@ -31,7 +31,8 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from tyre_node.ros.cdr import joint_state_packer, read_stamp
-from tyre_node.ros.node import NODE_NAME, reliable_qos, take_one
+from tyre_node.ros.node import NODE_NAME, reliable_qos
+from tyre_node.ros.serving import take_one
 
 MODELS: tuple[str, ...] = ("pacejka", "brush", "fused")
 

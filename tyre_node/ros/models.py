@@ -27,8 +27,9 @@ if TYPE_CHECKING:
     from tyre_node.fusion.inference import LearnedFusion
 
 Six = tuple[float, float, float, float, float, float]
-# fuse(input, wheel output) -> the fused wrench
-FuseFunction = Callable[[StateValues, "wheel.WheelOutput"], Six]
+# fuse([(input, wheel output), ...]) -> the fused wrenches, one per pair: a batch, so that the
+# learned fusion runs its network once for all the states of one wake-up
+FuseFunction = Callable[[Sequence[tuple[StateValues, "wheel.WheelOutput"]]], list[Six]]
 
 
 class ModelBuildError(ValueError):
@@ -66,12 +67,10 @@ class ModelBundle:
     def new_state(self) -> "wheel.WheelState":
         return wheel.WheelState()
 
-    def evaluate(self, state: "wheel.WheelState", v: StateValues,
-                 stamp_ns: int) -> tuple[Six, Six, Six, bool, bool]:
-        """(pacejka, brush, fused, limited, restarted) for one state; advances the wheel's
-        transient state (`restarted`: it restarted steady at this sample)."""
-        out = wheel.step(self.physics.wheel_model, state, v, stamp_ns)
-        return out.pacejka, out.brush, self.fuse(v, out), out.limited, out.restarted
+    def step(self, state: "wheel.WheelState", v: StateValues, stamp_ns: int) -> "wheel.WheelOutput":
+        """The Magic Formula and brush outputs for one state; advances the wheel's transient state.
+        `fuse` then gives the fused wrenches of a batch of these."""
+        return wheel.step(self.physics.wheel_model, state, v, stamp_ns)
 
 
 def fusion_function(cfg: NodeConfig, learned: "LearnedFusion | None" = None) -> FuseFunction:
@@ -80,9 +79,9 @@ def fusion_function(cfg: NodeConfig, learned: "LearnedFusion | None" = None) -> 
     `physics.blends.linear_blend`, without the numpy round trip)."""
     method = cfg.fusion_method
     if method == "pacejka":
-        return lambda v, out: out.pacejka
+        return lambda pairs: [out.pacejka for _, out in pairs]
     if method == "brush":
-        return lambda v, out: out.brush
+        return lambda pairs: [out.brush for _, out in pairs]
     if method == "linear":
         w = cfg.linear_w
         u = 1.0 - w
@@ -91,11 +90,11 @@ def fusion_function(cfg: NodeConfig, learned: "LearnedFusion | None" = None) -> 
             p, b = out.pacejka, out.brush
             return (w * p[0] + u * b[0], w * p[1] + u * b[1], w * p[2] + u * b[2],
                     w * p[3] + u * b[3], w * p[4] + u * b[4], w * p[5] + u * b[5])
-        return linear
+        return lambda pairs: [linear(v, out) for v, out in pairs]
     if method == "sigmoid":
         s, c = cfg.sigmoid_s, cfg.sigmoid_c
-        return lambda v, out: tuple(
-            blends.sigmoid_blend(out.pacejka, out.brush, s, c).tolist())
+        return lambda pairs: [tuple(blends.sigmoid_blend(out.pacejka, out.brush, s, c).tolist())
+                              for _, out in pairs]
     if method == "learned":
         if learned is None:
             raise ModelBuildError("fusion.method=learned needs fusion.checkpoint (a checkpoint "
@@ -106,12 +105,13 @@ def fusion_function(cfg: NodeConfig, learned: "LearnedFusion | None" = None) -> 
 
 def _learned_function(learned: "LearnedFusion") -> FuseFunction:
     """The learned fusion corrects Fx, Fy and Mz; Fz, Mx and My are the Magic Formula's."""
-    fuse = learned.fuse
+    fuse_many = learned.fuse_many
 
-    def fused(v, out) -> Six:
-        p = out.pacejka
-        fx, fy, mz = fuse(v, p, out.brush, out.kappa_relaxed, out.alpha_relaxed)
-        return (fx, fy, p[2], p[3], p[4], mz)
+    def fused(pairs: Sequence[tuple[StateValues, "wheel.WheelOutput"]]) -> list[Six]:
+        three = fuse_many([(v, out.pacejka, out.brush, out.kappa_relaxed, out.alpha_relaxed)
+                           for v, out in pairs])
+        return [(fx, fy, out.pacejka[2], out.pacejka[3], out.pacejka[4], mz)
+                for (fx, fy, mz), (_, out) in zip(three, pairs)]
     return fused
 
 
@@ -202,7 +202,7 @@ def _smoke_test_fusion(physics: Physics, fuse: FuseFunction, defaults: ChannelDe
                              road_friction=1.0, omega=None)
     try:
         out = wheel.step(physics.wheel_model, wheel.WheelState(), probe, 0)
-        fused = fuse(probe, out)
+        (fused,) = fuse([(probe, out)])
     except Exception as exc:  # noqa: BLE001
         raise ModelBuildError(f"fusion: evaluation at FNOMIN fails: {exc}") from None
     if not all(math.isfinite(x) for x in fused):

@@ -9,6 +9,11 @@ The active models live in one immutable `ModelBundle`. A parameter change is val
 complete new bundle built inside the set-parameters callback; only then is the single
 `self._bundle` reference replaced. Each state callback reads that reference once, so every
 output comes entirely from the old or entirely from the new bundle.
+
+`run_node` serves the state and reference subscriptions with its own wait loop
+(:mod:`tyre_node.ros.serving`), which polls the executor for the rest. A node that is only added
+to an executor is served entirely by it. Either way, the serving state (statistics, trackers,
+recorder) is changed under `self._serve_lock`.
 """
 from __future__ import annotations
 
@@ -17,10 +22,11 @@ import json
 import math
 import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import rclpy
 import rclpy.exceptions
@@ -42,11 +48,11 @@ from tyre_node.ros.cdr import decode_joint_state, wrench_stamped_packer
 from tyre_node.ros.models import ModelBuildError, ModelBundle, build_bundle
 from tyre_node.ros.params import PARAMETERS, ConfigError, NodeConfig, ParamSpec, \
     config_from_values, params_files_from_ros_args
+from tyre_node.ros.serving import Batch, HandOverGroup, ServingLoop, take_queued
 from tyre_node.ros.state_msg import DROP_REASONS, parse_state
 
 NODE_NAME = "tyre_node"
 OUTPUT_MODELS: tuple[str, ...] = ("fused", "pacejka", "brush")  # publish order: fused first
-DRAIN_MAX = 32  # messages taken per subscription and executor wake-up (bounds timer/service delay)
 
 
 def reliable_qos(depth: int) -> QoSProfile:
@@ -60,12 +66,10 @@ def stamp_to_ns(stamp) -> int:
 
 @dataclass
 class WheelContext:
-    """Mutable per-wheel state of the node (only touched from the executor thread)."""
+    """Mutable per-wheel state of the node (changed under the node's serving lock)."""
     index: int
     name: str
     state_sub: Any = None
-    handle_state: Callable[[bytes], None] | None = None      # bound to this wheel (drained batches)
-    handle_reference: Callable[[bytes], None] | None = None
     state_topic: str = ""
     reference_topic: str = ""
     reference_sub: Any = None
@@ -80,6 +84,16 @@ class WheelContext:
     warned_unknown: set[str] = field(default_factory=set)
     last_log: dict[str, float] = field(default_factory=dict)
     suppressed: dict[str, int] = field(default_factory=dict)
+
+
+class _Evaluated(NamedTuple):
+    """A state whose physics is evaluated, waiting for its batch's fusion."""
+    ctx: WheelContext
+    sec: int
+    nanosec: int
+    stamp_ns: int
+    values: Any   # the parsed StateValues
+    out: Any      # its physics.wheel.WheelOutput
 
 
 def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
@@ -108,12 +122,14 @@ class TyreNode(Node):
         self._switches = 0
         self._last_switch = "none"
         self._recorder = None
+        self._serve_lock = threading.Lock()
+        self._serving_group = HandOverGroup()  # the wheels' subscriptions, see serving_loop()
         self._qos = reliable_qos(cfg.qos_depth)
         self._wheels = [self._make_wheel(i, w, cfg) for i, w in enumerate(cfg.wheels)]
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", self._qos)
         # Recording starts before the subscriptions exist: once a client sees the node take its
         # states, every one of them is recorded (and a stop signal never finds it half set up).
-        self._swap_recorder(self._recorder_for(cfg, None, self._bundle))
+        self._swap_in(self._recorder_for(cfg, None, self._bundle))
         try:
             for ctx in self._wheels:
                 self._subscribe_wheel(ctx)
@@ -149,29 +165,59 @@ class TyreNode(Node):
         # raw: the callbacks get the CDR bytes as received. The recorder stores those bytes, and
         # the node deserializes them itself, so a message that does not deserialize is a counted
         # drop (malformed_cdr) instead of something the executor silently loses.
-        ctx.handle_state = lambda data: self._handle_state(ctx, data)
-        ctx.handle_reference = lambda data: self._handle_reference(ctx, data)
         ctx.state_sub = self.create_subscription(
             JointState, ctx.state_topic, lambda data, c=ctx: self._on_state(c, data), self._qos,
-            raw=True)
+            callback_group=self._serving_group, raw=True)
         ctx.reference_sub = self.create_subscription(
-            WrenchStamped, ctx.reference_topic,
-            lambda data, c=ctx: self._on_reference(c, data), self._qos, raw=True)
+            WrenchStamped, ctx.reference_topic, lambda data, c=ctx: self._on_reference(c, data),
+            self._qos, callback_group=self._serving_group, raw=True)
+
+    def serving_loop(self, executor) -> ServingLoop:
+        """A loop that serves the wheels' subscriptions itself, with far less overhead per wake-up
+        than the executor, and polls `executor` (to which this node is added) for the rest (see
+        :mod:`tyre_node.ros.serving`)."""
+        sources = [(self._state_subscriptions(), self._handle_states),
+                   (self._reference_subscriptions(), self._handle_references)]
+        return ServingLoop(self.context, self._serving_group, sources, self._serve_lock, executor)
+
+    def _state_subscriptions(self) -> list[tuple[Any, WheelContext]]:
+        return [(c.state_sub, c) for c in self._wheels]
+
+    def _reference_subscriptions(self) -> list[tuple[Any, WheelContext]]:
+        return [(c.reference_sub, c) for c in self._wheels]
 
     # ------------------------------------------------------------------ hot path
     def _on_state(self, ctx: WheelContext, data: bytes) -> None:
-        """Evaluate this state, then what is already queued on this and every other wheel's state
-        subscription (up to DRAIN_MAX each): under load one executor wake-up then serves a batch,
-        in arrival order per wheel, instead of paying the executor's per-message overhead for
-        each (a sim publishes all wheels at once). Taking is what the executor does itself
-        (`Subscription.handle.take_message`), see `drain_queued`."""
-        self._handle_state(ctx, data)
-        for wheel in self._wheels:
-            drain_queued(wheel.state_sub, wheel.handle_state)
+        """(Executor-served only.) Serve this state and what is already queued on every wheel's
+        state subscription as one batch (a sim publishes all wheels at once)."""
+        with self._serve_lock:
+            self._handle_states([(ctx, data), *take_queued(self._state_subscriptions())])
 
-    def _handle_state(self, ctx: WheelContext, data: bytes) -> None:
-        bundle = self._bundle  # read once: this message is evaluated by exactly this bundle
+    def _on_reference(self, ctx: WheelContext, data: bytes) -> None:
+        with self._serve_lock:
+            self._handle_references([(ctx, data), *take_queued(self._reference_subscriptions())])
+
+    def _handle_states(self, batch: Batch) -> None:
+        """Serve a batch of (wheel, state message): the physics of each in order, the fusion of all
+        in one pass, then each one's three outputs published and recorded."""
+        bundle = self._bundle  # read once: this batch is evaluated by exactly this bundle
         recorder = self._recorder
+        evaluated = [e for ctx, data in batch if (e := self._evaluate(ctx, data, bundle, recorder))]
+        if not evaluated:
+            return
+        try:
+            fused = bundle.fuse([(e.values, e.out) for e in evaluated])
+        except Exception as exc:  # noqa: BLE001 - no input may crash the node
+            for e in evaluated:
+                e.ctx.state_model = None
+                self._drop(e.ctx, "non_finite_output", f"fusion failed: {exc}", bundle)
+            return
+        for e, wrench in zip(evaluated, fused):
+            self._publish(e, wrench, bundle, recorder)
+
+    def _evaluate(self, ctx: WheelContext, data: bytes, bundle: ModelBundle,
+                  recorder: Any) -> "_Evaluated | None":
+        """Record, decode, check and evaluate one state's physics; None if it is dropped."""
         stats = ctx.stats
         stats.inputs += 1
         if recorder is not None:
@@ -180,13 +226,13 @@ class TyreNode(Node):
             sec, nanosec, names, positions = read_joint_state(data)
         except Exception as exc:  # noqa: BLE001 - any byte string may arrive on a raw subscription
             self._drop(ctx, "malformed_cdr", f"not a JointState: {exc}", bundle)
-            return
+            return None
         parsed = parse_state(names, positions, bundle.defaults, bundle.config.limits)
         if parsed.unknown:
             self._warn_unknown(ctx, parsed.unknown)
         if parsed.values is None:
             self._drop(ctx, parsed.reason, parsed.detail, bundle)
-            return
+            return None
         stamp_ns = sec * 1_000_000_000 + nanosec
         last = stats.last_stamp_ns
         if last is not None and stamp_ns < last:
@@ -196,39 +242,49 @@ class TyreNode(Node):
             ctx.wheel_state, ctx.state_model = bundle.new_state(), bundle.physics.wheel_model
         had_state = ctx.wheel_state.last_stamp_ns is not None
         try:
-            pacejka, brush, fused, limited, restarted = bundle.evaluate(
-                ctx.wheel_state, parsed.values, stamp_ns)
+            out = bundle.step(ctx.wheel_state, parsed.values, stamp_ns)
         except Exception as exc:  # noqa: BLE001 - no input may crash the node
             ctx.state_model = None  # restart the transient state: it may hold garbage now
             self._drop(ctx, "non_finite_output", f"evaluation failed: {exc}", bundle)
-            return
-        if restarted and had_state:
+            return None
+        if out.restarted and had_state:
             stats.transient_restarts += 1
-        # One sum is finite exactly when all 18 terms are (NaN and inf propagate; forces that
+        # One sum is finite exactly when all its terms are (NaN and inf propagate; forces that
         # could overflow a double are far beyond the bad-input limits).
-        if not math.isfinite(sum(pacejka) + sum(brush) + sum(fused)):
+        if not math.isfinite(sum(out.pacejka) + sum(out.brush)):
             ctx.state_model = None
             self._drop(ctx, "non_finite_output", "the models produced NaN/inf", bundle)
+            return None
+        return _Evaluated(ctx, sec, nanosec, stamp_ns, parsed.values, out)
+
+    def _publish(self, e: "_Evaluated", fused: Sequence[float], bundle: ModelBundle,
+                 recorder: Any) -> None:
+        """Publish and record one evaluated state's three outputs (serialized once each)."""
+        ctx = e.ctx
+        if not math.isfinite(sum(fused)):
+            ctx.state_model = None
+            self._drop(ctx, "non_finite_output", "the fusion produced NaN/inf", bundle)
             return
         frame_id = bundle.frame_ids[ctx.index]
         if ctx.packer_frame != frame_id:
             ctx.packer, ctx.packer_frame = wrench_stamped_packer(frame_id), frame_id
         pack = ctx.packer
         publishers, topics = ctx.publishers, ctx.output_topics
+        pacejka, brush = e.out.pacejka, e.out.brush
         for model, values in (("fused", fused), ("pacejka", pacejka), ("brush", brush)):
-            out = pack(sec, nanosec, values)  # serialized once: published and recorded as is
+            out = pack(e.sec, e.nanosec, values)  # serialized once: published and recorded as is
             publishers[model].publish(out)
             if recorder is not None:
                 recorder.write(topics[model], out, time.time_ns())
+        stats = ctx.stats
         stats.outputs += 1
-        if limited:
+        if e.out.limited:
             stats.limited += 1
-        ctx.tracker.add_output(stamp_ns, pacejka, brush, fused)
+        ctx.tracker.add_output(e.stamp_ns, pacejka, brush, fused)
 
-    def _on_reference(self, ctx: WheelContext, data: bytes) -> None:
-        self._handle_reference(ctx, data)
-        for wheel in self._wheels:
-            drain_queued(wheel.reference_sub, wheel.handle_reference)
+    def _handle_references(self, batch: Batch) -> None:
+        for ctx, data in batch:
+            self._handle_reference(ctx, data)
 
     def _handle_reference(self, ctx: WheelContext, data: bytes) -> None:
         recorder = self._recorder
@@ -265,26 +321,29 @@ class TyreNode(Node):
 
     # ------------------------------------------------------------------ diagnostics
     def publish_diagnostics(self) -> DiagnosticArray:
-        bundle = self._bundle
-        now_s = time.monotonic()
-        statuses = [diag.wheel_status(self.get_fully_qualified_name(), ctx.name,
-                                      bundle.frame_ids[ctx.index], ctx.stats, ctx.tracker,
-                                      bundle.info, now_s, DROP_REASONS)
-                    for ctx in self._wheels]
-        recorder = self._recorder
+        with self._serve_lock:
+            bundle = self._bundle
+            now_s = time.monotonic()
+            statuses = [diag.wheel_status(self.get_fully_qualified_name(), ctx.name,
+                                          bundle.frame_ids[ctx.index], ctx.stats, ctx.tracker,
+                                          bundle.info, now_s, DROP_REASONS)
+                        for ctx in self._wheels]
+            recorder = self._recorder
         statuses.append(diag.node_status(self.get_fully_qualified_name(), bundle.info,
                                          self._switches, self._last_switch,
                                          None if recorder is None else _recorder_status(recorder)))
         msg = diag.diagnostic_array(self.get_clock().now().to_msg(), statuses)
         self._diag_pub.publish(msg)
-        if recorder is not None:
-            recorder.write(self._diag_pub.topic_name, msg, time.time_ns())
+        with self._serve_lock:
+            if self._recorder is not None:
+                self._recorder.write(self._diag_pub.topic_name, msg, time.time_ns())
         return msg
 
     def _on_parameter_event(self, msg: ParameterEvent) -> None:
-        recorder = self._recorder
-        if recorder is not None and msg.node == self.get_fully_qualified_name():
-            recorder.write("/parameter_events", msg, time.time_ns())
+        with self._serve_lock:
+            recorder = self._recorder
+            if recorder is not None and msg.node == self.get_fully_qualified_name():
+                recorder.write("/parameter_events", msg, time.time_ns())
 
     # ------------------------------------------------------------------ switching
     def _on_set_parameters(self, changed: list[Parameter]) -> SetParametersResult:
@@ -311,9 +370,7 @@ class TyreNode(Node):
         model_changed = bundle.info != _same_version(old.info, bundle.version) \
             or bundle.physics is not old.physics or cfg.linear_w != old.config.linear_w \
             or (cfg.sigmoid_s, cfg.sigmoid_c) != (old.config.sigmoid_s, old.config.sigmoid_c)
-        for ctx in self._wheels:
-            ctx.tracker.resize(cfg.rmse_window)
-        self._bundle = bundle  # the atomic swap
+        self._swap_in(new_recorder, bundle)
         if model_changed:
             self._switches += 1
             self._last_switch = (f"{time.strftime('%Y-%m-%dT%H:%M:%S')} v{bundle.version} "
@@ -322,8 +379,6 @@ class TyreNode(Node):
                 f"model switch #{self._switches} ({', '.join(names)}): tir {bundle.info.tir_name} "
                 f"({bundle.info.tir_sha256[:12]}), use_mode {cfg.use_mode}, brush {cfg.brush_mode}, "
                 f"fused = {cfg.fusion_method}")
-        if new_recorder is not self._recorder:
-            self._swap_recorder(new_recorder)
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ recording
@@ -340,14 +395,23 @@ class TyreNode(Node):
             return current
         return self._make_recorder(cfg, bundle)
 
-    def _swap_recorder(self, new) -> None:
-        old, self._recorder = self._recorder, None
-        if old is not None:
+    def _swap_in(self, recorder, bundle: ModelBundle | None = None) -> None:
+        """Make `recorder` (started here if new) and `bundle` current in one critical section, so
+        that every state a bundle evaluates is recorded in a bag with that bundle's provenance."""
+        old = self._recorder
+        started = recorder is not None and recorder is not old
+        if started:
+            recorder.start()  # outside the lock: it starts the writer process
+        with self._serve_lock:
+            if bundle is not None:
+                for ctx in self._wheels:
+                    ctx.tracker.resize(bundle.config.rmse_window)
+                self._bundle = bundle  # the atomic swap
+            self._recorder = recorder
+        if old is not None and old is not recorder:
             _close_in_background(old)
-        if new is not None:
-            new.start()
-            self._recorder = new
-            self.get_logger().info(f"recording to {new.status().path}")
+        if started:
+            self.get_logger().info(f"recording to {recorder.status().path}")
 
     def _make_recorder(self, cfg: NodeConfig, bundle: ModelBundle):
         from tyre_node.bag.qos import qos_yaml_from_rclpy
@@ -392,7 +456,8 @@ class TyreNode(Node):
 
     def close(self) -> None:
         """Stop recording (drains the queue, finishes the file)."""
-        recorder, self._recorder = self._recorder, None
+        with self._serve_lock:
+            recorder, self._recorder = self._recorder, None
         if recorder is not None:
             recorder.close()
 
@@ -405,25 +470,6 @@ def read_joint_state(data: bytes) -> tuple[int, int, Sequence[str], Sequence[flo
         return fields
     msg = deserialize_message(data, JointState)
     return msg.header.stamp.sec, msg.header.stamp.nanosec, msg.name, msg.position
-
-
-def take_one(sub, raw: bool = True):
-    """The next message queued on `sub` (CDR bytes if `raw`), or None; what the executor does."""
-    with sub.handle:
-        taken = sub.handle.take_message(sub.msg_type, raw)
-    return None if taken is None else taken[0]
-
-
-def drain_queued(sub, handle: Callable[[bytes], None]) -> None:
-    """Serve up to DRAIN_MAX more raw messages already queued on the raw subscription `sub`."""
-    try:
-        for _ in range(DRAIN_MAX):
-            data = take_one(sub)
-            if data is None:
-                return
-            handle(data)
-    except (rclpy.exceptions.InvalidHandle, RuntimeError):  # shutting down mid-drain
-        return
 
 
 def _same_version(info: diag.ModelInfo, version: int) -> diag.ModelInfo:
@@ -440,11 +486,7 @@ def _recorder_status(recorder) -> dict[str, object]:
 
 def _close_in_background(recorder) -> None:
     """Closing drains the queue; do it off the executor so serving continues meanwhile."""
-    import threading
     threading.Thread(target=recorder.close, name="recorder-close", daemon=False).start()
-
-
-STOP_POLL_S = 0.1  # the executor's wait timeout: how soon a stop request is seen
 
 
 class StopSignals:
@@ -492,13 +534,13 @@ def run_node(ros_args: Sequence[str]) -> int:
             print(f"tyre node: {exc} (write floats with a decimal point)", file=sys.stderr)
             return 2
         executor.add_node(node)
+        serving = node.serving_loop(executor)
         # Start-up objects (modules, models, rclpy) are never garbage: freezing them keeps the
         # cyclic collector's full passes short (unfrozen, one took 84 ms and stalled serving).
         gc.collect()
         gc.freeze()
         try:
-            while not stop.requested and rclpy.ok():
-                executor.spin_once(timeout_sec=STOP_POLL_S)
+            serving.run(lambda: not stop.requested)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         return 0

@@ -1,0 +1,140 @@
+"""The node's serving loop: the wheels' state and reference subscriptions, served outside rclpy's
+executor.
+
+Why: on every wake-up, rclpy's executor rebuilds its wait set from every entity of the node
+(about 20: subscriptions, parameter services, timers, guard conditions), creates a timeout timer
+and wraps each callback in a Task. That costs about 0.4-0.7 ms of CPU per wake-up on this
+machine. This loop keeps one rcl wait set holding only the subscriptions it serves, the pattern of
+rclpy's own `wait_for_message`. After each wake-up it drains what is queued on all of them. The
+executor keeps the rest (parameter services, the diagnostics timer, /parameter_events), polled
+without blocking every HOUSEKEEPING_PERIOD_S from the same loop.
+
+The node's mutable serving state (trackers, recorder, counters) is touched under one lock, so
+that a node served by a multi-threaded executor instead is safe too.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from contextlib import ExitStack
+from typing import Any, Callable, Sequence
+
+import rclpy.exceptions
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.context import Context
+from rclpy.executors import ConditionReachedException, Executor, ShutdownException, TimeoutException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.subscription import Subscription
+
+HOUSEKEEPING_PERIOD_S = 0.05  # how often the executor gets the rest; also how soon a stop is seen
+HOUSEKEEPING_MAX = 16  # executor callbacks run per housekeeping turn, at most
+DRAIN_MAX = 32  # messages taken per subscription and wake-up (bounds how long the lock is held)
+
+Tagged = Sequence[tuple[Subscription, Any]]           # subscriptions, each with its tag (e.g. a wheel)
+Batch = list[tuple[Any, bytes]]                        # (tag, raw message) in the order taken
+Source = tuple[Tagged, Callable[[Batch], None]]        # subscriptions and their batch handler
+
+
+class HandOverGroup(MutuallyExclusiveCallbackGroup):
+    """A callback group that the executor serves except while a :class:`ServingLoop` runs: then
+    the executor neither waits on nor calls its entities."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.taken_over = False
+
+    def can_execute(self, entity) -> bool:
+        return not self.taken_over and super().can_execute(entity)
+
+    def beginning_execution(self, entity) -> bool:
+        return not self.taken_over and super().beginning_execution(entity)
+
+
+def take_one(sub: Subscription, raw: bool = True):
+    """The next message queued on `sub` (CDR bytes if `raw`), or None. This is what the executor
+    does itself."""
+    with sub.handle:
+        taken = sub.handle.take_message(sub.msg_type, raw)
+    return None if taken is None else taken[0]
+
+
+def take_queued(subscriptions: Tagged) -> Batch:
+    """Up to DRAIN_MAX raw messages queued on each subscription, tagged, in arrival order per
+    subscription."""
+    batch: Batch = []
+    try:
+        for sub, tag in subscriptions:
+            for _ in range(DRAIN_MAX):
+                data = take_one(sub)
+                if data is None:
+                    break
+                batch.append((tag, data))
+    except (rclpy.exceptions.InvalidHandle, RuntimeError):  # shutting down mid-drain
+        pass
+    return batch
+
+
+class ServingLoop:
+    """Serve `sources` (raw subscriptions in `group`, and the handler of their batches) from the
+    calling thread, and give `executor` everything else (`spin_once(0)`) every
+    `housekeeping_period_s`. Each wake-up's batches are handled under `lock`.
+
+    One thread, not two: a second thread blocked in the executor's wait was woken by the state
+    traffic (inside Fast DDS's wait set) often enough to burn most of a core, and competed with
+    this loop for the GIL."""
+
+    def __init__(self, context: Context, group: HandOverGroup, sources: Sequence[Source],
+                 lock: threading.Lock, executor: Executor,
+                 housekeeping_period_s: float = HOUSEKEEPING_PERIOD_S) -> None:
+        self._context = context
+        self._group = group
+        self._sources = list(sources)
+        self._subscriptions = [sub for subscriptions, _ in self._sources for sub, _ in subscriptions]
+        self._lock = lock
+        self._executor = executor
+        self._period_ns = int(housekeeping_period_s * 1e9)
+
+    def run(self, keep_going: Callable[[], bool]) -> None:
+        """Serve until `keep_going()` is false (checked at least every housekeeping period) or
+        the context is shut down."""
+        self._group.taken_over = True  # the executor leaves these subscriptions from now on
+        wait_set = _rclpy.WaitSet(len(self._subscriptions), 0, 0, 0, 0, 0, self._context.handle)
+        next_housekeeping = time.monotonic_ns()
+        try:
+            while keep_going() and self._context.ok():
+                now = time.monotonic_ns()
+                if now >= next_housekeeping:
+                    self._housekeeping()
+                    next_housekeeping = now + self._period_ns
+                    continue
+                self._wait(wait_set, next_housekeeping - now)
+                with self._lock:
+                    for subscriptions, handle in self._sources:
+                        batch = take_queued(subscriptions)
+                        if batch:
+                            handle(batch)
+        except (rclpy.exceptions.InvalidHandle, rclpy.exceptions.ROSInterruptException):
+            return  # the context or a subscription went away: shutting down
+        finally:
+            self._group.taken_over = False
+
+    def _housekeeping(self) -> None:
+        """Run what is ready in the executor (parameter services, timers, /parameter_events),
+        without waiting; as `SingleThreadedExecutor.spin_once`, for up to HOUSEKEEPING_MAX."""
+        for _ in range(HOUSEKEEPING_MAX):
+            try:
+                handler, _, _ = self._executor.wait_for_ready_callbacks(timeout_sec=0.0)
+            except (TimeoutException, ShutdownException, ConditionReachedException):
+                return
+            handler()
+            handler.result()  # raises what the callback raised
+
+    def _wait(self, wait_set, timeout_ns: int) -> None:
+        """Block until a served subscription has data or the timeout passes (without the GIL)."""
+        with ExitStack() as handles:
+            handles.enter_context(self._context.handle)
+            wait_set.clear_entities()
+            for sub in self._subscriptions:
+                handles.enter_context(sub.handle)
+                wait_set.add_subscription(sub.handle)
+            wait_set.wait(timeout_ns)
