@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 
 HELP = "run the ROS 2 tyre node: Magic Formula, brush and fused forces per wheel"
 
@@ -35,6 +36,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # Before numpy loads OpenBLAS: the node's matrix products are tiny (a wake-up's states x 16
+    # features), and an OpenBLAS worker thread, which spin-waits between them, burned 60 % of a
+    # core at 4 wheels x 1 kHz and starved the serving loop. An explicit setting is respected.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     from tyre_node.ros.node import run_node
 
     return run_node(list(getattr(args, "ros_args", []) or []))

@@ -13,7 +13,8 @@ output comes entirely from the old or entirely from the new bundle.
 `run_node` serves the state and reference subscriptions with its own wait loop
 (:mod:`tyre_node.ros.serving`), which polls the executor for the rest. A node that is only added
 to an executor is served entirely by it. Either way, the serving state (statistics, trackers,
-recorder) is changed under `self._serve_lock`.
+recorder) is changed under `self._serve_lock`. A process that embeds the node should set
+OPENBLAS_NUM_THREADS=1 before numpy is imported, as `tyre node` does (see `cli/node.py`).
 """
 from __future__ import annotations
 

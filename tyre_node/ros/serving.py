@@ -26,7 +26,7 @@ from rclpy.executors import ConditionReachedException, Executor, ShutdownExcepti
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.subscription import Subscription
 
-HOUSEKEEPING_PERIOD_S = 0.05  # how often the executor gets the rest; also how soon a stop is seen
+HOUSEKEEPING_PERIOD_S = 0.1  # how often the executor gets the rest (a turn costs ~1-3 ms); how soon a stop is seen
 HOUSEKEEPING_MAX = 16  # executor callbacks run per housekeeping turn, at most
 DRAIN_MAX = 32  # messages taken per subscription and wake-up (bounds how long the lock is held)
 
@@ -79,9 +79,9 @@ class ServingLoop:
     calling thread, and give `executor` everything else (`spin_once(0)`) every
     `housekeeping_period_s`. Each wake-up's batches are handled under `lock`.
 
-    One thread, not two: a second thread blocked in the executor's wait was woken by the state
-    traffic (inside Fast DDS's wait set) often enough to burn most of a core, and competed with
-    this loop for the GIL."""
+    One thread, not two. With the executor spinning in a second thread, that thread used 90-100 %
+    of a core at 4 wheels x 1 kHz while py-spy showed it inside rcl_wait (Fast DDS's wait set; the
+    cause was not pinned down), and it competed with this loop for the GIL."""
 
     def __init__(self, context: Context, group: HandOverGroup, sources: Sequence[Source],
                  lock: threading.Lock, executor: Executor,
