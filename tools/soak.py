@@ -15,19 +15,19 @@ The summary's verdict uses the criteria of test/test_soak.py (`evaluate()`):
   recorder drops; a late answer is not a drop (the run waits for stragglers, latency is the p99's);
 - p99 stable: no window's p99 above max(3 x the first post-warm-up window's p99, p99 floor of 2 ms).
 
-Measured on this project's 2-core machine (2026-12-17, quiet; `python tools/soak.py --seconds 30
---window 10 --rate <rate>`; the load generator costs ~45 % of a core at 1 kHz, the writer process ~20 %):
-- 4 x 250 Hz (the `make test` version, 60 s): 59652 of 59652 answered, 0 drops, RSS 119.5 -> 123.1 MB,
-  p99 per 15 s window 9.0 / 10.7 / 9.0 / 9.7 ms: PASS;
-- 4 x 500 Hz: 59464 of 59464 answered, 0 drops, p99 89 -> 168 ms: PASS; over 30 minutes (`make soak
-  SOAK_RATE=500`, stopped after 17) every one of 2.0 M states answered, RSS 121.8 -> 127.1 MB, p99 8-42 ms
-  per minute until minute 14, then 0.19-0.78 s: the node's serving thread runs at ~100 % of a core there;
-- 4 x 1 kHz: the node answers 2.5-3.6 k of the 4 k states/s (spread between runs), its serving thread
-  saturated; states pile up until the publisher's KEEP_LAST 1000 history overwrites them: FAIL.
-- 4 x 250 Hz over 30 minutes (`make soak SOAK_RATE=250`, stopped after 19): every one of 1.13 M states
-  answered, 0 drops, p99 4.6-9.8 ms per minute (stable), but RSS 116.7 -> 125.8 MB (+7.8 %): FAIL on
-  RSS. The node's own RSS is flat (93.6 MB over the last 8 minutes); the writer process grows ~0.3 MB/min,
-  the MCAP summary it keeps for the open file (a chunk index per 0.5 s flush), bounded by rotation.
+Measured on this project's 2-core machine (2026-12-17, after the serving loop, batch fusion and
+compact chunk indexes; the load generator costs ~45 % of a core at 1 kHz, the writer process ~17 %):
+- 4 x 1 kHz, 60 s (`python tools/soak.py --seconds 60 --window 10`): 238184 of 238184 answered,
+  0 drops, p50 2.7-4.5 ms, p99 27-51 ms per window, RSS +0.8 %, CPU idle 18-20 %: PASS.
+- 4 x 1 kHz, 30 minutes (`make soak`): RSS 115.2 -> 119.3 MB (+3.6 %; flat at 115.5-116.5 MB for the
+  first 17 minutes). For 17 minutes every state was answered, p50 1.8-8 ms, p99 33-147 ms per minute.
+  Then the hypervisor took CPU away (steal 5.8 % in minute 18, 18-24 % in minutes 25-27): the node
+  fell behind, and 136442 of 7.17 M states (1.9 %) were overwritten in the load generator's KEEP_LAST
+  1000 history before the node took them. FAIL on zero drops and on p99 stability; both failures
+  coincide with the steal windows. A second run (stopped after 9 minutes) met 14-20 % steal in
+  minutes 4-6 and lost 87 k states there; with steal below 2 % its p99 was 109-172 ms per minute.
+- the node's serving loop uses ~95 % of a core at 4 x 1 kHz with recording, so it has little
+  headroom: any CPU the machine takes away backs it up.
 `make soak` keeps the issue's 1 kHz; `SOAK_RATE=<Hz>` runs another rate.
 
 The load generator is `tyre_node.ros.harness.LoadDriver` (also used by tools/fuzz_node.py,
