@@ -19,7 +19,10 @@ Measured on this project's 2-core machine (2026-12-17, after the serving loop, b
 compact chunk indexes; the load generator costs ~45 % of a core at 1 kHz, the writer process ~17 %):
 - 4 x 1 kHz, 60 s (`python tools/soak.py --seconds 60 --window 10`): 238184 of 238184 answered,
   0 drops, p50 2.7-4.5 ms, p99 27-51 ms per window, RSS +0.8 %, CPU idle 18-20 %: PASS.
-- 4 x 1 kHz, 30 minutes (`make soak`): RSS 115.2 -> 119.3 MB (+3.6 %; flat at 115.5-116.5 MB for the
+- 4 x 1 kHz, 30 minutes (`make soak`, third run, steal <= 1.3 % in every minute): all 7148000 states
+  answered, 0 node or recorder drops, RSS 115.2 -> 117.6 MB (+2.1 %), p50 1.2-7.7 ms and p99
+  9-251 ms per minute (limit 276 ms): PASS.
+- 4 x 1 kHz, 30 minutes, first run: RSS 115.2 -> 119.3 MB (+3.6 %; flat at 115.5-116.5 MB for the
   first 17 minutes). For 17 minutes every state was answered, p50 1.8-8 ms, p99 33-147 ms per minute.
   Then the hypervisor took CPU away (steal 5.8 % in minute 18, 18-24 % in minutes 25-27): the node
   fell behind, and 136442 of 7.17 M states (1.9 %) were overwritten in the load generator's KEEP_LAST
