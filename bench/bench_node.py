@@ -55,7 +55,7 @@ def echo_main() -> int:
             pub.publish(out)
 
         def on_state(msg, echo_one=echo_one, slot=len(keep)):
-            # the same batch draining as the tyre node (serving.drain_queued), so the floor is fair
+            # the same batch draining as the tyre node (serving.take_queued), so the floor is fair
             echo_one(msg)
             sub = keep[slot]
             for _ in range(DRAIN_MAX):

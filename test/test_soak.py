@@ -2,9 +2,9 @@
 
 Rate: `make test` runs 4 wheels x 250 Hz (TYRE_SOAK_RATE_HZ, default 250). The issue's 4 x 1 kHz is
 what `make soak` (30 min) and `make faults-full` (this test at TYRE_SOAK_RATE_HZ=1000) run. Why: on
-this 2-core machine the load generator, the node and the recorder's writer process together use
-~1.7 of the 2 cores at 4 x 1 kHz (plus ~9 % stolen by the hypervisor), and the node's one serving
-thread saturates: it answers 2.5-3.6 k of the 4 k states/s (figures in tools/soak.py). At 4 x 250 Hz every state is answered with p99 ~10 ms, so the criteria below, the
+this 2-core machine the node's serving loop uses ~95 % of a core at 4 x 1 kHz with recording, so a
+CI machine that is loaded, or whose hypervisor steals CPU, would fail the 1 kHz run for reasons of
+its own (figures in tools/soak.py). At 4 x 250 Hz there is headroom, so the criteria below, the
 same at every rate, test the node rather than the machine.
 
 Criteria (tools/soak.py `evaluate`, the same as `make soak`), measured after a 10 s warm-up in 15 s

@@ -44,7 +44,7 @@ from tyre_node.bag.qos import qos_yaml as default_qos_yaml
 from tyre_node.bag.writer_process import COMPRESSION, PROFILE, PROVENANCE_RECORD  # noqa: F401 - re-exported
 
 _IDLE_SLEEP_S = 0.02  # feeder poll period when the queue is empty: the latency to the pipe. Not
-# shorter: each wake-up takes the GIL from the serving thread (a 2 ms period cost it ~25 % of its time)
+# shorter: each wake-up takes the GIL from the serving loop (a 2 ms period cost it ~25 % of its time)
 _BATCH_MESSAGES = 4096  # messages per pipe write at most
 _BATCH_BYTES = 1 << 20
 _PIPE_BYTES = 1 << 20  # kernel pipe buffer asked for (Linux default max); messages in it survive a kill -9

@@ -164,9 +164,10 @@ class LearnedFusion:
 
 
 class _FoldedMirrorMLP:
-    """`LearnedFusion.correction` for the node's few samples at a time, with the normalisation, the four mirrors, the
-    biases and the 1/4 of the group average folded into the weights once, so that a call is three
-    matrix products and two tanh (at this size each numpy call costs more than its arithmetic).
+    """`LearnedFusion.correction` for the node's few samples at a time, with the normalisation, the
+    four mirrors, the biases and the 1/4 of the group average folded into the weights once, so that
+    a call is three matrix products and two tanh (at this size each numpy call costs more than its
+    arithmetic).
 
     The network (`network.FusionNet.correction`) with M_s = diag(FEATURE_SIGNS[s]),
     T_s = diag(NET_OUTPUT_SIGNS[s]), D = diag(1 / scale), c = center, layers l = 1..L:

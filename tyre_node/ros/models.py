@@ -74,8 +74,8 @@ class ModelBundle:
 
 
 def fusion_function(cfg: NodeConfig, learned: "LearnedFusion | None" = None) -> FuseFunction:
-    """The `fusion.method` as a function of the input and the two model wrenches. The blends
-    work component by component on python floats (the same IEEE operations as
+    """The `fusion.method` as a function of a batch of (input, wheel output) pairs (see
+    FuseFunction): one fused wrench per pair. The blends work component by component on python floats (the same IEEE operations as
     `physics.blends.linear_blend`, without the numpy round trip)."""
     method = cfg.fusion_method
     if method == "pacejka":

@@ -35,7 +35,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, \
     ParameterEvent, SetParametersResult
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -173,7 +173,7 @@ class TyreNode(Node):
             WrenchStamped, ctx.reference_topic, lambda data, c=ctx: self._on_reference(c, data),
             self._qos, callback_group=self._serving_group, raw=True)
 
-    def serving_loop(self, executor) -> ServingLoop:
+    def serving_loop(self, executor: Executor) -> ServingLoop:
         """A loop that serves the wheels' subscriptions itself, with far less overhead per wake-up
         than the executor, and polls `executor` (to which this node is added) for the rest (see
         :mod:`tyre_node.ros.serving`)."""
@@ -322,7 +322,7 @@ class TyreNode(Node):
 
     # ------------------------------------------------------------------ diagnostics
     def publish_diagnostics(self) -> DiagnosticArray:
-        with self._serve_lock:
+        with self._serve_lock:  # once a second: the whole message in one critical section
             bundle = self._bundle
             now_s = time.monotonic()
             statuses = [diag.wheel_status(self.get_fully_qualified_name(), ctx.name,
@@ -330,14 +330,13 @@ class TyreNode(Node):
                                           bundle.info, now_s, DROP_REASONS)
                         for ctx in self._wheels]
             recorder = self._recorder
-        statuses.append(diag.node_status(self.get_fully_qualified_name(), bundle.info,
-                                         self._switches, self._last_switch,
-                                         None if recorder is None else _recorder_status(recorder)))
-        msg = diag.diagnostic_array(self.get_clock().now().to_msg(), statuses)
-        self._diag_pub.publish(msg)
-        with self._serve_lock:
-            if self._recorder is not None:
-                self._recorder.write(self._diag_pub.topic_name, msg, time.time_ns())
+            statuses.append(diag.node_status(self.get_fully_qualified_name(), bundle.info,
+                                             self._switches, self._last_switch,
+                                             None if recorder is None else _recorder_status(recorder)))
+            msg = diag.diagnostic_array(self.get_clock().now().to_msg(), statuses)
+            self._diag_pub.publish(msg)
+            if recorder is not None:
+                recorder.write(self._diag_pub.topic_name, msg, time.time_ns())
         return msg
 
     def _on_parameter_event(self, msg: ParameterEvent) -> None:
