@@ -35,19 +35,24 @@ def random_model_outputs(rng: np.random.Generator, op: dict[str, np.ndarray]) ->
 
 
 def random_tensors(seed: int, hidden: tuple[int, ...] = (16, 16), weight_scale: float = 0.6,
-                   force_bound: float = 1.3, moment_bound: float = 0.08) -> dict[str, np.ndarray]:
-    """A checkpoint's tensors with random (non-zero) weights and a normalisation fitted on random data."""
+                   force_bound: float = 1.3, moment_bound: float = 0.08, members: int = 3,
+                   asymmetry: float = 1.0) -> dict[str, np.ndarray]:
+    """A checkpoint's tensors with random (non-zero) weights (the asymmetric heads' scaled by
+    `asymmetry`; 0 gives an exactly mirror-symmetric correction) and a normalisation fitted on
+    random data."""
     from tyre_node.fusion.features import Normalisation
 
     rng = np.random.default_rng(seed)
     op = random_operating_points(rng, 512)
     pac, bru = random_model_outputs(rng, op)
     norm = Normalisation.fit(build_features(op, pac, bru, random_relaxed(rng, op), CONSTANTS))
-    tensors = {name: (rng.normal(0.0, weight_scale, shape) / np.sqrt(shape[-1])).astype(np.float32)
-               for name, shape in mlp_shapes(hidden).items()}
+    tensors = {name: (rng.normal(0.0, weight_scale, shape) / np.sqrt(shape[-1])
+                      * (asymmetry if name.startswith("asym.") else 1.0)).astype(np.float32)
+               for name, shape in mlp_shapes(hidden, members).items()}
     tensors.update({"norm.center": norm.center, "norm.scale": norm.scale,
                     "tyre.constants": np.array([CONSTANTS.FNOMIN, CONSTANTS.R0, CONSTANTS.NOMPRES]),
-                    "guard.bounds": np.array([force_bound, moment_bound])})
+                    "guard.bounds": np.array([force_bound, moment_bound]),
+                    "calibration.std": np.column_stack([rng.uniform(0.5, 2.0, 6), rng.uniform(1.0, 30.0, 6)])})
     return tensors
 
 

@@ -1,5 +1,6 @@
-"""The physics guard, property-tested on random networks (numpy serving path and torch path):
-mirror equivariance (fused force odd in slip) and the friction bound, for any inputs."""
+"""The physics guard, property-tested on random ensembles (numpy serving path and torch path): the
+friction bound for any inputs; mirror equivariance (fused force odd in slip) exactly when the
+asymmetric heads are zero (the symmetry is a prior, `network.py`), and not otherwise."""
 import numpy as np
 import pytest
 import torch
@@ -15,13 +16,14 @@ from tyre_node.fusion.train import net_from_tensors
 HIDDEN = (16, 16)
 
 
-def fusion_for(seed: int, weight_scale: float = 3.0) -> LearnedFusion:
+def fusion_for(seed: int, weight_scale: float = 3.0, asymmetry: float = 1.0) -> LearnedFusion:
     # Large random weights: corrections of many times mu*Fz, so the friction bound really binds.
-    t = random_tensors(seed, HIDDEN, weight_scale=weight_scale)
+    t = random_tensors(seed, HIDDEN, weight_scale=weight_scale, asymmetry=asymmetry)
     return LearnedFusion(Checkpoint(None, {k: np.asarray(v, float) for k, v in t.items()}, HIDDEN, ""))
 
 
 FUSIONS = [fusion_for(s) for s in range(3)]
+SYMMETRIC = [fusion_for(s, asymmetry=0.0) for s in range(3)]
 
 finite = dict(allow_nan=False, allow_infinity=False)
 sample = st.fixed_dictionaries({
@@ -54,8 +56,8 @@ def mirrored(op, pac, bru, rel, flip_k: bool, flip_a: bool):
 
 @settings(max_examples=150, deadline=None)
 @given(st.lists(sample, min_size=1, max_size=8), st.integers(0, len(FUSIONS) - 1))
-def test_fused_force_is_odd_in_slip(samples, which):
-    fusion = FUSIONS[which]
+def test_fused_force_is_odd_in_slip_without_asymmetric_heads(samples, which):
+    fusion = SYMMETRIC[which]
     op, pac, bru, rel = batch(samples)
     fused = fusion.fuse_batch(op, pac, bru, rel)
     for flip_k, flip_a in ((True, False), (False, True), (True, True)):
@@ -65,9 +67,9 @@ def test_fused_force_is_odd_in_slip(samples, which):
 
 
 @settings(max_examples=150, deadline=None)
-@given(st.lists(sample, min_size=1, max_size=8), st.integers(0, len(FUSIONS) - 1))
+@given(st.lists(sample, min_size=1, max_size=8), st.integers(0, 2 * len(FUSIONS) - 1))
 def test_fused_force_stays_inside_the_friction_bound(samples, which):
-    fusion = FUSIONS[which]
+    fusion = (FUSIONS + SYMMETRIC)[which]
     op, pac, bru, rel = batch(samples)
     fused = fusion.fuse_batch(op, pac, bru, rel)
     S = force_scale(op["Fz"], op["road_friction"])
@@ -76,15 +78,26 @@ def test_fused_force_stays_inside_the_friction_bound(samples, which):
     assert np.all(np.abs(fused[:, 2]) <= fusion.moment_bound * S * CONSTANTS.R0 * (1 + 1e-12))
 
 
+def test_asymmetric_heads_give_an_offset_at_zero_slip():
+    """What the symmetric model cannot do: a non-zero correction with every slip and every odd model
+    output zero (an offset: conicity, ply steer, rolling resistance, residual aligning torque)."""
+    op = {"Fz": np.array([4000.0]), "kappa": np.array([0.0]), "alpha": np.array([0.0]), "gamma": np.array([0.0]),
+          "Vx": np.array([20.0]), "P": np.array([2.2e5]), "phit": np.array([0.0]), "road_friction": np.array([1.0])}
+    zero = np.zeros((1, 3))
+    for symmetric, asymmetric in zip(SYMMETRIC, FUSIONS):
+        np.testing.assert_allclose(symmetric.fuse_batch(op, zero, zero, np.zeros((1, 2))), 0.0, atol=1e-9)
+        assert np.min(np.abs(asymmetric.fuse_batch(op, zero, zero, np.zeros((1, 2))))) > 1.0
+
+
 def test_guard_binds_for_large_corrections_and_keeps_the_direction():
     fusion = FUSIONS[0]
     op = {"Fz": np.array([4000.0]), "kappa": np.array([0.0]), "alpha": np.array([0.0]), "gamma": np.array([0.0]),
           "Vx": np.array([20.0]), "P": np.array([2.2e5]), "phit": np.array([0.0]), "road_friction": np.array([1.0])}
     pac = np.array([[30000.0, 40000.0, 0.0]])  # far outside any friction circle
     fused = fusion.fuse_batch(op, pac, pac, np.zeros((1, 2)))
-    d = fusion.correction(build_features(op, pac, pac, np.zeros((1, 2)), CONSTANTS))[0]
-    gain = 1.0 + GAIN_LIMIT * np.tanh(d[3:5] / GAIN_LIMIT)
-    raw = pac[0, :2] * gain + 4000.0 * d[:2]
+    d = fusion.correction(build_features(op, pac, pac, np.zeros((1, 2)), CONSTANTS))[0]   # (K, 6)
+    gain = 1.0 + GAIN_LIMIT * np.tanh(d[:, 3:5] / GAIN_LIMIT)
+    raw = (pac[0, :2] * gain + 4000.0 * d[:, :2]).mean(axis=0)   # the members' mean, before the guard
     assert np.hypot(*fused[0, :2]) == pytest.approx(fusion.force_bound * 4000.0, rel=1e-12)
     np.testing.assert_allclose(fused[0, :2] / np.hypot(*fused[0, :2]), raw / np.hypot(*raw), rtol=1e-12)
 
@@ -100,7 +113,7 @@ def test_zero_road_friction_gives_almost_no_force():
 @settings(max_examples=40, deadline=None)
 @given(st.lists(sample, min_size=1, max_size=6))
 def test_torch_training_path_obeys_the_same_guard(samples):
-    tensors = random_tensors(7, HIDDEN, weight_scale=3.0)
+    tensors = random_tensors(7, HIDDEN, weight_scale=3.0, asymmetry=0.0)
     net = net_from_tensors(tensors, HIDDEN, torch.float64)
     op, pac, bru, rel = batch(samples)
     x = torch.as_tensor(build_features(op, pac, bru, rel, CONSTANTS))
@@ -122,6 +135,6 @@ def test_gain_on_the_magic_formula_is_bounded():
     fusion = FUSIONS[2]
     rng = np.random.default_rng(0)
     x = rng.normal(0, 50, (100, len(fusion._center)))
-    raw_gain = fusion.correction(x)[:, 3:]
+    raw_gain = fusion.correction(x)[..., 3:]
     gain = 1.0 + GAIN_LIMIT * np.tanh(raw_gain / GAIN_LIMIT)
-    assert np.all((gain > 1 - GAIN_LIMIT) & (gain < 1 + GAIN_LIMIT))
+    assert np.all((gain >= 1 - GAIN_LIMIT) & (gain <= 1 + GAIN_LIMIT))  # equality only by tanh rounding to 1

@@ -25,12 +25,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tyre_node.fusion.checkpoint import (ARCHITECTURE, CONSTANT_TENSORS, CheckpointError, load_checkpoint, mlp_shapes,
+from tyre_node.fusion.checkpoint import (ARCHITECTURE, CONSTANT_TENSORS, FORMAT, CheckpointError, load_checkpoint, mlp_shapes,
                                          save_checkpoint, sidecar_path)
 from tyre_node.fusion.features import FEATURES, OUTPUTS
 from tyre_node.fusion.inference import load_fusion
 
 HIDDEN = (16, 16)
+MEMBERS = 3
 UNPICKLED: list[str] = []
 
 
@@ -47,11 +48,12 @@ class Sentinel:
 
 def valid_tensors(seed: int = 0) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(seed)
-    tensors = {k: rng.normal(0, 0.3, s).astype(np.float32) for k, s in mlp_shapes(HIDDEN).items()}
+    tensors = {k: rng.normal(0, 0.3, s).astype(np.float32) for k, s in mlp_shapes(HIDDEN, MEMBERS).items()}
     tensors.update({"norm.center": rng.normal(0, 0.1, len(FEATURES)),
                     "norm.scale": rng.uniform(0.5, 2.0, len(FEATURES)),
-                    "tyre.constants": np.array([4000.0, 0.3135, 2.2e5]), "guard.bounds": np.array([1.3, 0.08])})
-    assert set(tensors) == set(mlp_shapes(HIDDEN)) | set(CONSTANT_TENSORS)
+                    "tyre.constants": np.array([4000.0, 0.3135, 2.2e5]), "guard.bounds": np.array([1.3, 0.08]),
+                    "calibration.std": np.tile([1.5, 20.0], (6, 1))})
+    assert set(tensors) == set(mlp_shapes(HIDDEN, MEMBERS)) | set(CONSTANT_TENSORS)
     return tensors
 
 
@@ -109,7 +111,7 @@ def test_the_valid_checkpoint_loads(good):
     fusion = load_fusion(good)
     assert fusion.sha256 == hashlib.sha256(good.read_bytes()).hexdigest()
     ckpt = load_checkpoint(good)
-    assert ckpt.hidden == HIDDEN and set(ckpt.tensors) == set(mlp_shapes(HIDDEN)) | set(CONSTANT_TENSORS)
+    assert ckpt.hidden == HIDDEN and set(ckpt.tensors) == set(mlp_shapes(HIDDEN, MEMBERS)) | set(CONSTANT_TENSORS)
 
 
 def test_truncated_at_every_offset_class(good, tmp_path):
@@ -177,6 +179,9 @@ def _header_cases(blob: bytes) -> list[tuple[str, bytes, str | None]]:
     for bad in ("[0]", "[-16]", "[100000]", '"16"', "[16.5]", "[]", json.dumps([4] * 9), "{}", "null", "[true]"):
         edit(f"hidden-{bad[:10]}", lambda h, b=bad: h["__metadata__"].__setitem__("hidden", b), "hidden")
     edit("hidden-consistent-but-wrong", lambda h: h["__metadata__"].__setitem__("hidden", "[8]"))
+    for bad in ("0", "-1", "65", '"3"', "3.0", "true", "null", "[3]"):
+        edit(f"members-{bad}", lambda h, b=bad: h["__metadata__"].__setitem__("members", b), "ensemble")
+    edit("members-consistent-but-wrong", lambda h: h["__metadata__"].__setitem__("members", "2"))
     return cases
 
 
@@ -195,9 +200,9 @@ def test_corrupt_headers_are_refused(good, tmp_path):
 def _with_tensors(tensors: dict[str, np.ndarray], hidden=HIDDEN, metadata: dict | None = None) -> bytes:
     from safetensors.numpy import save
 
-    meta = {"format": "tyre_node.fusion/1", "architecture": ARCHITECTURE,
+    meta = {"format": FORMAT, "architecture": ARCHITECTURE,
             "features": json.dumps(list(FEATURES)), "outputs": json.dumps(list(OUTPUTS)),
-            "hidden": json.dumps(list(hidden)), **(metadata or {})}
+            "hidden": json.dumps(list(hidden)), "members": json.dumps(MEMBERS), **(metadata or {})}
     return save({k: np.ascontiguousarray(v) for k, v in tensors.items()}, metadata=meta)
 
 
@@ -222,13 +227,19 @@ def test_wrong_shapes_names_and_values_are_refused(good, tmp_path):
         "negative-bounds": ({**t, "guard.bounds": np.array([-1.0, 0.08])}, "> 0"),
         "zero-constants": ({**t, "tyre.constants": np.zeros(3)}, "> 0"),
         "scalar-bounds": ({**t, "guard.bounds": np.array(1.3)}, "shape"),
+        "negative-spread-scale": ({**t, "calibration.std": np.tile([-1.0, 20.0], (6, 1))}, "calibration"),
+        "zero-std-floor": ({**t, "calibration.std": np.tile([1.0, 0.0], (6, 1))}, "calibration"),
+        "calibration-missing": ({k: v for k, v in t.items() if k != "calibration.std"}, "missing"),
+        "one-member-short": ({**t, w0: t[w0][:-1].copy()}, "shape"),
+        "asym-head-wrong-width": ({**t, "asym.weight": np.zeros((MEMBERS, 6, HIDDEN[-1] + 1), np.float32)}, "shape"),
     }
     for name, (tensors, expect) in cases.items():
         assert_refused(write_pair(tmp_path, name, _with_tensors(tensors), side), names=expect)
     # hidden sizes that match the metadata but not the feature count the code builds
     bad_hidden = {k: v for k, v in t.items() if not k.startswith("mlp.")}
-    bad_hidden.update({k: np.zeros(s, np.float32) for k, s in mlp_shapes((8,)).items()})
-    bad_hidden["mlp.0.weight"] = np.zeros((8, len(FEATURES) - 2), np.float32)
+    bad_hidden = {k: v for k, v in bad_hidden.items() if not k.startswith("asym.")}
+    bad_hidden.update({k: np.zeros(s, np.float32) for k, s in mlp_shapes((8,), MEMBERS).items()})
+    bad_hidden["mlp.0.weight"] = np.zeros((MEMBERS, 8, len(FEATURES) - 2), np.float32)
     assert_refused(write_pair(tmp_path, "first-layer-wrong-width", _with_tensors(bad_hidden, (8,)), side),
                    names="shape")
 

@@ -1,6 +1,7 @@
 """fusion.method=learned in a real node process over loopback DDS: force/fused equals the inference
 module's `LearnedFusion.fuse` for the same inputs exactly (Fx, Fy, Mz; Fz, Mx, My are the Magic
-Formula's), the checkpoint's sha256 is in /diagnostics, and a corrupted checkpoint or a tyre the
+Formula's), force/fused_std its `predict_many` standard deviation with the same stamp, and both are
+recorded; the checkpoint's sha256 is in /diagnostics, and a corrupted checkpoint or a tyre the
 checkpoint was not trained for is refused at run time with the reason while serving goes on."""
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from tyre_node.physics.tir import read_tir
 from tyre_node.resources import package_share
 
 WHEELS = ("fl", "rr")
-MODELS = ("pacejka", "brush", "fused")
+MODELS = ("pacejka", "brush", "fused", "fused_std")
 SHARE = package_share() / "config"
 TIR = SHARE / "tyres" / "PacejkaBook_Defaults.tir"
 MF61 = SHARE / "tyres" / "MagicFormula61_Paramerters.tir"
@@ -35,7 +36,7 @@ def node():
     with NodeProcess(["-p", "wheels:=[fl, rr]", "-p", f"pacejka.tir_file:={TIR}",
                       "-p", "fusion.method:=learned", "-p", f"fusion.checkpoint:={CHECKPOINT}",
                       "-p", "qos.depth:=1000", "-p", "diagnostics.period:=0.2"]) as proc:
-        client = ForceClient(WHEELS)
+        client = ForceClient(WHEELS, outputs=MODELS)
         try:
             client.wait_for_node(proc=proc)
             yield proc, client
@@ -71,10 +72,11 @@ def _expected(states, stamps):
             P=ch.get("pressure", model.default_pressure), phit=0.0,
             road_friction=ch.get("road_friction", 1.0), omega=None)
         r = wheel.step(model, state, inp, stamp)
-        fx, fy, mz = fusion.fuse(inp, r.pacejka, r.brush, r.kappa_relaxed, r.alpha_relaxed)
+        (fused,), (std,) = fusion.predict_many([(inp, r.pacejka, r.brush, r.kappa_relaxed, r.alpha_relaxed)])
+        fx, fy, mz = fused
         p = r.pacejka
         out.append({"pacejka": r.pacejka, "brush": r.brush,
-                    "fused": (fx, fy, p[2], p[3], p[4], mz)})
+                    "fused": (fx, fy, p[2], p[3], p[4], mz), "fused_std": tuple(std)})
     return out
 
 
@@ -94,7 +96,7 @@ def _publish_and_check(proc, client, seed: int, base_ns: int) -> None:
         for m in MODELS:
             assert [r.stamp_ns for r in got[(w, m)]] == sent[w][1]
             for k, r in enumerate(got[(w, m)]):
-                if m == "fused":
+                if m in ("fused", "fused_std"):
                     # the node fuses all the states of a wake-up in one matrix product: each row is
                     # the same arithmetic, but BLAS may sum in another order than for one sample
                     np.testing.assert_allclose(r.values, expected[k][m], rtol=1e-13, atol=1e-9,
@@ -104,6 +106,24 @@ def _publish_and_check(proc, client, seed: int, base_ns: int) -> None:
     fused = np.array([r.values for r in got[("fl", "fused")]])
     pacejka = np.array([r.values for r in got[("fl", "pacejka")]])
     assert np.any(np.abs(fused[:, [0, 1]] - pacejka[:, [0, 1]]) > 1.0)  # the net does something
+    std = np.array([r.values for r in got[("fl", "fused_std")]])
+    assert np.all(std > 0) and np.ptp(std[:, 0]) > 0.1   # a sigma for every component, varying with the input
+
+
+def _assert_recorded(proc, output: str) -> None:
+    """Every wheel's force/<output> is in the node's (still open) recording, with messages: the
+    project's reader reads a file without a summary up to its last flushed record."""
+    from tyre_node.bag.reader import BagReader
+
+    topics = [f"/wheels/{w}/force/{output}" for w in WHEELS]
+    deadline = time.monotonic() + 10
+    while True:
+        files = sorted(proc.record_dir.rglob("*.mcap"))
+        counts = {name: t.count for name, t in BagReader(files).topics.items()} if files else {}
+        if all(counts.get(t, 0) > 0 for t in topics) or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
+    assert all(counts.get(t, 0) > 0 for t in topics), counts
 
 
 def _node_status(client) -> dict[str, str]:
@@ -118,6 +138,7 @@ def test_learned_output_equals_the_inference_module(node):
     _publish_and_check(proc, client, 3, 1_700_000_000_000_000_000)
     status = _node_status(client)
     assert status["fusion_method"] == "learned"
+    _assert_recorded(proc, "fused_std")
     assert status["checkpoint_sha256"] == load_fusion(CHECKPOINT).sha256[:12]
 
 

@@ -28,6 +28,9 @@ class UserError(Exception):
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from tyre_node.fusion.checkpoint import MAX_MEMBERS
+    from tyre_node.fusion.features import DEFAULT_ASYMMETRY_PRIOR, DEFAULT_MEMBERS
+
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = EPILOG
     parser.add_argument("bags", nargs="*", type=Path, metavar="BAG", help="training bags (folders or .mcap files)")
@@ -44,6 +47,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-size", type=int, default=512, metavar="N", help="global batch size (default 512)")
     parser.add_argument("--lr", type=float, default=3e-3, metavar="X", help="Adam learning rate (default 3e-3)")
     parser.add_argument("--hidden", default="32,32", metavar="A,B", help="hidden layer widths (default 32,32)")
+    parser.add_argument("--members", type=int, default=DEFAULT_MEMBERS, metavar="K",
+                        help=f"ensemble members; their spread gives force/fused_std (default {DEFAULT_MEMBERS})")
+    parser.add_argument("--asymmetry-prior", type=float, default=DEFAULT_ASYMMETRY_PRIOR, metavar="X",
+                        help="weight of the asymmetric heads' squared weights in the loss: how strongly the "
+                             "correction is held odd in slip (0: no prior; default %(default)s)")
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"),
                         help="auto: CUDA when present, else CPU (default)")
     parser.add_argument("--no-report", action="store_true", help="skip report.md and the PNGs")
@@ -138,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from tyre_node.bag.reader import BagError
-    from tyre_node.fusion.checkpoint import CheckpointError
+    from tyre_node.fusion.checkpoint import MAX_MEMBERS, CheckpointError
     from tyre_node.fusion.train import TrainConfig, TrainJob, rank, run_training
 
     if args.output.suffix != ".safetensors":
@@ -154,9 +162,12 @@ def _run(args: argparse.Namespace) -> int:
     _check_bags(val_bags, "evaluation")
     if args.epochs < 1 or args.patience < 1 or args.batch_size < 1 or not args.lr > 0:
         raise UserError("--epochs, --patience and --batch-size must be >= 1 and --lr > 0")
+    if not 1 <= args.members <= MAX_MEMBERS or not args.asymmetry_prior >= 0:
+        raise UserError(f"--members must be 1..{MAX_MEMBERS} and --asymmetry-prior >= 0")
     model, rules, tyre, profile = node_physics(args.profile)
     config = TrainConfig(seed=args.seed, max_epochs=args.epochs, patience=args.patience,
                          batch_size=args.batch_size, learning_rate=args.lr, hidden=_hidden(args.hidden),
+                         members=args.members, asymmetry_prior=args.asymmetry_prior,
                          device=args.device, progress=not args.quiet)
     job = TrainJob(train_bags=train_bags, output=args.output, model=model, tyre=tyre, rules=rules,
                    eval_bags=val_bags, config=config, report=not args.no_report, profile=profile)

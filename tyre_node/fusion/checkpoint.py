@@ -1,9 +1,13 @@
 """Fusion checkpoints: safetensors weights plus a JSON sidecar; written and read without torch or pickle.
 
-`NAME.safetensors` holds everything that determines the fused output: the MLP weights, the feature
-normalisation (`norm.center`, `norm.scale`), the tyre constants the features are relative to
-(`tyre.constants` = FNOMIN, R0, NOMPRES) and the guard bounds (`guard.bounds` = B_F, B_M); its
-header metadata names the format, the feature list, the outputs and the hidden sizes. So the file's
+`NAME.safetensors` holds everything that determines the fused output and its uncertainty: the
+weights of the K ensemble members (`mlp.<2l>.weight` (K, out, in), `mlp.<2l>.bias` (K, out), and the
+asymmetric head `asym.weight` (K, 6, H), `asym.bias` (K, 6)), the feature normalisation
+(`norm.center`, `norm.scale`), the tyre constants the features are relative to (`tyre.constants` =
+FNOMIN, R0, NOMPRES), the guard bounds (`guard.bounds` = B_F, B_M) and the uncertainty calibration
+(`calibration.std` (6, 2): per wrench component Fx, Fy, Fz, Mx, My, Mz the spread scale a >= 0 and
+the floor b > 0 of sigma^2 = a^2 var_members + b^2, see `uncertainty.py`); its header metadata
+names the format, the feature list, the outputs, the hidden sizes and the number of members. So the file's
 sha256 (which bags record as provenance) pins the model completely.
 
 `NAME.json` describes it: the weights' sha256, the feature list, the normalisation again (for
@@ -30,17 +34,19 @@ import numpy as np
 
 from tyre_node.fusion.features import FEATURES, NET_OUTPUTS, OUTPUTS
 
-FORMAT = "tyre_node.fusion/1"
-ARCHITECTURE = "mf_gain_and_residual/mirror_average/tanh_mlp"
+FORMAT = "tyre_node.fusion/2"
+ARCHITECTURE = "mf_gain_and_residual/mirror_average_plus_asymmetric_head/tanh_mlp_ensemble"
 MAX_CHECKPOINT_BYTES = 64 * 1024 * 1024
 MAX_HEADER_BYTES = 1024 * 1024
 MAX_HIDDEN_WIDTH = 4096
 MAX_HIDDEN_LAYERS = 8
+MAX_MEMBERS = 64
 CONSTANT_TENSORS: dict[str, tuple[int, ...]] = {
     "norm.center": (len(FEATURES),),
     "norm.scale": (len(FEATURES),),
     "tyre.constants": (3,),  # FNOMIN, R0, NOMPRES
     "guard.bounds": (2,),    # B_F, B_M
+    "calibration.std": (6, 2),  # per wrench component: spread scale a, floor b
 }
 _PICKLE_OR_ZIP = (b"\x80", b"PK\x03\x04", b"PK\x05\x06")
 
@@ -59,6 +65,10 @@ class Checkpoint:
     info: dict[str, Any] = field(default_factory=dict)
 
     @property
+    def members(self) -> int:
+        return int(self.tensors["mlp.0.weight"].shape[0])
+
+    @property
     def features(self) -> tuple[str, ...]:
         return FEATURES
 
@@ -67,14 +77,24 @@ def sidecar_path(path: Path | str) -> Path:
     return Path(path).with_suffix(".json")
 
 
-def mlp_shapes(hidden: tuple[int, ...]) -> dict[str, tuple[int, ...]]:
-    """Expected MLP tensor shapes (torch Linear layout: weight is (out, in))."""
+def mlp_shapes(hidden: tuple[int, ...], members: int) -> dict[str, tuple[int, ...]]:
+    """Expected network tensor shapes of a `members`-strong ensemble (per member the torch Linear
+    layout: weight is (out, in)), with the asymmetric head."""
     sizes = (len(FEATURES), *hidden, len(NET_OUTPUTS))
     shapes: dict[str, tuple[int, ...]] = {}
     for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
-        shapes[f"mlp.{2 * i}.weight"] = (n_out, n_in)
-        shapes[f"mlp.{2 * i}.bias"] = (n_out,)
+        shapes[f"mlp.{2 * i}.weight"] = (members, n_out, n_in)
+        shapes[f"mlp.{2 * i}.bias"] = (members, n_out)
+    shapes["asym.weight"] = (members, len(NET_OUTPUTS), sizes[-2])
+    shapes["asym.bias"] = (members, len(NET_OUTPUTS))
     return shapes
+
+
+def _members_of(path: Path, tensors: Mapping[str, np.ndarray]) -> int:
+    first = tensors.get("mlp.0.weight")
+    if first is None or np.ndim(first) != 3 or not 1 <= np.shape(first)[0] <= MAX_MEMBERS:
+        raise CheckpointError(f"{path}: mlp.0.weight must be (members, out, in) with 1..{MAX_MEMBERS} members")
+    return int(np.shape(first)[0])
 
 
 def save_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidden: tuple[int, ...],
@@ -85,17 +105,20 @@ def save_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidden:
     path = Path(path)
     if path.suffix != ".safetensors":
         raise CheckpointError(f"{path}: a checkpoint file name must end in .safetensors")
-    expected = {**mlp_shapes(tuple(hidden)), **CONSTANT_TENSORS}
+    members = _members_of(path, tensors)
+    expected = {**mlp_shapes(tuple(hidden), members), **CONSTANT_TENSORS}
     if set(tensors) != set(expected):
         raise CheckpointError(f"{path}: tensors {sorted(tensors)} differ from {sorted(expected)}")
-    arrays = {k: np.ascontiguousarray(v, dtype=np.float32 if k.startswith("mlp.") else np.float64)
+    arrays = {k: np.ascontiguousarray(v, dtype=np.float32 if k.startswith(("mlp.", "asym.")) else np.float64)
               for k, v in tensors.items()}
     metadata = {"format": FORMAT, "architecture": ARCHITECTURE, "features": json.dumps(list(FEATURES)),
-                "outputs": json.dumps(list(OUTPUTS)), "hidden": json.dumps(list(hidden))}
+                "outputs": json.dumps(list(OUTPUTS)), "hidden": json.dumps(list(hidden)),
+                "members": json.dumps(members)}
     blob = save(arrays, metadata=metadata)
     digest = hashlib.sha256(blob).hexdigest()
     sidecar = {"format": FORMAT, "weights_file": path.name, "weights_sha256": digest,
-               "features": list(FEATURES), "outputs": list(OUTPUTS), "hidden": list(hidden), **info}
+               "features": list(FEATURES), "outputs": list(OUTPUTS), "hidden": list(hidden),
+               "members": members, **info}
     path.parent.mkdir(parents=True, exist_ok=True)
     _write_atomic(path, blob)
     _write_atomic(sidecar_path(path), (json.dumps(sidecar, indent=2, sort_keys=False) + "\n").encode())
@@ -118,8 +141,9 @@ def load_checkpoint(path: Path | str) -> Checkpoint:
         raise CheckpointError(f"{path}: no tyre_node metadata in the safetensors header")
     _check_metadata(path, metadata)
     hidden = _parse_hidden(path, metadata.get("hidden"))
+    members = _parse_members(path, metadata.get("members"))
     tensors = _load_tensors(path, blob)
-    _check_tensors(path, tensors, hidden)
+    _check_tensors(path, tensors, hidden, members)
     digest = hashlib.sha256(blob).hexdigest()
     info = _read_sidecar(path, digest)
     return Checkpoint(path, {k: v.astype(np.float64) for k, v in tensors.items()}, hidden, digest, info)
@@ -206,6 +230,16 @@ def _parse_hidden(path: Path, text: Any) -> tuple[int, ...]:
     return tuple(hidden)
 
 
+def _parse_members(path: Path, text: Any) -> int:
+    try:
+        members = json.loads(text)
+    except (TypeError, json.JSONDecodeError):
+        members = None
+    if not isinstance(members, int) or isinstance(members, bool) or not 1 <= members <= MAX_MEMBERS:
+        raise CheckpointError(f"{path}: invalid ensemble size {text!r} (1..{MAX_MEMBERS} members)")
+    return members
+
+
 def _load_tensors(path: Path, blob: bytes) -> dict[str, np.ndarray]:
     from safetensors.numpy import load
 
@@ -215,8 +249,8 @@ def _load_tensors(path: Path, blob: bytes) -> dict[str, np.ndarray]:
         raise CheckpointError(f"{path}: corrupt safetensors data: {err}") from None
 
 
-def _check_tensors(path: Path, tensors: dict[str, np.ndarray], hidden: tuple[int, ...]) -> None:
-    expected = {**mlp_shapes(hidden), **CONSTANT_TENSORS}
+def _check_tensors(path: Path, tensors: dict[str, np.ndarray], hidden: tuple[int, ...], members: int) -> None:
+    expected = {**mlp_shapes(hidden, members), **CONSTANT_TENSORS}
     if set(tensors) != set(expected):
         missing, extra = sorted(set(expected) - set(tensors)), sorted(set(tensors) - set(expected))
         raise CheckpointError(f"{path}: wrong tensors (missing {missing}, unexpected {extra})")
@@ -231,6 +265,9 @@ def _check_tensors(path: Path, tensors: dict[str, np.ndarray], hidden: tuple[int
     if np.any(tensors["norm.scale"] <= 0) or np.any(tensors["tyre.constants"] <= 0) \
             or np.any(tensors["guard.bounds"] <= 0):
         raise CheckpointError(f"{path}: normalisation scale, tyre constants and guard bounds must be > 0")
+    calibration = tensors["calibration.std"]
+    if np.any(calibration[:, 0] < 0) or np.any(calibration[:, 1] <= 0):
+        raise CheckpointError(f"{path}: calibration.std needs spread scales >= 0 and floors > 0")
 
 
 def _read_sidecar(path: Path, digest: str) -> dict[str, Any]:

@@ -90,6 +90,10 @@ OUTPUT_SIGNS = np.stack([mirror_signs([OUTPUT_PARITY[o] for o in OUTPUTS], k, a)
 # on the Magic Formula per channel (even: F_MF already carries the channel's parity).
 NET_OUTPUTS: tuple[str, ...] = ("dFx", "dFy", "dMz", "gain_Fx", "gain_Fy", "gain_Mz")
 NET_OUTPUT_SIGNS = np.concatenate([OUTPUT_SIGNS, np.ones_like(OUTPUT_SIGNS)], axis=1)
+# The ensemble's default size and the default weight of the symmetry prior (`network.py`); here
+# because the torch-free CLI shows them in its --help.
+DEFAULT_MEMBERS = 4
+DEFAULT_ASYMMETRY_PRIOR = 0.1
 
 
 def force_scale(Fz: np.ndarray, road_friction: np.ndarray) -> np.ndarray:

@@ -2,18 +2,21 @@
 
     fusion = load_fusion("config/fusion/default.safetensors")   # CheckpointError if unusable
     out = tyre_node.physics.wheel.step(model, state, inp, stamp_ns)
-    Fx, Fy, Mz = fusion.fuse_output(inp, out)                    # one wheel sample (the node)
+    Fx, Fy, Mz = fusion.fuse_output(inp, out)                    # one wheel sample
     Fx, Fy, Mz = fusion.fuse(inp, out.pacejka, out.brush, out.kappa_relaxed, out.alpha_relaxed)
-    [(Fx, Fy, Mz), ...] = fusion.fuse_many([(inp, out.pacejka, out.brush, kr, ar), ...])  # one pass
+    fused, std = fusion.predict_many([(inp, out.pacejka, out.brush, kr, ar), ...])  # one pass (the node)
     fused = fusion.fuse_batch(op, pacejka, brush, relaxed)       # (N, 3), the trainer / tests
+    fused, std = fusion.predict_batch(op, pacejka, brush, relaxed)  # and the (N, 6) standard deviation
 
 `inp` is anything with the attributes Fz, kappa, alpha, gamma, Vx, P, phit, road_friction (e.g.
 `tyre_node.physics.wheel.WheelInput` with Vx and P resolved to floats, as the node's parsed
 states are). `pacejka` and `brush` are the models' outputs,
 either (Fx, Fy, Fz, Mx, My, Mz) or (Fx, Fy, Mz); kappa_relaxed / alpha_relaxed are the transient
 slip state the wheel evaluator carried to this sample (`WheelOutput.kappa_relaxed`, ...).
-The computation is exactly `network.FusionNet.forward` in float64 (same features, mirror average,
-guard); a test holds it equal to the torch forward.
+The fused force is exactly `network.FusionNet.forward` in float64 (same features, ensemble,
+mirror average, asymmetric head, guard); a test holds it equal to the torch forward. The standard
+deviation, one per wrench component (Fx, Fy, Fz, Mx, My, Mz), is `uncertainty.calibrated_std` of
+the members' spread.
 """
 from __future__ import annotations
 
@@ -27,14 +30,17 @@ from tyre_node.fusion.checkpoint import Checkpoint, CheckpointError, load_checkp
 from tyre_node.fusion.features import (FEATURE_SIGNS, FEATURES, FORCE_SCALE_FLOOR, MU_FLOOR, NET_OUTPUT_SIGNS,
                                        SLIP_SCALE,
                                        TyreConstants, build_features, force_scale)
+from tyre_node.fusion.uncertainty import LEARNED_COMPONENTS
 
 __all__ = ["CheckpointError", "LearnedFusion", "load_fusion"]
 
 MAGNITUDE_EPS = 1e-9  # as network.MAGNITUDE_EPS (not imported: that module needs torch)
 GAIN_LIMIT = 0.5      # as network.GAIN_LIMIT
 # A hidden unit with this pre-activation is exactly 1.0 after tanh (1 - tanh(40) ~ 4e-35, far below
-# half an ulp of 1.0): the constant input that carries the next layer's bias (`_FoldedMirrorMLP`).
+# half an ulp of 1.0): the constant input that carries the next layer's bias (`_FoldedEnsemble`).
 BIAS_UNIT_PREACTIVATION = 40.0
+
+Sample = tuple[Any, Sequence[float], Sequence[float], float, float]
 
 
 def _fxfymz(forces: Sequence[float] | np.ndarray) -> np.ndarray:
@@ -57,17 +63,24 @@ class LearnedFusion:
         self.features: tuple[str, ...] = FEATURES
         self.info: dict[str, Any] = checkpoint.info
         self.hidden = checkpoint.hidden
+        self.members = int(t["mlp.0.weight"].shape[0])
         n_layers = len(checkpoint.hidden) + 1
-        self._weights = [np.ascontiguousarray(t[f"mlp.{2 * i}.weight"].T) for i in range(n_layers)]
+        # per layer (K, inputs, outputs) and (K, outputs)
+        self._weights = [np.ascontiguousarray(t[f"mlp.{2 * i}.weight"].transpose(0, 2, 1)) for i in range(n_layers)]
         self._biases = [t[f"mlp.{2 * i}.bias"] for i in range(n_layers)]
+        self._asym_weight = np.ascontiguousarray(t["asym.weight"].transpose(0, 2, 1))
+        self._asym_bias = t["asym.bias"]
         self._center = t["norm.center"]
         self._inv_scale = 1.0 / t["norm.scale"]
         fnomin, r0, nompres = (float(v) for v in t["tyre.constants"])
         self.constants = TyreConstants(fnomin, r0, nompres)
         self.force_bound, self.moment_bound = (float(v) for v in t["guard.bounds"])
-        self._feature_signs = FEATURE_SIGNS[:, None, :]
-        self._output_signs = NET_OUTPUT_SIGNS[:, None, :]
-        self._folded = _FoldedMirrorMLP(self._weights, self._biases, self._center, self._inv_scale)
+        self.calibration = np.array(t["calibration.std"], float)
+        self._calibration_rows = [tuple(row) for row in self.calibration.tolist()]
+        self._unit = np.array([1.0, 1.0, r0])
+        self._learned = list(LEARNED_COMPONENTS)
+        self._folded = _FoldedEnsemble(self._weights, self._biases, self._asym_weight, self._asym_bias,
+                                       self._center, self._inv_scale)
 
     @property
     def version(self) -> str:
@@ -75,35 +88,49 @@ class LearnedFusion:
         return f"{self.path.name}@{self.sha256[:12]}"
 
     def correction(self, features: np.ndarray) -> np.ndarray:
-        """(d, raw gain)(x) for raw features (N, F): the mirror-averaged MLP output (N, 6)."""
+        """(d, raw gain)(x) of every member for raw features (N, F): (N, K, 6), the mirror average
+        plus the asymmetric head, written as `network.FusionNet.correction` (unfolded)."""
         z = (features - self._center) * self._inv_scale
-        h = z[None, :, :] * self._feature_signs                      # (4, N, F)
-        last = len(self._weights) - 1
-        for i, (w, b) in enumerate(zip(self._weights, self._biases)):
-            h = h @ w + b
-            if i < last:
-                h = np.tanh(h)
-        return (h * self._output_signs).mean(axis=0)
+        h = (z[None, :, :] * FEATURE_SIGNS[:, None, :])[:, None]                # (4, 1, N, F)
+        for w, b in zip(self._weights[:-1], self._biases[:-1]):
+            h = np.tanh(h @ w + b[:, None, :])                                   # (4, K, N, H)
+        out = h @ self._weights[-1] + self._biases[-1][:, None, :]
+        symmetric = (out * NET_OUTPUT_SIGNS[:, None, None, :]).mean(axis=0)
+        asymmetric = h[0] @ self._asym_weight + self._asym_bias[:, None, :]
+        return (symmetric + asymmetric).transpose(1, 0, 2)
 
-    def _guarded(self, pac: np.ndarray, d: np.ndarray, S: np.ndarray) -> np.ndarray:
-        r0 = self.constants.R0
-        gain = 1.0 + GAIN_LIMIT * np.tanh(d[:, 3:] / GAIN_LIMIT)
-        Fx = pac[:, 0] * gain[:, 0] + S * d[:, 0]
-        Fy = pac[:, 1] * gain[:, 1] + S * d[:, 1]
-        Mz = pac[:, 2] * gain[:, 2] + S * r0 * d[:, 2]
+    def combine(self, pacejka: np.ndarray, S: np.ndarray, correction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(fused (N, 3), std (N, 6)) from the MF's (Fx, Fy, Mz) (N, 3), the force scale (N,) and the
+        members' corrections (N, K, 6): each member's force, their guarded mean and calibrated spread."""
+        gain = 1.0 + GAIN_LIMIT * np.tanh(correction[..., 3:] / GAIN_LIMIT)
+        forces = pacejka[:, None, :] * gain + (S[:, None] * self._unit)[:, None, :] * correction[..., :3]
+        mean = forces.mean(axis=1)
+        std = np.empty((len(S), 6))
+        a, b = self.calibration[:, 0], self.calibration[:, 1]
+        std[:] = b
+        std[:, self._learned] = np.sqrt(a[self._learned] ** 2 * forces.var(axis=1) + b[self._learned] ** 2)
+        return self._guard(mean, S), std
+
+    def _guard(self, forces: np.ndarray, S: np.ndarray) -> np.ndarray:
+        Fx, Fy, Mz = forces[:, 0], forces[:, 1], forces[:, 2]
         magnitude = np.sqrt(Fx * Fx + Fy * Fy + MAGNITUDE_EPS ** 2)
         radial = np.minimum(self.force_bound * S / magnitude, 1.0)
-        limit = self.moment_bound * S * r0
+        limit = self.moment_bound * S * self.constants.R0
         return np.stack([Fx * radial, Fy * radial, np.clip(Mz, -limit, limit)], axis=1)
 
-    def fuse_batch(self, op: Mapping[str, np.ndarray], pacejka: np.ndarray, brush: np.ndarray,
-                   relaxed: np.ndarray) -> np.ndarray:
-        """Fused (Fx, Fy, Mz) for N samples: `op` maps OPERATING_POINT names to (N,) arrays,
-        `relaxed` is (N, 2) kappa', alpha'."""
+    def predict_batch(self, op: Mapping[str, np.ndarray], pacejka: np.ndarray, brush: np.ndarray,
+                      relaxed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(fused (N, 3) Fx, Fy, Mz; std (N, 6) Fx, Fy, Fz, Mx, My, Mz) for N samples: `op` maps
+        OPERATING_POINT names to (N,) arrays, `relaxed` is (N, 2) kappa', alpha'."""
         pac, bru = _fxfymz(pacejka).reshape(-1, 3), _fxfymz(brush).reshape(-1, 3)
         x = build_features(op, pac, bru, relaxed, self.constants)
         S = force_scale(op["Fz"], op["road_friction"]) * np.ones(len(pac))
-        return self._guarded(pac, self.correction(x), S)
+        return self.combine(pac, S, self.correction(x))
+
+    def fuse_batch(self, op: Mapping[str, np.ndarray], pacejka: np.ndarray, brush: np.ndarray,
+                   relaxed: np.ndarray) -> np.ndarray:
+        """Fused (Fx, Fy, Mz) for N samples (`predict_batch` without the standard deviation)."""
+        return self.predict_batch(op, pacejka, brush, relaxed)[0]
 
     def fuse_output(self, inp: Any, out: Any) -> tuple[float, float, float]:
         """`fuse` from a `physics.wheel.WheelOutput` (pacejka, brush and the relaxed slips)."""
@@ -115,19 +142,62 @@ class LearnedFusion:
         float64 rounding)."""
         return self.fuse_many(((inp, pacejka, brush, kappa_relaxed, alpha_relaxed),))[0]
 
-    def fuse_many(self, samples: Sequence[tuple[Any, Sequence[float], Sequence[float], float, float]]
-                  ) -> list[tuple[float, float, float]]:
-        """`fuse` for each (inp, pacejka, brush, kappa_relaxed, alpha_relaxed), with one pass of the
-        folded network `_FoldedMirrorMLP` for all of them (the node's hot path: the states of one
-        wake-up; the network's numpy calls then cost the same for 1 sample or 30)."""
+    def fuse_many(self, samples: Sequence[Sample]) -> list[tuple[float, float, float]]:
+        """`fuse` for each (inp, pacejka, brush, kappa_relaxed, alpha_relaxed), in one pass."""
+        return self.predict_many(samples)[0]
+
+    def predict_many(self, samples: Sequence[Sample]) -> tuple[list[tuple[float, float, float]], list[list[float]]]:
+        """(fused (Fx, Fy, Mz), std (6)) for each (inp, pacejka, brush, kappa_relaxed, alpha_relaxed),
+        with one pass of the folded ensemble `_FoldedEnsemble` for all of them (the node's hot path:
+        the states of one wake-up; its numpy calls then cost about the same for 1 sample or 30)."""
         rows = [self._features(*sample) for sample in samples]
         corrections = self._folded.correction(np.array([features for features, _ in rows], dtype=float))
-        return [self._guarded_one(scales, correction) for (_, scales), correction in zip(rows, corrections)]
+        fused, std = [], []
+        for (_, scales), correction in zip(rows, corrections.reshape(len(rows), -1).tolist()):  # member-major
+            f, s = self._combine_one(scales, correction)
+            fused.append(f)
+            std.append(s)
+        return fused, std
+
+    def _combine_one(self, scales: tuple[float, float, float, float], correction: Sequence[float]
+                     ) -> tuple[tuple[float, float, float], list[float]]:
+        """`combine` for one sample on python floats: at the node's few samples per call a numpy
+        pass over (N, K, 6) measured 3-4x slower than this loop (`bench_fusion`), because every numpy
+        call costs more than its arithmetic. `correction` is the sample's K x 6 values, member-major."""
+        S, pfx, pfy, pmz = scales
+        tanh = math.tanh
+        unit = (S, S, S * self.constants.R0)
+        pac = (pfx, pfy, pmz)
+        k_inv = 1.0 / self.members
+        mean, var = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+        for c in range(3):
+            p, u = pac[c], unit[c]
+            total = total2 = 0.0
+            for j in range(c, 6 * self.members, 6):
+                f = p * (1.0 + GAIN_LIMIT * tanh(correction[j + 3] / GAIN_LIMIT)) + u * correction[j]
+                total += f
+                total2 += f * f
+            m = total * k_inv
+            mean[c] = m
+            v = total2 * k_inv - m * m      # population variance; rounding may leave it a hair below 0
+            var[c] = v if v > 0.0 else 0.0
+        Fx, Fy, Mz = mean
+        magnitude = math.sqrt(Fx * Fx + Fy * Fy + MAGNITUDE_EPS ** 2)
+        radial = self.force_bound * S / magnitude
+        radial = 1.0 if 1.0 < radial else radial                             # min(radial, 1)
+        limit = self.moment_bound * unit[2]
+        Mz = -limit if -limit > Mz else Mz                                   # min(max(Mz, -limit), limit)
+        Mz = limit if limit < Mz else Mz
+        (ax, bx), (ay, by), (_, bz), (_, bmx), (_, bmy), (am, bm) = self._calibration_rows
+        sqrt = math.sqrt
+        std = [sqrt(ax * ax * var[0] + bx * bx), sqrt(ay * ay * var[1] + by * by), bz, bmx, bmy,
+               sqrt(am * am * var[2] + bm * bm)]
+        return (Fx * radial, Fy * radial, Mz), std
 
     def _features(self, inp: Any, pacejka: Sequence[float], brush: Sequence[float], kappa_relaxed: float,
-                  alpha_relaxed: float) -> tuple[list[float], tuple[float, float, float, float, float]]:
+                  alpha_relaxed: float) -> tuple[list[float], tuple[float, float, float, float]]:
         """The raw features in FEATURES order (as build_features) and the constant 1 that carries the
-        bias; and (S, S R0, Pacejka Fx, Fy, Mz) for the guard."""
+        bias; and (S, Pacejka Fx, Fy, Mz)."""
         pfx, pfy, pmz = _three(pacejka)
         bfx, bfy, bmz = _three(brush)
         c = self.constants
@@ -143,74 +213,69 @@ class LearnedFusion:
                     atan(kappa_relaxed / slip_unit), atan(math.tan(alpha_relaxed) / slip_unit),
                     inp.gamma, inp.phit, Fz / c.FNOMIN, inp.P / c.NOMPRES,
                     pfx / S, pfy / S, pmz / ms, bfx / S, bfy / S, bmz / ms, 1.0]
-        return features, (S, ms, pfx, pfy, pmz)
-
-    def _guarded_one(self, scales: tuple[float, float, float, float, float],
-                     correction: Sequence[float]) -> tuple[float, float, float]:
-        """`_guarded` for one sample, on python floats."""
-        S, ms, pfx, pfy, pmz = scales
-        dx, dy, dm, gx, gy, gm = correction
-        tanh = math.tanh
-        Fx = pfx * (1.0 + GAIN_LIMIT * tanh(gx / GAIN_LIMIT)) + S * dx
-        Fy = pfy * (1.0 + GAIN_LIMIT * tanh(gy / GAIN_LIMIT)) + S * dy
-        Mz = pmz * (1.0 + GAIN_LIMIT * tanh(gm / GAIN_LIMIT)) + ms * dm
-        magnitude = math.sqrt(Fx * Fx + Fy * Fy + MAGNITUDE_EPS ** 2)
-        radial = self.force_bound * S / magnitude
-        radial = 1.0 if 1.0 < radial else radial                             # min(radial, 1)
-        limit = self.moment_bound * ms
-        Mz = -limit if -limit > Mz else Mz                                   # min(max(Mz, -limit), limit)
-        Mz = limit if limit < Mz else Mz
-        return Fx * radial, Fy * radial, Mz
+        return features, (S, pfx, pfy, pmz)
 
 
-class _FoldedMirrorMLP:
+class _FoldedEnsemble:
     """`LearnedFusion.correction` for the node's few samples at a time, with the normalisation, the
-    four mirrors, the biases and the 1/4 of the group average folded into the weights once, so that
-    a call is three matrix products and two tanh (at this size each numpy call costs more than its
-    arithmetic).
+    four mirrors, the biases, the 1/4 of the group average and the asymmetric head folded into the
+    weights once, and the K members stacked, so that a call is three batched matrix products and two
+    tanh for the whole ensemble (at this size each numpy call costs more than its arithmetic; K
+    separate passes would multiply the calls by K).
 
-    The network (`network.FusionNet.correction`) with M_s = diag(FEATURE_SIGNS[s]),
+    The network (`network.FusionNet.correction`) of member k with M_s = diag(FEATURE_SIGNS[s]),
     T_s = diag(NET_OUTPUT_SIGNS[s]), D = diag(1 / scale), c = center, layers l = 1..L:
-        h_s^0 = M_s D (x - c),   h_s^l = tanh(W_l h_s^(l-1) + b_l),
-        (d, g)(x) = 1/4 sum_s T_s (W_L h_s^(L-1) + b_L).
-    Folded:
+        h_sk^0 = M_s D (x - c),   h_sk^l = tanh(W_lk h_sk^(l-1) + b_lk),
+        (d, g)_k(x) = 1/4 sum_s T_s (W_Lk h_sk^(L-1) + b_Lk) + A_k h_(id)k^(L-1) + c_k.
+    Folded, per member k (a stack over k, multiplied by one `np.matmul` per layer):
     - every layer input carries a constant 1 (homogeneous coordinates), so a bias is one more row
       of its layer's matrix: [x, 1] for the features, and for the hidden layers one more unit whose
       pre-activation is BIAS_UNIT_PREACTIVATION, i.e. tanh = 1.0 exactly;
-    - layer 1, all mirrors in one product of [x, 1] with a ((F+1) x 4(H_1+1)) matrix, because
-          W_1 h_s^0 + b_1 = (W_1 M_s D) x + (b_1 - W_1 M_s D c);
-    - hidden layers 2..L-1: W_l is the same for every mirror, so the (4, H+1) stack (one row per
-      mirror) times the layer's matrix is one product, without a block diagonal's 4x wasted work;
-    - last layer: 1/4 sum_s T_s (W_L h_s + b_L) = vec(h) A_L, block s of A_L = [W_L^T; b_L^T] T_s / 4.
+    - layer 1, all four mirrors in one ((F+1) x 4(H_1+1)) matrix, because
+      W_1k h_s^0 + b_1k = (W_1k M_s D) x + (b_1k - W_1k M_s D c): [x, 1] (N, F+1) against the
+      (K, F+1, 4(H_1+1)) stack gives (K, N, 4(H_1+1)), which is (K, 4N, H_1+1) without a copy (a row
+      per sample and mirror);
+    - hidden layers 2..L-1: (K, 4N, H+1) times the (K, H+1, H'+1) stack of the members' layers;
+    - last layer: per sample the row vec(h) (4(H+1)) of member k times its (4(H+1) x 6) matrix, whose
+      block s is [W_Lk^T; b_Lk^T] T_s / 4 (+ [A_k^T; c_k^T] for s = identity).
+    No array is copied between the products (`bench_fusion` measured the alternatives: a block
+    diagonal matrix for the members does K times the arithmetic; one wide product per layer needs a
+    transposed copy between layers).
     Only the float64 rounding order differs from `correction` (a test holds `fuse` equal to `fuse_batch`),
     except that a non-finite feature makes every output NaN (0 * inf on the bias unit's column); the
     node rejects non-finite states before they get here.
-    The products are `ndarray.dot`, not `@`: at these sizes `@` (the matmul ufunc) measured 2-3x slower.
     """
 
-    def __init__(self, weights: Sequence[np.ndarray], biases: Sequence[np.ndarray], center: np.ndarray,
-                 inv_scale: np.ndarray) -> None:
-        # weights[l] is W_l^T (inputs x outputs), as LearnedFusion stores them
+    def __init__(self, weights: Sequence[np.ndarray], biases: Sequence[np.ndarray], asym_weight: np.ndarray,
+                 asym_bias: np.ndarray, center: np.ndarray, inv_scale: np.ndarray) -> None:
+        # weights[l] is (K, inputs, outputs), biases[l] (K, outputs), as LearnedFusion stores them
         if len(weights) < 2:
             raise CheckpointError("the fusion network needs at least one hidden layer")
         if np.any(np.tanh(np.full(9, BIAS_UNIT_PREACTIVATION)) != 1.0):          # SIMD body and tail
             raise RuntimeError("this numpy's tanh does not saturate to 1.0; the bias unit needs it")
-        w_first, b_first = weights[0], biases[0]
-        self.first = np.hstack([_affine(msd[:, None] * w_first, b_first - (msd * center) @ w_first, True)
-                                for msd in FEATURE_SIGNS * inv_scale])           # msd = diagonal of M_s D
+        self.members = weights[0].shape[0]
         self.n_mirrors = len(FEATURE_SIGNS)
-        self.hidden = [_affine(w, b, True) for w, b in zip(weights[1:-1], biases[1:-1])]
-        last = _affine(weights[-1], biases[-1], False)
-        self.last = np.ascontiguousarray(np.vstack([last * (t / self.n_mirrors) for t in NET_OUTPUT_SIGNS]))
+        self.first = np.stack([np.hstack([_affine(msd[:, None] * w, b - (msd * center) @ w, True)
+                                          for msd in FEATURE_SIGNS * inv_scale])  # msd = diagonal of M_s D
+                               for w, b in zip(weights[0], biases[0])])
+        self.hidden = [np.stack([_affine(w, b, True) for w, b in zip(wl, bl)])     # (K, H + 1, H' + 1)
+                       for wl, bl in zip(weights[1:-1], biases[1:-1])]
+        last = []
+        for k in range(self.members):
+            member = _affine(weights[-1][k], biases[-1][k], False)
+            blocks = [member * (signs / self.n_mirrors) for signs in NET_OUTPUT_SIGNS]
+            blocks[0] = blocks[0] + _affine(asym_weight[k], asym_bias[k], False)  # mirror 0 is the identity
+            last.append(np.vstack(blocks))
+        self.last = np.ascontiguousarray(np.stack(last))                           # (K, 4(H + 1), 6)
 
-    def correction(self, x: np.ndarray) -> list[list[float]]:
-        """(dFx, dFy, dMz, raw gain Fx, Fy, Mz) per row of the augmented raw features x (N, F + 1),
-        each row [features, 1]."""
+    def correction(self, x: np.ndarray) -> np.ndarray:
+        """(N, K, 6): (dFx, dFy, dMz, raw gain Fx, Fy, Mz) of each member per row of the augmented raw
+        features x (N, F + 1), each row [features, 1] (a view of a (K, N, 6) array)."""
         n = x.shape[0]
-        h = np.tanh(x.dot(self.first)).reshape(n * self.n_mirrors, -1)   # (4N, H_1 + 1): a row per mirror
+        h = np.tanh(np.matmul(x, self.first)).reshape(self.members, n * self.n_mirrors, -1)  # (K, 4N, H_1 + 1)
         for w in self.hidden:
-            h = np.tanh(h.dot(w))
-        return h.reshape(n, -1).dot(self.last).tolist()
+            h = np.tanh(np.matmul(h, w))
+        return np.matmul(h.reshape(self.members, n, -1), self.last).transpose(1, 0, 2)
 
 
 def _affine(w: np.ndarray, b: np.ndarray, bias_unit: bool) -> np.ndarray:

@@ -1,8 +1,9 @@
-"""The fusion network (torch): a friction-relative residual on the Magic Formula, with a physics guard.
+"""The fusion network (torch): an ensemble of friction-relative residuals on the Magic Formula, with a
+symmetry prior and a physics guard. `docs/FUSION.md` explains the structure and the reasons.
 
-Choice: residual on the Magic Formula, not a learned blend.
-    F_fused = F_MF * (1 + g(x)) + S * d(x)          (Fx, Fy; S = max(mu_road Fz, 1 N), `features.py`)
-    Mz_fused = Mz_MF * (1 + g_M(x)) + S * R0 * d_M(x)
+Residual on the Magic Formula, not a learned blend (per ensemble member k = 1..K):
+    F_k = F_MF * (1 + g_k(x)) + S * d_k(x)          (Fx, Fy; S = max(mu_road Fz, 1 N), `features.py`)
+    Mz_k = Mz_MF * (1 + g_M,k(x)) + S * R0 * d_M,k(x)
     g = GAIN_LIMIT * tanh(raw gain / GAIN_LIMIT)    (a bounded gain on the MF, |g| < GAIN_LIMIT)
 The network sees the operating point and *both* model outputs (the brush output carries the
 transient slip state, the MF the steady-state shape), so it can learn any blend, but it is not
@@ -12,27 +13,30 @@ MF keeps the fused output at the MF when the correction is zero (an untrained or
 degrades to the better steady-state model, not to garbage), and making the correction relative to
 S lets it transfer to road-friction levels absent from training. The gain term carries a
 friction or stiffness mismatch as a ratio of the MF force, which the MF's own combined-slip
-weighting then carries into combined slip: measured, a network with the additive term alone
-learned the braking mismatch from straight braking but not in braking with some steering.
+weighting then carries into combined slip.
 
-The physics guard (exact, by construction, in this order):
-1. Mirror equivariance. With the mirror group G = {identity, kappa mirror, lateral mirror, both}
-   acting on the features by the signs in `features.FEATURE_SIGNS` and on (Fx, Fy, Mz) by
-   `features.NET_OUTPUT_SIGNS` (T_s on the additive part, +1 on the gains), the network output is
-   the group average
-       (d, g)(x) = 1/4 * sum_{s in G} T_s mlp(M_s x),
-   so d(M_s x) = T_s d(x) and g(M_s x) = g(x) for every s: the correction to Fx is odd in kappa and
-   even in the lateral slips, the corrections to Fy and Mz are odd in (alpha, gamma, phit) and even
-   in kappa, and the gains are even in all slips (the MF force they multiply carries the parity).
-   Consequently fuse(M_s inputs, M_s models) = T_s fuse(inputs, models): the fused force is odd in
-   slip exactly as far as the two physics models are (the MF's conicity/ply-steer shifts and the
-   brush's 1 + kappa are theirs, not the network's).
-2. Friction bound on the total fused force. The horizontal force is scaled radially so that
-       |(Fx, Fy)| <= B_F * S      (a friction circle with B_F = `force_bound`)
-   and the moment is clamped to |Mz| <= B_M * S * R0 (B_M = `moment_bound`). B_F and B_M are fixed
-   when training starts: GUARD_MARGIN times the 99.9th percentile of |F_ref|/S and |Mz_ref|/(S R0)
-   on the training data, and stored in the checkpoint. Both the radial factor and the clamp are
-   even under the mirrors, so step 2 keeps step 1's symmetry.
+Correction = symmetric part + asymmetric part (the symmetry is a prior, not a constraint).
+With the mirror group G = {identity, kappa mirror, lateral mirror, both} acting on the features by
+the signs in `features.FEATURE_SIGNS` and on the outputs by `features.NET_OUTPUT_SIGNS`, and h_s the
+last hidden layer of the member's MLP evaluated on the mirrored features M_s x:
+    (d, g)(x) = 1/4 * sum_{s in G} T_s (W h_s + b)   +   (A h_id + c)
+The first term is exactly equivariant (odd corrections, even gains). The second, the asymmetric
+head (A, c), reads the same hidden units of the unmirrored input, so it can represent any function
+of x, in particular the zero-slip offsets of a real tyre (conicity, ply steer, rolling resistance,
+residual aligning torque: MF's SHx, SVx, SHy, SVy, SHt, SSr) and asymmetric peaks. It starts at zero
+and the training loss adds `asymmetry_prior * (|A|^2 + |c|^2)` per member: a Gaussian prior centred
+on the symmetric model, which the data overrules where it shows an asymmetry (see `train.py`).
+
+Ensemble: K members with independent initialisations, trained side by side on the same batches
+(one batched matrix product per layer for all K and all four mirrors). The served force is the
+guarded mean of the members' forces; their spread, scaled by a calibration fitted on validation
+data (`uncertainty.py`), is the published standard deviation.
+
+The physics guard on the fused force (exact, by construction): the horizontal force is scaled
+radially so that |(Fx, Fy)| <= B_F * S (a friction circle with B_F = `force_bound`), and the moment
+is clamped to |Mz| <= B_M * S * R0 (B_M = `moment_bound`). B_F and B_M are fixed when training
+starts: GUARD_MARGIN times the 99.9th percentile of |F_ref|/S and |Mz_ref|/(S R0) on the training
+data, and stored in the checkpoint.
 """
 from __future__ import annotations
 
@@ -40,7 +44,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from tyre_node.fusion.features import FEATURE_SIGNS, FEATURES, NET_OUTPUT_SIGNS, NET_OUTPUTS
+from tyre_node.fusion.features import DEFAULT_MEMBERS, FEATURE_SIGNS, FEATURES, NET_OUTPUT_SIGNS, NET_OUTPUTS
 
 GUARD_MARGIN = 1.25
 GUARD_QUANTILE = 0.999
@@ -51,22 +55,33 @@ MAGNITUDE_EPS = 1e-9
 GAIN_LIMIT = 0.5
 
 
+def _uniform(shape: tuple[int, ...], fan_in: int) -> nn.Parameter:
+    """torch.nn.Linear's default initialisation, U(-1/sqrt(fan_in), 1/sqrt(fan_in))."""
+    bound = 1.0 / np.sqrt(fan_in)
+    return nn.Parameter(torch.empty(shape).uniform_(-bound, bound))
+
+
 class FusionNet(nn.Module):
-    """MLP correction g with the mirror-equivariant average and the friction guard (module docstring)."""
+    """K MLP corrections (symmetric part + asymmetric head), their mean and the friction guard
+    (module docstring). Layer l of member k: weights[l][k] is (out, in), as torch.nn.Linear."""
 
     def __init__(self, center: np.ndarray, scale: np.ndarray, R0: float, force_bound: float,
-                 moment_bound: float, hidden: tuple[int, ...] = DEFAULT_HIDDEN) -> None:
+                 moment_bound: float, hidden: tuple[int, ...] = DEFAULT_HIDDEN,
+                 members: int = DEFAULT_MEMBERS) -> None:
         super().__init__()
-        sizes = (len(FEATURES), *hidden)
-        layers: list[nn.Module] = []
+        sizes = (len(FEATURES), *hidden, len(NET_OUTPUTS))
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
         for n_in, n_out in zip(sizes[:-1], sizes[1:]):
-            layers += [nn.Linear(n_in, n_out), nn.Tanh()]
-        last = nn.Linear(sizes[-1], len(NET_OUTPUTS))
+            self.weights.append(_uniform((members, n_out, n_in), n_in))
+            self.biases.append(_uniform((members, n_out), n_in))
         # Start at the Magic Formula: a zero correction until the data says otherwise.
-        nn.init.zeros_(last.weight)
-        nn.init.zeros_(last.bias)
-        self.mlp = nn.Sequential(*layers, last)
+        nn.init.zeros_(self.weights[-1])
+        nn.init.zeros_(self.biases[-1])
+        self.asym_weight = nn.Parameter(torch.zeros(members, len(NET_OUTPUTS), sizes[-2]))
+        self.asym_bias = nn.Parameter(torch.zeros(members, len(NET_OUTPUTS)))
         self.hidden = tuple(hidden)
+        self.members = members
         self.register_buffer("center", torch.as_tensor(center, dtype=torch.float32))
         self.register_buffer("scale", torch.as_tensor(scale, dtype=torch.float32))
         self.register_buffer("feature_signs", torch.as_tensor(FEATURE_SIGNS, dtype=torch.float32))
@@ -76,25 +91,43 @@ class FusionNet(nn.Module):
         self.register_buffer("moment_bound", torch.tensor(float(moment_bound)))
 
     def correction(self, features: torch.Tensor) -> torch.Tensor:
-        """(d, raw gain)(x): the group-averaged network output (N, 6); d in units of S (forces) and
-        S*R0 (moment)."""
+        """(d, raw gain)(x) of every member, (K, N, 6): the mirror-averaged output plus the
+        asymmetric head; d in units of S (forces) and S*R0 (moment)."""
         z = (features - self.center) / self.scale
-        mirrored = z.unsqueeze(0) * self.feature_signs.unsqueeze(1)          # (4, N, F)
-        g = self.mlp(mirrored) * self.output_signs.unsqueeze(1)              # (4, N, 6)
-        return g.mean(dim=0)
+        h = (z.unsqueeze(0) * self.feature_signs.unsqueeze(1)).unsqueeze(1)  # (4 mirrors, 1, N, F)
+        for w, b in zip(self.weights[:-1], self.biases[:-1]):
+            h = torch.tanh(h @ w.transpose(1, 2) + b.unsqueeze(1))         # (4, K, N, H)
+        out = h @ self.weights[-1].transpose(1, 2) + self.biases[-1].unsqueeze(1)
+        symmetric = (out * self.output_signs[:, None, None, :]).mean(dim=0)
+        asymmetric = h[0] @ self.asym_weight.transpose(1, 2) + self.asym_bias.unsqueeze(1)
+        return symmetric + asymmetric
 
-    def forward(self, features: torch.Tensor, pacejka: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
-        """Fused (Fx, Fy, Mz), shape (N, 3); `pacejka` is the MF's (Fx, Fy, Mz), S the force scale."""
+    def member_forces(self, features: torch.Tensor, pacejka: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
+        """Each member's unguarded (Fx, Fy, Mz), (K, N, 3)."""
         d = self.correction(features)
-        gain = 1.0 + GAIN_LIMIT * torch.tanh(d[:, 3:] / GAIN_LIMIT)
-        Fx = pacejka[:, 0] * gain[:, 0] + S * d[:, 0]
-        Fy = pacejka[:, 1] * gain[:, 1] + S * d[:, 1]
-        Mz = pacejka[:, 2] * gain[:, 2] + S * self.R0 * d[:, 2]
+        gain = 1.0 + GAIN_LIMIT * torch.tanh(d[..., 3:] / GAIN_LIMIT)
+        unit = torch.stack([S, S, S * self.R0], dim=1)                          # (N, 3)
+        return pacejka * gain + unit * d[..., :3]
+
+    def guard(self, forces: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
+        """The friction circle on (Fx, Fy) and the clamp on Mz, for (..., N, 3) forces."""
+        Fx, Fy, Mz = forces[..., 0], forces[..., 1], forces[..., 2]
         magnitude = torch.sqrt(Fx * Fx + Fy * Fy + MAGNITUDE_EPS ** 2)
         radial = torch.clamp(self.force_bound * S / magnitude, max=1.0)
         moment_limit = self.moment_bound * S * self.R0
         Mz = torch.maximum(torch.minimum(Mz, moment_limit), -moment_limit)
-        return torch.stack([Fx * radial, Fy * radial, Mz], dim=1)
+        return torch.stack([Fx * radial, Fy * radial, Mz], dim=-1)
+
+    def forward(self, features: torch.Tensor, pacejka: torch.Tensor, S: torch.Tensor,
+                members: bool = False) -> torch.Tensor:
+        """The served fused (Fx, Fy, Mz), (N, 3): the guarded mean of the members' forces; with
+        `members`, each member's guarded forces (K, N, 3) instead (what each member is trained on)."""
+        forces = self.member_forces(features, pacejka, S)
+        return self.guard(forces if members else forces.mean(dim=0), S)
+
+    def asymmetry_penalty(self) -> torch.Tensor:
+        """|A|^2 + |c|^2 summed over the members: the symmetry prior's log-density (up to scale)."""
+        return (self.asym_weight ** 2).sum() + (self.asym_bias ** 2).sum()
 
 
 def guard_bounds(reference: np.ndarray, S: np.ndarray, R0: float) -> tuple[float, float]:
@@ -104,11 +137,3 @@ def guard_bounds(reference: np.ndarray, S: np.ndarray, R0: float) -> tuple[float
     moment_ratio = np.abs(ref[:, 2]) / (S * R0)
     return (GUARD_MARGIN * float(np.quantile(force_ratio, GUARD_QUANTILE)),
             GUARD_MARGIN * float(np.quantile(moment_ratio, GUARD_QUANTILE)))
-
-
-def weight_names(hidden: tuple[int, ...]) -> list[str]:
-    """State-dict names of the MLP's parameters, in layer order (as saved in the checkpoint)."""
-    names = []
-    for i in range(len(hidden) + 1):
-        names += [f"mlp.{2 * i}.weight", f"mlp.{2 * i}.bias"]
-    return names

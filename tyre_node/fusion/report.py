@@ -185,6 +185,7 @@ def write_report(outcome: Any, info: dict[str, Any]) -> Path:
         ok = r["vs_best_single"] <= 0.5 and r["vs_linear"] < 1 and r["vs_sigmoid"] < 1
         lines.append(f"| {ch} | {r['vs_best_single']:.3f} | {r['vs_linear']:.3f} | {r['vs_sigmoid']:.3f} | "
                      f"{'yes' if ok else 'NO'} |")
+    lines += ["", *_uncertainty_lines(info.get("uncertainty"))]
     replay = training["replay"]
     lines += [
         "",
@@ -217,6 +218,25 @@ def write_report(outcome: Any, info: dict[str, Any]) -> Path:
                        or _report_owner(folder / "report.md") == outcome.checkpoint.name else f"{stem}_report.md")
     report.write_text("\n".join(lines), encoding="utf-8")
     return report
+
+
+def _uncertainty_lines(uncertainty: dict[str, Any] | None) -> list[str]:
+    """The held-out coverage table of force/fused_std."""
+    if not uncertainty:
+        return []
+    k = uncertainty["sigmas"]
+    lines = [f"## Uncertainty (force/fused_std): reference within +-{k:g} sigma, on the same held-out data",
+             "",
+             f"{uncertainty['members']} ensemble members; {uncertainty['method']}. Goal: 90-98 % per channel "
+             "(95.4 % for a calibrated Gaussian).",
+             "",
+             "| channel | coverage | RMS sigma | RMS residual | a (spread scale) | b (floor) |",
+             "|---|---:|---:|---:|---:|---:|"]
+    for ch, c in uncertainty["channels"].items():
+        unit = "N m" if ch.startswith("M") else "N"
+        lines.append(f"| {ch} | {100 * c['coverage']:.1f} % | {c['rms_std']:.1f} {unit} | "
+                     f"{c['rms_residual']:.1f} {unit} | {c['a']:.2f} | {c['b']:.1f} {unit} |")
+    return lines
 
 
 def _report_owner(report: Path) -> str:

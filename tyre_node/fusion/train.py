@@ -6,8 +6,14 @@ checkpoint and the report.
 
 - Determinism: `torch.manual_seed(seed)`, one seeded generator for the shuffles, deterministic
   algorithms; the same seed, data and thread count give bit-identical weights.
-- Loss: mean squared error of the fused (Fx, Fy, Mz) against the reference, each channel divided by
-  its mean square on the training set (so Mz counts as much as the forces).
+- Ensemble: `members` networks trained side by side on the same batches, each from its own random
+  initialisation (one batched forward for all of them, `network.FusionNet`).
+- Loss: per member, mean squared error of its guarded (Fx, Fy, Mz) against the reference, each
+  channel divided by its mean square on the training set (so Mz counts as much as the forces),
+  summed over the members; plus `asymmetry_prior` times the squared weights of the asymmetric heads
+  (the symmetry prior, `network.py`).
+- Uncertainty: after the fit, the spread's calibration (`uncertainty.fit_calibration`) is fitted on
+  the early-stopping split.
 - Early stopping: on the validation loss, patience `patience` epochs; the best epoch's weights are
   kept; the learning rate halves after `lr_patience` epochs without improvement.
 - Devices: CPU by default, CUDA when present (`device="auto"`).
@@ -30,7 +36,8 @@ import torch
 from tqdm import tqdm
 
 from tyre_node.fusion.dataset import SampleSet, fxfymz
-from tyre_node.fusion.features import Normalisation, TyreConstants, build_features, force_scale
+from tyre_node.fusion.features import (DEFAULT_ASYMMETRY_PRIOR, DEFAULT_MEMBERS, Normalisation, TyreConstants,
+                                       build_features, force_scale)
 from tyre_node.fusion.network import DEFAULT_HIDDEN, FusionNet, guard_bounds
 
 
@@ -44,6 +51,9 @@ class TrainConfig:
     learning_rate: float = 3e-3
     weight_decay: float = 0.0
     hidden: tuple[int, ...] = DEFAULT_HIDDEN
+    members: int = DEFAULT_MEMBERS
+    # weight of |A|^2 + |c|^2 (the asymmetric heads) in the loss: the symmetry prior's strength
+    asymmetry_prior: float = DEFAULT_ASYMMETRY_PRIOR
     device: str = "auto"
     threads: int | None = None
     progress: bool = True
@@ -51,11 +61,15 @@ class TrainConfig:
 
 @dataclass
 class Arrays:
-    """What the network trains on: raw features, the MF's (Fx, Fy, Mz), force scale, reference."""
+    """What the network trains on: raw features, the MF's (Fx, Fy, Mz), force scale, reference
+    (Fx, Fy, Mz); and for the uncertainty calibration the whole reference wrench and the MF's
+    (Fz, Mx, My), which the fused wrench passes through."""
     features: np.ndarray
     pacejka: np.ndarray
     S: np.ndarray
     reference: np.ndarray
+    wrench: np.ndarray | None = None
+    mf_passthrough: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.S)
@@ -78,7 +92,8 @@ class TrainResult:
 def prepare(samples: SampleSet, constants: TyreConstants) -> Arrays:
     pac, bru = fxfymz(samples.pacejka), fxfymz(samples.brush)
     return Arrays(build_features(samples.op, pac, bru, samples.relaxed, constants), pac,
-                  force_scale(samples.op["Fz"], samples.op["road_friction"]), fxfymz(samples.reference))
+                  force_scale(samples.op["Fz"], samples.op["road_friction"]), fxfymz(samples.reference),
+                  np.asarray(samples.reference, float), np.asarray(samples.pacejka, float)[:, 2:5])
 
 
 def _distributed() -> tuple[int, int]:
@@ -115,19 +130,26 @@ def _tensors(a: Arrays, device: torch.device) -> tuple[torch.Tensor, ...]:
                  for x in (a.features, a.pacejka, a.S, a.reference))
 
 
-def _loss(net: torch.nn.Module, x, pac, S, ref, weights) -> torch.Tensor:
-    err = net(x, pac, S) - ref
-    return (err * err * weights).mean(dim=0).sum()
+def _members_forward(model: torch.nn.Module, x, pac, S) -> torch.Tensor:
+    """Each member's guarded forces (K, N, 3), through the DDP wrapper when there is one (its
+    forward hooks synchronise the gradients)."""
+    return model(x, pac, S, members=True)
+
+
+def _loss(model: torch.nn.Module, net: FusionNet, x, pac, S, ref, weights, prior: float) -> torch.Tensor:
+    err = _members_forward(model, x, pac, S) - ref
+    return (err * err * weights).mean(dim=1).sum() + prior * net.asymmetry_penalty()
 
 
 @torch.no_grad()
 def _evaluate(net: torch.nn.Module, data: tuple[torch.Tensor, ...], weights: torch.Tensor,
               chunk: int = 65536) -> float:
+    """The members' validation loss (summed over the members, as `_loss` without the prior)."""
     x, pac, S, ref = data
     total = torch.zeros((), dtype=torch.float64, device=x.device)
     for i in range(0, len(S), chunk):
-        err = net(x[i:i + chunk], pac[i:i + chunk], S[i:i + chunk]) - ref[i:i + chunk]
-        total += (err * err * weights).sum(dim=0).sum().double()
+        err = _members_forward(net, x[i:i + chunk], pac[i:i + chunk], S[i:i + chunk]) - ref[i:i + chunk]
+        total += (err * err * weights).sum().double()
     return float(total / len(S))
 
 
@@ -143,7 +165,8 @@ def fit(train: Arrays, val: Arrays, constants: TyreConstants, config: TrainConfi
     device = _device(config.device, world)
     norm = Normalisation.fit(train.features)
     force_bound, moment_bound = guard_bounds(train.reference, train.S, constants.R0)
-    net = FusionNet(norm.center, norm.scale, constants.R0, force_bound, moment_bound, config.hidden).to(device)
+    net = FusionNet(norm.center, norm.scale, constants.R0, force_bound, moment_bound, config.hidden,
+                    config.members).to(device)
     model: torch.nn.Module = net
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
@@ -169,7 +192,7 @@ def fit(train: Arrays, val: Arrays, constants: TyreConstants, config: TrainConfi
         for s in range(steps):
             idx = order[s * batch:(s + 1) * batch][my_rank::world]
             optimiser.zero_grad(set_to_none=True)
-            loss = _loss(model, *(t[idx] for t in train_t), weights)
+            loss = _loss(model, net, *(t[idx] for t in train_t), weights, config.asymmetry_prior)
             loss.backward()
             optimiser.step()
             running += float(loss.detach())
@@ -186,14 +209,56 @@ def fit(train: Arrays, val: Arrays, constants: TyreConstants, config: TrainConfi
             if stale >= config.patience:
                 break
     net.load_state_dict(best_state)
-    return TrainResult(checkpoint_tensors(net, constants), tuple(config.hidden), history, best_epoch, epoch,
+    tensors = checkpoint_tensors(net, constants, calibrate(net, constants, val))
+    return TrainResult(tensors, tuple(config.hidden), history, best_epoch, epoch,
                        time.perf_counter() - start, world, str(device), n)
 
 
-def checkpoint_tensors(net: FusionNet, constants: TyreConstants) -> dict[str, np.ndarray]:
+def calibrate(net: FusionNet, constants: TyreConstants, val: Arrays) -> np.ndarray:
+    """The (6, 2) `calibration.std` of the trained ensemble, fitted on the validation arrays: the
+    served (numpy, float64) members' spread and fused residual, so the calibration is of what serves."""
+    from tyre_node.fusion.checkpoint import Checkpoint
+    from tyre_node.fusion.inference import LearnedFusion
+    from tyre_node.fusion.uncertainty import fit_calibration
+
+    placeholder = np.tile([0.0, 1.0], (6, 1))
+    draft = LearnedFusion(Checkpoint(None, {k: np.asarray(v, float) for k, v in
+                                            checkpoint_tensors(net, constants, placeholder).items()},
+                                     net.hidden, ""))
+    corrections = draft.correction(val.features)
+    fused, _ = draft.combine(val.pacejka, val.S, corrections)
+    variance = _member_variance(draft, val, corrections)
+    if val.wrench is None or val.mf_passthrough is None:  # only (Fx, Fy, Mz) known: NaN (ignored) for the rest
+        unknown = np.full((len(val), 3), np.nan)
+        wrench = np.column_stack([val.reference[:, :2], unknown, val.reference[:, 2]])
+        passthrough = unknown
+    else:
+        wrench, passthrough = val.wrench, val.mf_passthrough
+    served = np.column_stack([fused[:, :2], passthrough, fused[:, 2]])
+    return fit_calibration(variance, wrench - served)
+
+
+def _member_variance(fusion: Any, val: Arrays, corrections: np.ndarray) -> np.ndarray:
+    """(N, 6) variance of the members' forces per wrench component (0 where the MF passes through)."""
+    from tyre_node.fusion.inference import GAIN_LIMIT
+
+    gain = 1.0 + GAIN_LIMIT * np.tanh(corrections[..., 3:] / GAIN_LIMIT)
+    unit = val.S[:, None] * np.array([1.0, 1.0, fusion.constants.R0])
+    forces = val.pacejka[:, None, :] * gain + unit[:, None, :] * corrections[..., :3]
+    variance = np.zeros((len(val), 6))
+    variance[:, [0, 1, 5]] = forces.var(axis=1)
+    return variance
+
+
+def checkpoint_tensors(net: FusionNet, constants: TyreConstants, calibration: np.ndarray) -> dict[str, np.ndarray]:
     """The tensors `checkpoint.save_checkpoint` stores for this network."""
-    tensors = {k: v.detach().cpu().numpy() for k, v in net.mlp.state_dict().items()}
-    tensors = {f"mlp.{k}": v for k, v in tensors.items()}
+    tensors: dict[str, np.ndarray] = {}
+    for i, (w, b) in enumerate(zip(net.weights, net.biases)):
+        tensors[f"mlp.{2 * i}.weight"] = w.detach().cpu().numpy()
+        tensors[f"mlp.{2 * i}.bias"] = b.detach().cpu().numpy()
+    tensors["asym.weight"] = net.asym_weight.detach().cpu().numpy()
+    tensors["asym.bias"] = net.asym_bias.detach().cpu().numpy()
+    tensors["calibration.std"] = np.asarray(calibration, float)
     tensors["norm.center"] = net.center.cpu().double().numpy()
     tensors["norm.scale"] = net.scale.cpu().double().numpy()
     tensors["tyre.constants"] = np.array([constants.FNOMIN, constants.R0, constants.NOMPRES])
@@ -206,9 +271,14 @@ def net_from_tensors(tensors: dict[str, np.ndarray], hidden: tuple[int, ...],
     """A FusionNet holding checkpoint tensors (for tests and further training)."""
     r0 = float(tensors["tyre.constants"][1])
     fb, mb = (float(v) for v in tensors["guard.bounds"])
-    net = FusionNet(tensors["norm.center"], tensors["norm.scale"], r0, fb, mb, hidden)
-    net.mlp.load_state_dict({k.removeprefix("mlp."): torch.as_tensor(np.asarray(v))
-                             for k, v in tensors.items() if k.startswith("mlp.")})
+    members = int(np.shape(tensors["mlp.0.weight"])[0])
+    net = FusionNet(tensors["norm.center"], tensors["norm.scale"], r0, fb, mb, hidden, members)
+    with torch.no_grad():
+        for i, (w, b) in enumerate(zip(net.weights, net.biases)):
+            w.copy_(torch.as_tensor(np.asarray(tensors[f"mlp.{2 * i}.weight"])))
+            b.copy_(torch.as_tensor(np.asarray(tensors[f"mlp.{2 * i}.bias"])))
+        net.asym_weight.copy_(torch.as_tensor(np.asarray(tensors["asym.weight"])))
+        net.asym_bias.copy_(torch.as_tensor(np.asarray(tensors["asym.bias"])))
     net = net.to(dtype)
     if dtype == torch.float64:  # buffers at full precision, not float32 rounded up
         net.center.copy_(torch.as_tensor(tensors["norm.center"], dtype=dtype))
@@ -277,6 +347,25 @@ def baseline_predictions(samples: SampleSet, fusion: Any) -> dict[str, np.ndarra
             "fused": fusion.fuse_batch(samples.op, samples.pacejka, samples.brush, samples.relaxed)}
 
 
+def held_out_coverage(samples: SampleSet, fusion: Any) -> dict[str, Any]:
+    """The fused standard deviation checked on `samples`: per wrench component the share of samples
+    whose reference lies within +-2 sigma (95.4 % for a calibrated Gaussian), the RMS sigma and
+    the RMS residual, and the calibration (a, b) it came from."""
+    from tyre_node.fusion.uncertainty import COVERAGE_SIGMAS, WRENCH, coverage
+
+    fused, std = fusion.predict_batch(samples.op, samples.pacejka, samples.brush, samples.relaxed)
+    served = np.column_stack([fused[:, :2], np.asarray(samples.pacejka, float)[:, 2:5], fused[:, 2]])
+    residual = np.asarray(samples.reference, float) - served
+    inside = coverage(residual, std)
+    return {"sigmas": COVERAGE_SIGMAS, "members": fusion.members,
+            "method": "ensemble spread, variance-scaled, plus a floor: sigma^2 = a^2 var + b^2, (a, b) fitted "
+                      "on the early-stopping split (tyre_node/fusion/uncertainty.py)",
+            "channels": {ch: {"coverage": float(inside[i]), "rms_std": float(np.sqrt(np.nanmean(std[:, i] ** 2))),
+                              "rms_residual": float(np.sqrt(np.nanmean(residual[:, i] ** 2))),
+                              "a": float(fusion.calibration[i, 0]), "b": float(fusion.calibration[i, 1])}
+                         for i, ch in enumerate(WRENCH)}}
+
+
 def _versions() -> dict[str, str]:
     import platform
 
@@ -323,6 +412,7 @@ def run_training(job: TrainJob) -> TrainOutcome:
                                      result.hidden, ""))
     predictions = baseline_predictions(held_out, draft)
     metrics = as_json(compare_models(predictions, fxfymz(held_out.reference)))
+    uncertainty = held_out_coverage(held_out, draft)
     replay = {"train": train_stats.as_dict(), "eval": eval_stats.as_dict() if eval_stats else None}
     info = {
         "architecture_note": "fused = MF * (1 + bounded gain) + S * correction, mirror-averaged MLP, friction-circle guard "
@@ -339,6 +429,7 @@ def run_training(job: TrainJob) -> TrainOutcome:
         "guard": {"force_bound": float(result.tensors["guard.bounds"][0]),
                   "moment_bound": float(result.tensors["guard.bounds"][1])},
         "metrics": {"data": label, "samples": len(held_out), "models": metrics},
+        "uncertainty": uncertainty,
         "versions": _versions(),
     }
     outcome = TrainOutcome(job.output, metrics, predictions, held_out, label, result, replay)

@@ -319,8 +319,12 @@ class ForceClient:
 
     def __init__(self, wheels: Sequence[str] = ("fl", "fr", "rl", "rr"), namespace: str = "",
                  depth: int = 1000, node_name: str = NODE_NAME,
-                 on_output: Callable[[str, str, WrenchStamped], None] | None = None) -> None:
+                 on_output: Callable[[str, str, WrenchStamped], None] | None = None,
+                 outputs: Sequence[str] = MODELS) -> None:
+        """`outputs`: the `force/<output>` topics subscribed (add "fused_std" for the learned
+        fusion's standard deviation)."""
         self.wheels = list(wheels)
+        self.outputs = tuple(outputs)
         self.ns = namespace.rstrip("/")
         self.target = f"{self.ns}/{node_name}"
         self.context = Context()
@@ -329,7 +333,7 @@ class ForceClient:
         qos = reliable_qos(depth)
         self.lock = threading.Lock()
         self.received: dict[tuple[str, str], list[Received]] = {
-            (w, m): [] for w in self.wheels for m in MODELS}
+            (w, m): [] for w in self.wheels for m in self.outputs}
         self.diagnostics: list[DiagnosticArray] = []
         self._on_output = on_output
         self.state_pubs = {w: self.node.create_publisher(JointState, self.topic(w, "state"), qos)
@@ -339,7 +343,7 @@ class ForceClient:
         self._subs = [self.node.create_subscription(
             WrenchStamped, self.topic(w, f"force/{m}"),
             lambda msg, w=w, m=m: self._on_wrench(w, m, msg), qos)
-            for w in self.wheels for m in MODELS]
+            for w in self.wheels for m in self.outputs]
         self._subs.append(self.node.create_subscription(
             DiagnosticArray, "/diagnostics", self._on_diagnostics, reliable_qos(100)))
         self._set_client = self.node.create_client(SetParameters, f"{self.target}/set_parameters")

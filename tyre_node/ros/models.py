@@ -27,9 +27,11 @@ if TYPE_CHECKING:
     from tyre_node.fusion.inference import LearnedFusion
 
 Six = tuple[float, float, float, float, float, float]
-# fuse([(input, wheel output), ...]) -> the fused wrenches, one per pair: a batch, so that the
-# learned fusion runs its network once for all the states of one wake-up
-FuseFunction = Callable[[Sequence[tuple[StateValues, "wheel.WheelOutput"]]], list[Six]]
+# fuse([(input, wheel output), ...]) -> (the fused wrenches, one per pair; their standard deviations,
+# one per pair, or None when the method has no uncertainty): a batch, so that the learned fusion
+# runs its network once for all the states of one wake-up
+FuseFunction = Callable[[Sequence[tuple[StateValues, "wheel.WheelOutput"]]],
+                        tuple[list[Six], "list[Sequence[float]] | None"]]
 
 
 class ModelBuildError(ValueError):
@@ -75,13 +77,14 @@ class ModelBundle:
 
 def fusion_function(cfg: NodeConfig, learned: "LearnedFusion | None" = None) -> FuseFunction:
     """The `fusion.method` as a function of a batch of (input, wheel output) pairs (see
-    FuseFunction): one fused wrench per pair. The blends work component by component on python floats (the same IEEE operations as
-    `physics.blends.linear_blend`, without the numpy round trip)."""
+    FuseFunction): one fused wrench per pair, and its standard deviation for the learned fusion (the
+    other methods have none: None). The blends work component by component on python floats (the
+    same IEEE operations as `physics.blends.linear_blend`, without the numpy round trip)."""
     method = cfg.fusion_method
     if method == "pacejka":
-        return lambda pairs: [out.pacejka for _, out in pairs]
+        return lambda pairs: ([out.pacejka for _, out in pairs], None)
     if method == "brush":
-        return lambda pairs: [out.brush for _, out in pairs]
+        return lambda pairs: ([out.brush for _, out in pairs], None)
     if method == "linear":
         w = cfg.linear_w
         u = 1.0 - w
@@ -90,11 +93,11 @@ def fusion_function(cfg: NodeConfig, learned: "LearnedFusion | None" = None) -> 
             p, b = out.pacejka, out.brush
             return (w * p[0] + u * b[0], w * p[1] + u * b[1], w * p[2] + u * b[2],
                     w * p[3] + u * b[3], w * p[4] + u * b[4], w * p[5] + u * b[5])
-        return lambda pairs: [linear(v, out) for v, out in pairs]
+        return lambda pairs: ([linear(v, out) for v, out in pairs], None)
     if method == "sigmoid":
         s, c = cfg.sigmoid_s, cfg.sigmoid_c
-        return lambda pairs: [tuple(blends.sigmoid_blend(out.pacejka, out.brush, s, c).tolist())
-                              for _, out in pairs]
+        return lambda pairs: ([tuple(blends.sigmoid_blend(out.pacejka, out.brush, s, c).tolist())
+                               for _, out in pairs], None)
     if method == "learned":
         if learned is None:
             raise ModelBuildError("fusion.method=learned needs fusion.checkpoint (a checkpoint "
@@ -104,14 +107,16 @@ def fusion_function(cfg: NodeConfig, learned: "LearnedFusion | None" = None) -> 
 
 
 def _learned_function(learned: "LearnedFusion") -> FuseFunction:
-    """The learned fusion corrects Fx, Fy and Mz; Fz, Mx and My are the Magic Formula's."""
-    fuse_many = learned.fuse_many
+    """The learned fusion corrects Fx, Fy and Mz; Fz, Mx and My are the Magic Formula's. Its standard
+    deviation has all six components (`fusion.uncertainty`)."""
+    predict_many = learned.predict_many
 
-    def fused(pairs: Sequence[tuple[StateValues, "wheel.WheelOutput"]]) -> list[Six]:
-        three = fuse_many([(v, out.pacejka, out.brush, out.kappa_relaxed, out.alpha_relaxed)
-                           for v, out in pairs])
+    def fused(pairs: Sequence[tuple[StateValues, "wheel.WheelOutput"]]
+              ) -> tuple[list[Six], list[Sequence[float]]]:
+        three, std = predict_many([(v, out.pacejka, out.brush, out.kappa_relaxed, out.alpha_relaxed)
+                                   for v, out in pairs])
         return [(fx, fy, out.pacejka[2], out.pacejka[3], out.pacejka[4], mz)
-                for (fx, fy, mz), (_, out) in zip(three, pairs)]
+                for (fx, fy, mz), (_, out) in zip(three, pairs)], std
     return fused
 
 
@@ -202,7 +207,7 @@ def _smoke_test_fusion(physics: Physics, fuse: FuseFunction, defaults: ChannelDe
                              road_friction=1.0, omega=None)
     try:
         out = wheel.step(physics.wheel_model, wheel.WheelState(), probe, 0)
-        (fused,) = fuse([(probe, out)])
+        (fused,), _ = fuse([(probe, out)])
     except Exception as exc:  # noqa: BLE001
         raise ModelBuildError(f"fusion: evaluation at FNOMIN fails: {exc}") from None
     if not all(math.isfinite(x) for x in fused):

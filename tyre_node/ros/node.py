@@ -3,7 +3,8 @@
 Topics (relative, so they live in the node's namespace), per wheel `w` of the `wheels` parameter:
 `wheels/<w>/state` (in), `wheels/<w>/force/reference` (in, optional),
 `wheels/<w>/force/{pacejka,brush,fused}` (out, stamp copied from the state, frame_id =
-frame_prefix + w) and `/diagnostics` (out). All reliable, depth `qos.depth`.
+frame_prefix + w), `wheels/<w>/force/fused_std` (out, learned fusion only: one standard deviation
+per component of force/fused, same stamp) and `/diagnostics` (out). All reliable, depth `qos.depth`.
 
 The active models live in one immutable `ModelBundle`. A parameter change is validated and a
 complete new bundle built inside the set-parameters callback; only then is the single
@@ -54,6 +55,9 @@ from tyre_node.ros.state_msg import DROP_REASONS, parse_state
 
 NODE_NAME = "tyre_node"
 OUTPUT_MODELS: tuple[str, ...] = ("fused", "pacejka", "brush")  # publish order: fused first
+# force/fused_std: one standard deviation per wrench component of force/fused (learned fusion only)
+FUSED_STD = "fused_std"
+OUTPUT_TOPICS: tuple[str, ...] = (*OUTPUT_MODELS, FUSED_STD)
 
 
 def reliable_qos(depth: int) -> QoSProfile:
@@ -154,7 +158,7 @@ class TyreNode(Node):
         """A wheel's publishers and topic names; its subscriptions come later (_subscribe_wheel)."""
         ctx = WheelContext(index=index, name=name, tracker=diag.ReferenceTracker(cfg.rmse_window))
         base = f"wheels/{name}"
-        for model in OUTPUT_MODELS:
+        for model in OUTPUT_TOPICS:
             pub = self.create_publisher(WrenchStamped, f"{base}/force/{model}", self._qos)
             ctx.publishers[model] = pub
             ctx.output_topics[model] = pub.topic_name
@@ -207,14 +211,18 @@ class TyreNode(Node):
         if not evaluated:
             return
         try:
-            fused = bundle.fuse([(e.values, e.out) for e in evaluated])
+            fused, std = bundle.fuse([(e.values, e.out) for e in evaluated])
         except Exception as exc:  # noqa: BLE001 - no input may crash the node
             for e in evaluated:
                 e.ctx.state_model = None
                 self._drop(e.ctx, "non_finite_output", f"fusion failed: {exc}", bundle)
             return
-        for e, wrench in zip(evaluated, fused):
-            self._publish(e, wrench, bundle, recorder)
+        if std is None:
+            for e, wrench in zip(evaluated, fused):
+                self._publish(e, wrench, None, bundle, recorder)
+        else:
+            for e, wrench, sigma in zip(evaluated, fused, std):
+                self._publish(e, wrench, sigma, bundle, recorder)
 
     def _evaluate(self, ctx: WheelContext, data: bytes, bundle: ModelBundle,
                   recorder: Any) -> "_Evaluated | None":
@@ -258,11 +266,12 @@ class TyreNode(Node):
             return None
         return _Evaluated(ctx, sec, nanosec, stamp_ns, parsed.values, out)
 
-    def _publish(self, e: "_Evaluated", fused: Sequence[float], bundle: ModelBundle,
-                 recorder: Any) -> None:
-        """Publish and record one evaluated state's three outputs (serialized once each)."""
+    def _publish(self, e: "_Evaluated", fused: Sequence[float], std: Sequence[float] | None,
+                 bundle: ModelBundle, recorder: Any) -> None:
+        """Publish and record one evaluated state's three outputs, and the fused force's standard
+        deviation when the method has one (serialized once each)."""
         ctx = e.ctx
-        if not math.isfinite(sum(fused)):
+        if not math.isfinite(sum(fused) if std is None else sum(fused) + sum(std)):
             ctx.state_model = None
             self._drop(ctx, "non_finite_output", "the fusion produced NaN/inf", bundle)
             return
@@ -277,6 +286,11 @@ class TyreNode(Node):
             publishers[model].publish(out)
             if recorder is not None:
                 recorder.write(topics[model], out, time.time_ns())
+        if std is not None:
+            out = pack(e.sec, e.nanosec, std)
+            publishers[FUSED_STD].publish(out)
+            if recorder is not None:
+                recorder.write(topics[FUSED_STD], out, time.time_ns())
         stats = ctx.stats
         stats.outputs += 1
         if e.out.limited:
@@ -429,7 +443,7 @@ class TyreNode(Node):
         for ctx in self._wheels:
             recorder.add_topic(ctx.state_topic, "sensor_msgs/msg/JointState", qos)
             recorder.add_topic(ctx.reference_topic, "geometry_msgs/msg/WrenchStamped", qos)
-            for model in OUTPUT_MODELS:
+            for model in OUTPUT_TOPICS:
                 recorder.add_topic(ctx.publishers[model].topic_name,
                                    "geometry_msgs/msg/WrenchStamped", qos)
         recorder.add_topic(self._diag_pub.topic_name, "diagnostic_msgs/msg/DiagnosticArray", qos)

@@ -1,0 +1,85 @@
+"""The fused force's standard deviation: ensemble spread, calibrated post hoc on validation data.
+
+Per wrench component c (Fx, Fy, Fz, Mx, My, Mz) the published standard deviation is
+
+    sigma_c(x) = sqrt(a_c^2 * var_k F_c,k(x) + b_c^2)
+
+with var_k the (population) variance of the K ensemble members' forces at this input (zero for Fz,
+Mx and My, which the fusion passes through from the Magic Formula) and (a_c, b_c) fitted once,
+after training, on the early-stopping split (whole time blocks the weights never trained on) by
+maximising the Gaussian likelihood of the fused force's residual against the reference:
+
+    minimise  sum_i log sigma_c(x_i)^2 + r_i^2 / sigma_c(x_i)^2 .
+
+Why this form. The ensemble spread (Lakshminarayanan et al. 2017, "Simple and scalable predictive
+uncertainty estimation using deep ensembles") measures where the members disagree: far from the
+training data, in transients the features do not pin down. A deep ensemble is known to be
+over-confident in absolute terms, so its variance is rescaled by a_c (temperature / variance
+scaling on a validation split, Kuleshov et al. 2018; Laves et al. 2020). The spread alone cannot
+describe what no member can learn: the reference's own sensor noise and the plant's unmodelled
+scatter, which is the same at every input. That is b_c, an input-independent floor (it is what
+remains for Fz, Mx and My). Two numbers per channel keep the calibration from fitting the
+validation set's idiosyncrasies. The held-out coverage (the share of samples whose reference lies
+within +-2 sigma; 95.4 % for a calibrated Gaussian) is the check, and the trainer reports it.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+# Wrench components in message order; the learned fusion estimates Fx, Fy and Mz (indices 0, 1, 5).
+WRENCH: tuple[str, ...] = ("Fx", "Fy", "Fz", "Mx", "My", "Mz")
+LEARNED_COMPONENTS: tuple[int, ...] = (0, 1, 5)
+# The floor never goes below this (N or N*m): a noise-free reference must not give sigma = 0.
+FLOOR_MIN = 1e-3
+COVERAGE_SIGMAS = 2.0
+
+
+def fit_calibration(variance: np.ndarray, residual: np.ndarray, iterations: int = 200) -> np.ndarray:
+    """(C, 2) rows (a, b) for (N, C) member variances and (N, C) residuals (NaN rows are ignored).
+
+    Maximum likelihood over log a and log b (Newton steps of torch's L-BFGS on two parameters per
+    channel); a channel without spread (variance 0 everywhere) gets a = 0 and b = its RMS residual,
+    the closed-form optimum."""
+    import torch
+
+    variance, residual = np.asarray(variance, float), np.asarray(residual, float)
+    out = np.zeros((variance.shape[1], 2))
+    for c in range(variance.shape[1]):
+        ok = np.isfinite(variance[:, c]) & np.isfinite(residual[:, c])
+        v, r = variance[ok, c], residual[ok, c]
+        rms = float(np.sqrt(np.mean(r ** 2))) if r.size else 1.0
+        if r.size == 0 or not np.any(v > 0):
+            out[c] = (0.0, max(rms, FLOOR_MIN))
+            continue
+        vt, r2 = torch.as_tensor(v, dtype=torch.float64), torch.as_tensor(r ** 2, dtype=torch.float64)
+        # start: spread alone explains the residual, and half the residual is floor
+        a0 = np.sqrt(np.mean(r ** 2) / max(np.mean(v), 1e-300))
+        params = torch.tensor([np.log(max(a0, 1e-6)), np.log(max(rms / 2, FLOOR_MIN))], dtype=torch.float64,
+                              requires_grad=True)
+        optimiser = torch.optim.LBFGS([params], max_iter=iterations, line_search_fn="strong_wolfe")
+
+        def nll() -> torch.Tensor:
+            optimiser.zero_grad()
+            var = torch.exp(2 * params[0]) * vt + torch.exp(2 * params[1])
+            loss = (torch.log(var) + r2 / var).mean()
+            loss.backward()
+            return loss
+
+        optimiser.step(nll)
+        a, b = np.exp(params.detach().numpy())
+        out[c] = (float(a), float(max(b, FLOOR_MIN)))
+    return out
+
+
+def calibrated_std(variance: np.ndarray, calibration: np.ndarray) -> np.ndarray:
+    """sigma (N, C) for member variances (N, C) and the (C, 2) calibration rows (a, b)."""
+    a, b = calibration[:, 0], calibration[:, 1]
+    return np.sqrt(a * a * np.asarray(variance, float) + b * b)
+
+
+def coverage(residual: np.ndarray, std: np.ndarray, sigmas: float = COVERAGE_SIGMAS) -> np.ndarray:
+    """Per channel, the share of samples (NaN ignored) with |residual| <= sigmas * std."""
+    residual, std = np.asarray(residual, float), np.asarray(std, float)
+    ok = np.isfinite(residual) & np.isfinite(std)
+    inside = (np.abs(residual) <= sigmas * std) & ok
+    return inside.sum(axis=0) / np.maximum(ok.sum(axis=0), 1)
