@@ -1,7 +1,7 @@
 """Recorder -> file -> readers: our reader, mcap_ros2 and rosbags agree on counts and values."""
 from __future__ import annotations
 
-from _paths import SHARED
+from _paths import BAGS
 
 import collections
 from pathlib import Path
@@ -262,7 +262,7 @@ def test_reader_needs_no_rclpy():
     import subprocess
     import sys
     code = ("import sys; from tyre_node.bag.reader import BagReader; "
-            f"r = BagReader({str(SHARED / 'bags' / 'talker')!r}); n = sum(1 for _ in r.messages()); "
+            f"r = BagReader({str(BAGS / 'talker')!r}); n = sum(1 for _ in r.messages()); "
             "assert n == 20 and 'rclpy' not in sys.modules, sorted(m for m in sys.modules if 'rcl' in m)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr

@@ -1,7 +1,7 @@
 """msg_defs/ against the installed interfaces; schema text and RIHS01 hashes against references."""
 from __future__ import annotations
 
-from _paths import SHARED
+from _paths import BAGS
 
 import importlib
 import json
@@ -107,10 +107,10 @@ def test_schema_text_layout_matches_rosbag2_writer():
     assert "\n\n" + schema.SEPARATOR + "\nMSG: geometry_msgs/Wrench\n" in text
 
 
-def test_shared_rosbag2_schema_matches_ours_for_a_type_it_recorded():
+def test_rosbag2_schema_matches_ours_for_a_type_it_recorded():
     """cdr_test was written by rosbag2: its Arrays schema has the same layout rules as ours."""
     from mcap.reader import make_reader
-    with open(SHARED / "bags" / "cdr_test" / "cdr_test_0.mcap", "rb") as f:
+    with open(BAGS / "cdr_test" / "cdr_test_0.mcap", "rb") as f:
         schemas = make_reader(f).get_summary().schemas.values()
     arrays = next(s for s in schemas if s.name == "test_msgs/msg/Arrays").data.decode()
     headers = [line for line in arrays.splitlines() if line.startswith("MSG: ")]

@@ -1,7 +1,7 @@
-"""Our reader on real rosbag2 bags (../shared/bags): counts and values equal rosbags' reading."""
+"""Our reader on real rosbag2 bags (test/data/bags): counts and values equal rosbags' reading."""
 from __future__ import annotations
 
-from _paths import SHARED
+from _paths import BAGS
 
 import collections
 from pathlib import Path
@@ -16,7 +16,6 @@ from rosbags.typesys import Stores, get_typestore
 
 from tyre_node.bag.reader import BagReader
 
-BAGS = SHARED / "bags"
 
 
 def _plain(value):
@@ -51,7 +50,7 @@ def _rosbags_messages(paths: list[Path]):
 @pytest.mark.parametrize("name, files, messages, clean", [
     ("talker", 1, 20, True), ("cdr_test", 1, 7, True), ("wbag", 5, 6074, True),
     ("multiple_files", 3, 3177, False)])  # no metadata.yaml: what a crashed rosbag2 leaves
-def test_reads_shared_bag(name, files, messages, clean):
+def test_reads_rosbag2_bag(name, files, messages, clean):
     reader = BagReader(BAGS / name)
     assert len(reader.files) == files
     assert reader.message_count == messages

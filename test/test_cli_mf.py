@@ -1,7 +1,7 @@
 """`tyre mf` end to end: the real console script on real CSV files."""
 from __future__ import annotations
 
-from _paths import SHARED
+from _paths import MFEVAL, REPO, TYRES
 
 import csv
 import subprocess
@@ -13,9 +13,9 @@ import pytest
 
 from tyre_node.physics.mf import OUTPUT_COLUMNS
 
-ROOT = Path(__file__).resolve().parents[1]
-TYRE = ROOT / "config" / "tyres" / "MagicFormula61_Paramerters.tir"
-REFERENCE = SHARED / "reference" / "mfeval" / "MagicFormula61_Paramerters__grid__um211.csv"
+ROOT = REPO
+TYRE = TYRES / "MagicFormula61_Paramerters.tir"
+REFERENCE = MFEVAL / "MagicFormula61_Paramerters__grid__um211.csv"
 TYRE_BIN = Path(sys.executable).with_name("tyre")
 INPUT_HEADER = "Fz,kappa,alpha,gamma,phit,Vx,P"
 

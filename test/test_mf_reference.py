@@ -1,4 +1,4 @@
-"""Magic Formula against the MFeval 4.0 oracle (../shared/reference/mfeval): every row, every output.
+"""Magic Formula against the MFeval 4.0 oracle (test/data/mfeval): every row, every output.
 
 Tolerance: |ours - ref| <= 1e-6 * max(|ref|, 1e-3 * scale), with scale FNOMIN for forces and
 stiffness-like outputs (N, N/m, N/rad), FNOMIN*R0 for moments, R0 for lengths, 1 for the
@@ -13,7 +13,7 @@ call, not a property of one operating point.
 """
 from __future__ import annotations
 
-from _paths import SHARED
+from _paths import MFEVAL, TYRES, data_files
 
 import csv
 from pathlib import Path
@@ -25,9 +25,7 @@ from tyre_node.physics.mf import OUTPUT_COLUMNS, MagicFormula
 from tyre_node.physics.mf.radius import fz62
 from tyre_node.physics.tir import read_tir
 
-REFERENCE = SHARED / "reference" / "mfeval"
-TYRES = Path(__file__).resolve().parents[1] / "config" / "tyres"
-CASES = sorted(REFERENCE.glob("*__grid__um*.csv"))
+CASES = data_files(MFEVAL, "*__grid__um*.csv", 10)  # a missing oracle fails collection, never skips
 INPUTS = ("in_Fz", "in_kappa", "in_alpha", "in_gamma", "in_phit", "in_Vx", "in_P")
 FORCE_LIKE = {"Fx", "Fy", "Fz", "Cx", "Cy", "Cz", "Kya", "Kxk"}
 MOMENTS = {"Mx", "My", "Mz", "Mzr"}

@@ -8,7 +8,7 @@ solver must equal the interpreted `solver.solve` bit for bit (it is what guards 
 """
 from __future__ import annotations
 
-from _paths import SHARED
+from _paths import MFEVAL, TYRES, data_files
 
 import csv
 from pathlib import Path
@@ -21,10 +21,8 @@ from hypothesis import strategies as st
 from tyre_node.physics.mf import OUTPUT_COLUMNS, WHEEL_OUTPUTS, MagicFormula, kernel, result_type, solver
 from tyre_node.physics.tir import read_tir
 
-REFERENCE = SHARED / "reference" / "mfeval"
-TYRES = Path(__file__).resolve().parents[1] / "config" / "tyres"
-FILES = sorted(TYRES.glob("*.tir"))
-CASES = sorted(REFERENCE.glob("*__grid__um*.csv"))
+FILES = data_files(TYRES, "*.tir", 8)
+CASES = data_files(MFEVAL, "*__grid__um*.csv", 10)
 INPUTS = ("in_Fz", "in_kappa", "in_alpha", "in_gamma", "in_phit", "in_Vx", "in_P")
 _MODELS = {(f.name, m): MagicFormula(read_tir(f), m) for f in FILES for m in (111, 212)}
 # a few fixed subsets (each new subset is a compile, ~0.1 s): the wheel's, the loaded-radius root

@@ -1,12 +1,11 @@
 """The .tir reader: every shipped file reads; format features; [UNITS] conversion; clear errors."""
 from __future__ import annotations
 
-from _paths import SHARED
+from _paths import TYRES, data_files
 
 import hashlib
 import math
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,9 +13,8 @@ import pytest
 from tyre_node.physics.mf import MagicFormula
 from tyre_node.physics.tir import MFEVAL_DEFAULTS, TirError, TyreProperties, parse_tir, read_tir
 
-SHARED = SHARED / "tyres"
-CONFIG = Path(__file__).resolve().parents[1] / "config" / "tyres"
-ALL_FILES = sorted(SHARED.glob("*/*.tir")) + sorted(CONFIG.glob("*.tir"))
+CONFIG = TYRES
+ALL_FILES = data_files(CONFIG, "*.tir", 8)  # 5 MFeval examples + 3 Chrono files (config/tyres/SOURCES.md)
 BOOK = CONFIG / "PacejkaBook_Defaults.tir"
 
 MINIMAL = """[MDI_HEADER]
@@ -39,7 +37,10 @@ FNOMIN = 4000
 
 
 def test_all_project_files_present():
-    assert len(list(SHARED.glob("*/*.tir"))) == 8
+    assert {p.name for p in ALL_FILES} == {
+        "FSAE_Defaults.tir", "MagicFormula52_Paramerters.tir", "MagicFormula61_Paramerters.tir",
+        "MagicFormula62_Paramerters.tir", "PacejkaBook_Defaults.tir", "VW_microbus__json__mf_185_80R14.tir",
+        "audi__json__audi_Pac02Tire.tir", "feda__tires__335_65R22_5_G275MSA_60psi.tir"}
 
 
 @pytest.mark.parametrize("path", ALL_FILES, ids=lambda p: p.name)
@@ -66,9 +67,9 @@ def test_known_values_and_conventions():
 
 
 def test_format_variants_map_to_mf52():
-    feda = read_tir(SHARED / "chrono" / "feda__tires__335_65R22_5_G275MSA_60psi.tir")
+    feda = read_tir(CONFIG / "feda__tires__335_65R22_5_G275MSA_60psi.tir")
     assert feda.fittyp == 5 and feda.mf_version == "5.2"
-    audi = read_tir(SHARED / "chrono" / "audi__json__audi_Pac02Tire.tir")  # PAC2002, no FITTYP
+    audi = read_tir(CONFIG / "audi__json__audi_Pac02Tire.tir")  # PAC2002, no FITTYP
     assert audi.fittyp == 6 and audi.mf_version == "5.2" and audi.strings["PROPERTY_FILE_FORMAT"] == "PAC2002"
     mf05 = parse_tir(MINIMAL.replace("FITTYP = 61 $Magic Formula version", "PROPERTY_FILE_FORMAT = 'MF_05'"))
     assert mf05.mf_version == "5.2"
