@@ -85,7 +85,7 @@ def test_parser_accepts_any_order_and_fills_defaults():
 
 # ---------------------------------------------------------------- the oracle for the fuzz
 def expected_reason(names: list[str], values: list[float]) -> str | None:
-    """The documented rules (DESIGN.md 'Bad input', params.py limits), first fault wins."""
+    """The documented rules (docs/DESIGN.md 'Bad input', params.py limits), first fault wins."""
     if len(names) != len(values):
         return "length_mismatch"
     if len(set(names)) != len(names):

@@ -1,4 +1,4 @@
-"""`tyre sim` over real DDS: the published topics follow the topic contract of DESIGN.md.
+"""`tyre sim` over real DDS: the published topics follow the topic contract of docs/DESIGN.md.
 
 A real `tyre sim` process publishes into a namespace of its own; this test subscribes with a
 real rclpy node (its own context, use_sim_time on) and checks message types, channel names,

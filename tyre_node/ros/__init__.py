@@ -1,4 +1,4 @@
-"""The rclpy node serving tyre forces over the DESIGN.md topic contract.
+"""The rclpy node serving tyre forces over the topic contract of docs/DESIGN.md.
 
 Modules:
 - `state_msg`    JointState named-record parsing and the bad-input reasons (no rclpy needed).
