@@ -22,9 +22,12 @@ $(STAMP): requirements.txt setup.py package.xml
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
+# `make test` runs the whole suite (pytest.ini: testpaths = test); PYTEST_ARGS="test/test_x.py ..." runs those
+# files only. pytest's exit status is make's: 1 = failures, 2 = a collection error (e.g. missing test
+# data), 5 = no test collected; each fails the target.
 test: $(STAMP)
 	@echo "ROS_DOMAIN_ID=$$ROS_DOMAIN_ID ROS_AUTOMATIC_DISCOVERY_RANGE=$$ROS_AUTOMATIC_DISCOVERY_RANGE"
-	$(PY) -m pytest test $(PYTEST_ARGS)
+	$(PY) -m pytest $(PYTEST_ARGS)
 
 demo: $(STAMP)
 	$(VENV)/bin/tyre demo
