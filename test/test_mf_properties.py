@@ -192,8 +192,9 @@ def test_reverse_running_flips_fx_and_my():
     assert back.Fx == pytest.approx(-fwd.Fx, rel=1e-12) and back.My == pytest.approx(-fwd.My, rel=1e-12)
 
 
-@pytest.mark.parametrize("name", ["PacejkaBook_Defaults.tir", "MagicFormula61_Paramerters.tir",
-                                  "MagicFormula62_Paramerters.tir", "FSAE_Defaults.tir"])
+@pytest.mark.parametrize("name", ["PacejkaBook_Defaults.tir", "MagicFormula52_Paramerters.tir",
+                                  "MagicFormula61_Paramerters.tir", "MagicFormula62_Paramerters.tir",
+                                  "FSAE_Defaults.tir"])
 def test_turn_slip_mode_without_spin_equals_plain_mode(name):
     tp = read_tir(TYRES / name)
     kappa, alpha = np.meshgrid(np.linspace(-0.3, 0.3, 7), np.linspace(-0.2, 0.2, 9))

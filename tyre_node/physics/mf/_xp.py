@@ -29,7 +29,7 @@ def _cos_atan_array(x):
 
 ARRAY: dict[str, object] = {
     "sin": np.sin, "cos": np.cos, "tan": np.tan, "atan": np.arctan, "acos": np.arccos,
-    "exp": np.exp, "sqrt": np.sqrt, "log10": np.log10, "where": np.where, "sign": np.sign,
+    "cosh": np.cosh, "acosh": np.arccosh, "exp": np.exp, "sqrt": np.sqrt, "log10": np.log10, "where": np.where, "sign": np.sign,
     "sign1": _sign1_array, "any_": np.any, "all_": np.all, "safe_div": _safe_div_array,
     "cos_atan": _cos_atan_array, "minimum": np.minimum, "maximum": np.maximum, "PI": PI, "EPS": EPS,
 }
@@ -67,7 +67,7 @@ def _safe_div_scalar(a, b):
 
 SCALAR: dict[str, object] = {
     "sin": math.sin, "cos": math.cos, "tan": math.tan, "atan": math.atan, "acos": math.acos,
-    "exp": math.exp, "sqrt": math.sqrt, "log10": math.log10, "where": _where_scalar,
+    "cosh": math.cosh, "acosh": math.acosh, "exp": math.exp, "sqrt": math.sqrt, "log10": math.log10, "where": _where_scalar,
     "sign": _sign_scalar, "sign1": _sign1_scalar, "any_": bool, "all_": bool,
     "safe_div": _safe_div_scalar, "cos_atan": _cos_atan_scalar, "minimum": _minimum_scalar,
     "maximum": _maximum_scalar, "PI": PI, "EPS": EPS,
@@ -78,6 +78,8 @@ cos = np.cos
 tan = np.tan
 atan = np.arctan
 acos = np.arccos
+cosh = np.cosh
+acosh = np.arccosh
 exp = np.exp
 sqrt = np.sqrt
 log10 = np.log10

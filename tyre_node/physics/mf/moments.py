@@ -7,14 +7,15 @@ MF 5.2 branches from the MF-Tyre equation manual.
 """
 from __future__ import annotations
 
-from ._xp import PI, any_, atan, cos, minimum, sign, sign1, sin, sqrt, tan, where
+from ._xp import PI, any_, atan, cos, cosh, minimum, sign, sign1, sin, sqrt, tan, where
 
 
 def mz_coefficients(p, limits, Fz_mz, dfz, dpi, alpha_star, gamma_star, gamma, Vx, Kya, By, Cy,
-                    SHy, SVy, LMUY_star, zeta0, zeta2, zeta5, zeta6, zeta7, zeta8):
+                    SHy, SVy, LMUY_star, zeta0, zeta2, zeta5, zeta6, zeta7, zeta7_imag, zeta8):
     """Trail and residual moment factors (MFeval calculateMz0). Fz_mz is the low-limited load.
 
-    Returns (alpha_r, alpha_t, Kya_prime, Bt, Ct, Dt, Et, Br, Cr, Dr).
+    Returns (alpha_r, alpha_t, Kya_prime, Bt, Ct, Dt, Et, Br, Cr, Ci, Dr); Cr + i*Ci is MFeval's
+    (complex, in turn slip) Cr = zeta7 (turnslip.py).
     """
     R0 = p.UNLOADED_RADIUS
     SHt = p.QHZ1 + p.QHZ2 * dfz + (p.QHZ3 + p.QHZ4 * dfz) * gamma_star  # (4.E35)
@@ -37,11 +38,12 @@ def mz_coefficients(p, limits, Fz_mz, dfz, dpi, alpha_star, gamma_star, gamma, V
           * LMUY_star * sign(Vx) * cos(alpha_star) + zeta8 - 1.0)  # (4.E47)
     Br = (p.QBZ9 * p.LKY / LMUY_star + p.QBZ10 * By * Cy) * zeta6  # (4.E45)
     Cr = zeta7  # (4.E46)
-    return alpha_r, alpha_t, Kya_prime, Bt, Ct, Dt, Et, Br, Cr, Dr
+    Ci = zeta7_imag
+    return alpha_r, alpha_t, Kya_prime, Bt, Ct, Dt, Et, Br, Cr, Ci, Dr
 
 
 def mz(p, kappa, gamma, dfz, cos_alpha_prime, alpha_r, alpha_t, Kxk, Kya_prime, Fy, Fx, Fy0_g0, Gyk,
-       SVyk_g0, Bt, Ct, Dt, Et, Br, Cr, Dr, reduction_smooth):
+       SVyk_g0, Bt, Ct, Dt, Et, Br, Cr, Ci, Dr, reduction_smooth):
     """Combined slip aligning moment. Fy0_g0 / SVyk_g0: pure Fy and SVyk at gamma = 0.
 
     Returns (Mz, t, Mzr).
@@ -51,7 +53,9 @@ def mz(p, kappa, gamma, dfz, cos_alpha_prime, alpha_r, alpha_t, Kxk, Kya_prime, 
     alpha_r_eq = atan(sqrt(tan(alpha_r) ** 2 + k_ratio2)) * sign(alpha_r)  # (A54)
     alpha_t_eq = atan(sqrt(tan(alpha_t) ** 2 + k_ratio2)) * sign(alpha_t)  # (A55)
     s = R0 * (p.SSZ1 + p.SSZ2 * (Fy / p.FNOMIN) + (p.SSZ3 + p.SSZ4 * dfz) * gamma) * p.LS  # (A56)
-    Mzr = Dr * cos(Cr * atan(Br * alpha_r_eq))  # (4.E75)
+    Br_alpha = atan(Br * alpha_r_eq)
+    # (4.E75) with complex Cr + i*Ci in turn slip: real(Dr*cos((Cr + i*Ci)*x)), as MFeval (turnslip.py)
+    Mzr = Dr * cos(Cr * Br_alpha) * cosh(Ci * Br_alpha)
     Fy_prime = Gyk * Fy0_g0  # (4.E74)
     Ba = Bt * alpha_t_eq
     t = Dt * cos(Ct * atan(Ba - Et * (Ba - atan(Ba)))) * cos_alpha_prime  # (4.E73)

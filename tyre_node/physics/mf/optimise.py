@@ -313,7 +313,7 @@ def version(func: ast.FunctionDef) -> None:
                             current[base] = ast.Name(node.id, ast.Load())
 
 
-_PURE_CALLS = frozenset({"sin", "cos", "tan", "atan", "acos", "exp", "sqrt", "log10", "abs", "sign", "sign1",
+_PURE_CALLS = frozenset({"sin", "cos", "tan", "atan", "acos", "cosh", "acosh", "exp", "sqrt", "log10", "abs", "sign", "sign1",
                          "where", "minimum", "maximum", "cos_atan", "safe_div", "safe_inverse"})
 
 

@@ -49,12 +49,13 @@ def solve(p, m, Fz, kappa, alpha, gamma, phit, Vx, P, omega_given, road_friction
 
     if m.turn_slip:
         z0 = 0.0
-        z5, z6, z7, z8 = mz_zetas(p, Fz_mz, dfz, gamma, phit, phi, muy, G_yk, eps_gamma)
+        z5, z6, z7, z7i, z8 = mz_zetas(p, Fz_mz, dfz, gamma, phit, phi, muy, G_yk, eps_gamma)
     else:
         z0 = z5 = z6 = z7 = z8 = 1.0
-    alpha_r, alpha_t, Kya_prime, Bt, Ct, Dt, Et, Br, Cr, Dr = mz_coefficients(
+        z7i = 0.0
+    alpha_r, alpha_t, Kya_prime, Bt, Ct, Dt, Et, Br, Cr, Ci, Dr = mz_coefficients(
         p, m.limits, Fz_mz, dfz, dpi, alpha_star, gamma_star, gamma, Vx, Kya, By, Cy, SHy, SVy,
-        LMUY_star, z0, z2, z5, z6, z7, z8)
+        LMUY_star, z0, z2, z5, z6, z7, z7i, z8)
     # Mz' uses the pure lateral force at zero camber (and, for MF 5.2, SVyk with that friction)
     if all_(gamma_star == 0.0):
         Fy0_g0, muy_g0 = Fy0, muy  # fy0 depends on camber only through gamma*
@@ -66,7 +67,7 @@ def solve(p, m, Fz, kappa, alpha, gamma, phit, Vx, P, omega_given, road_friction
     else:
         SVyk_g0 = 0.0
     Mz, t, Mzr = mz(p, kappa, gamma, dfz, cos_alpha_prime, alpha_r, alpha_t, Kxk, Kya_prime, Fy, Fx, Fy0_g0,
-                    G_yk, SVyk_g0, Bt, Ct, Dt, Et, Br, Cr, Dr, rs)
+                    G_yk, SVyk_g0, Bt, Ct, Dt, Et, Br, Cr, Ci, Dr, rs)
     Mx = mx(p, Fz, gamma, dpi, Fy)
     My = my(p, uFz, ukappa, gamma, uVx, P, Fx)
 

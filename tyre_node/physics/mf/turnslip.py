@@ -1,14 +1,24 @@
 """Turn slip (spin) weighting factors zeta0..zeta8, Pacejka (2012) section 4.3.3, as MFeval 4.0.
 
-Used only with useMode units digit 2. One deliberate departure from MFeval, in `mz_zetas`: MFeval's
-zeta7 = (2/pi)*acos(Mzp90/|Drp|) goes complex when the argument leaves [-1, 1] and is 0/0 at
-phit = 0 (so its Mz is NaN or Inf there). Here the argument is clamped to [-1, 1] and the 0/0 case
-reads as 0, which keeps Cr in [0, 2] and makes turn-slip mode at phit = gamma = 0 equal the
+Used only with useMode units digit 2.
+
+zeta7 = (2/pi)*acos(Mzp90/|Drp|) (4.101, MF-Tyre manual) leaves the reals when its argument r leaves
+[-1, 1], which it often does (|r| ~ 12 is common with the MF 5.2 example file's default turn-slip
+coefficients). MFeval 4.0 (Solver.calculateMz0) lets MATLAB's acos go complex, carries the complex
+Cr = zeta7 through Mzr = Dr*cos(Cr*atan(Br*alpha_r_eq)) (4.E75) and reports real(Mz), real(Mzr).
+`mz_zetas` returns zeta7 as its real and imaginary parts, zeta7 = Cr + i*Ci with
+Cr = (2/pi)*acos(clip(r, -1, 1)) and |Ci| = (2/pi)*acosh(max(|r|, 1)), and `moments.mz` takes the real
+part exactly: Re cos((Cr + i*Ci)*y) = cos(Cr*y)*cosh(Ci*y) (the sign of Ci does not matter, cosh is
+even). That is what makes Mz and Mzr match MFeval in modes 112/212 (issue 13 item 5: before, r was
+clamped to [-1, 1] and Mz differed from MFeval on ~2/3 of random MF 5.2 points).
+
+One deliberate departure from MFeval remains: at phit = 0, r is 0/0 (MFeval's Mz is NaN there);
+here the 0/0 reads as r = 0 (Cr = 1, Ci = 0), which makes turn-slip mode at phit = gamma = 0 equal the
 non-turn-slip result.
 """
 from __future__ import annotations
 
-from ._xp import PI, acos, atan, cos_atan, maximum, minimum, sign, sign1, sin, sqrt, tan, where
+from ._xp import PI, acos, acosh, atan, cos_atan, maximum, minimum, sign, sign1, sin, sqrt, tan, where
 
 _TINY = 1e-300
 
@@ -61,7 +71,11 @@ def zeta4(p, limits, Fz, dfz, dpi, Vx, Kya, Kyg0, SVyg, phi, epsilon_gamma, zeta
 
 
 def mz_zetas(p, Fz, dfz, gamma, phit, phi, muy, Gyk, epsilon_gamma):
-    """zeta5..zeta8 for the aligning moment (4.91-4.103 and the MF-Tyre manual)."""
+    """zeta5..zeta8 for the aligning moment (4.91-4.103 and the MF-Tyre manual).
+
+    Returns (zeta5, zeta6, zeta7, zeta7_imag, zeta8): zeta7 is complex where |Mzp90/Drp| > 1, as in
+    MFeval (module docstring); zeta7 here is its real part and zeta7_imag the imaginary part's size.
+    """
     R0 = p.UNLOADED_RADIUS
     zeta5 = cos_atan(p.QDTP1 * R0 * phi)  # (4.91)
     zeta6 = cos_atan(p.QBRP1 * R0 * phi)  # (4.102)
@@ -73,8 +87,8 @@ def mz_zetas(p, Fz, dfz, gamma, phit, phi, muy, Gyk, epsilon_gamma):
     BDrp = Kzgr0 / (CDrp * DDrp * (1.0 - epsilon_gamma))
     Drp = DDrp * sin(CDrp * atan(BDrp * R0 * phit))
     Mzp90 = Mzp_inf * (2.0 / PI) * atan(p.QCRP2 * R0 * abs(phit)) * Gyk  # (4.103)
-    ratio = Mzp90 / (abs(Drp) + _TINY)
-    ratio = minimum(maximum(ratio, -1.0), 1.0)
-    zeta7 = (2.0 / PI) * acos(ratio)
+    ratio = Mzp90 / (abs(Drp) + _TINY)  # 0/0 at phit = 0 reads as 0 (module docstring)
+    zeta7 = (2.0 / PI) * acos(minimum(maximum(ratio, -1.0), 1.0))  # real part of (2/pi)*acos(ratio)
+    zeta7_imag = (2.0 / PI) * acosh(maximum(abs(ratio), 1.0))  # its imaginary part, 0 inside [-1, 1]
     zeta8 = 1.0 + Drp
-    return zeta5, zeta6, zeta7, zeta8
+    return zeta5, zeta6, zeta7, zeta7_imag, zeta8
