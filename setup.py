@@ -1,13 +1,51 @@
 """ament_python build of tyre_node: pip-installable and colcon-buildable.
 
-Dependencies are pinned in requirements.txt (the one place); in a ROS workspace the ROS
-packages come from package.xml instead.
+`requirements.txt` pins the exact versions that `make` installs (the one pin set). Here the runtime
+dependencies are compatible ranges, so that `pip install .` resolves against a user's environment:
+`>=X.Y,<X+1` for the Python libraries; `~=X.Y.Z` (the same minor series) for the ROS 2 wheels,
+because their minor version moves with the ROS distribution (Jazzy's rclpy is 7.1.x, Kilted's 9.x)
+and the wheels of two distributions do not mix. In a ROS workspace the ROS packages come from
+package.xml instead (rosdep keys there). The version is package.xml's.
 """
 import os
+import xml.etree.ElementTree as ET
 
 from setuptools import find_packages, setup
 
 PACKAGE = "tyre_node"
+VERSION = ET.parse(os.path.join(os.path.dirname(os.path.abspath(__file__)), "package.xml")).findtext("version")
+
+INSTALL_REQUIRES = [
+    # ROS 2 Jazzy client library and the message packages the code imports
+    "ros-rclpy[fastrtps]~=7.1.6",
+    "ros-builtin-interfaces~=2.0.3",
+    "ros-rcl-interfaces~=2.0.3",
+    "ros-rosgraph-msgs~=2.0.3",
+    "ros-std-msgs~=5.3.6",
+    "ros-geometry-msgs~=5.3.6",
+    "ros-sensor-msgs~=5.3.6",
+    "ros-diagnostic-msgs~=5.3.6",
+    # numerics and learning
+    "numpy>=2.4,<3",
+    "torch>=2.15,<3",
+    "safetensors>=0.8,<1",
+    # recording (zstandard and lz4 are mcap's chunk compressions, record.compression)
+    "mcap>=1.6,<2",
+    "mcap-ros2-support>=0.6,<1",
+    "zstandard>=0.25,<1",
+    "lz4>=4.4,<5",
+    "pyyaml>=6.0,<7",
+    # user-facing output
+    "tqdm>=4.70,<5",
+    "matplotlib>=3.11,<4",
+]
+TESTS_REQUIRE = [
+    "pytest>=9.2,<10",
+    "pytest-timeout>=2.4,<3",
+    "hypothesis>=6.170,<7",
+    "psutil>=7.2,<8",
+    "rosbags>=0.11.9,<0.12",  # the bag oracle; 0.x minor releases change its API
+]
 
 
 def share_tree(folder: str) -> list[tuple[str, list[str]]]:
@@ -22,7 +60,7 @@ def share_tree(folder: str) -> list[tuple[str, list[str]]]:
 
 setup(
     name=PACKAGE,
-    version="0.1.0",
+    version=VERSION,
     packages=find_packages(exclude=["test", "test.*", "bench"]),
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
@@ -30,7 +68,8 @@ setup(
         *share_tree("config"),
         *share_tree("msg_defs"),
     ],
-    install_requires=["setuptools"],
+    install_requires=INSTALL_REQUIRES,
+    extras_require={"test": TESTS_REQUIRE},
     zip_safe=True,
     maintainer="tyre_node developers",
     description="Magic Formula, brush and learned-fusion tyre forces over ROS 2 topics",

@@ -22,11 +22,10 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from tyre_node.resources import ResourceNotFound, package_share
+
 SEPARATOR = "=" * 80
 
-# msg_defs/ at the repository root (editable install) or under share/tyre_node/ (installed).
-_REPO_MSG_DEFS = Path(__file__).resolve().parents[2] / "msg_defs"
-_SHARE_MSG_DEFS = Path(sys.prefix) / "share" / "tyre_node" / "msg_defs"
 
 # type_description_interfaces/msg/FieldType constants.
 _PRIMITIVE_TYPE_IDS: dict[str, int] = {
@@ -70,7 +69,10 @@ def normalize_type_name(type_name: str) -> str:
 
 
 def _search_roots() -> list[Path]:
-    roots = [_REPO_MSG_DEFS, _SHARE_MSG_DEFS]
+    try:
+        roots = [msg_defs_dir()]
+    except ResourceNotFound:  # no package share: only the ROS installs' own definitions
+        roots = []
     roots += [Path(p) / "share" for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
     roots.append(Path(sys.prefix) / "share")
     return roots
@@ -232,11 +234,11 @@ def type_hash(type_name: str) -> str:
 
 
 def msg_defs_types() -> list[str]:
-    """Every type kept in the repository's msg_defs/ folder."""
-    root = _REPO_MSG_DEFS if _REPO_MSG_DEFS.is_dir() else _SHARE_MSG_DEFS
-    return sorted(f"{p.parent.parent.name}/msg/{p.stem}" for p in root.glob("*/msg/*.msg"))
+    """Every type kept in the package's msg_defs/ folder."""
+    return sorted(f"{p.parent.parent.name}/msg/{p.stem}" for p in msg_defs_dir().glob("*/msg/*.msg"))
 
 
 def msg_defs_dir() -> Path:
-    """The msg_defs/ folder in use."""
-    return _REPO_MSG_DEFS if _REPO_MSG_DEFS.is_dir() else _SHARE_MSG_DEFS
+    """The package's msg_defs/ folder: a checkout's, or share/tyre_node/msg_defs/ of an install
+    (found like config/, by `tyre_node.resources.package_share`)."""
+    return package_share() / "msg_defs"

@@ -1,6 +1,8 @@
 """`tyre mf`: evaluate the Magic Formula of a .tir file over a CSV of operating points.
 
 Contract (outside checks rely on it): ``tyre mf --tir FILE [--use-mode N] INPUT.csv -o OUTPUT.csv``.
+Without --tir it evaluates the node's default tyre (config/tyres/PacejkaBook_Defaults.tir from the
+package, found in a checkout or an install by `tyre_node.resources`).
 INPUT has the columns Fz,kappa,alpha,gamma,phit,Vx,P (any order; optional omega). OUTPUT has one
 row per input row and MFeval's output names as columns (OUTPUT_COLUMNS). A bad CSV is a clear error
 and a non-zero exit.
@@ -41,7 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = ("useMode digits (MFeval): hundreds 1 = limit checks on, 2 = off; tens 1 = no alpha*, "
                      "2 = alpha*; units 1 = combined slip, 2 = combined + turn slip.\n"
                      "example: tyre mf --tir config/tyres/PacejkaBook_Defaults.tir points.csv -o forces.csv")
-    parser.add_argument("--tir", required=True, metavar="FILE", help="tyre property file (.tir)")
+    parser.add_argument("--tir", metavar="FILE",
+                        help="tyre property file (.tir); default: the node's default tyre, "
+                             "PacejkaBook_Defaults.tir (205/60R15, MF 6.1) from the package's config/")
     parser.add_argument("--use-mode", type=int, default=111, metavar="N",
                         help="MFeval useMode, 3 digits (default 111: combined slip, limit checks on)")
     parser.add_argument("input", metavar="INPUT.csv", help="operating points (or '-' for stdin)")
@@ -52,9 +56,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from tyre_node.physics.mf import OUTPUT_COLUMNS, MagicFormula
     from tyre_node.physics.tir import TirError, read_tir
+    from tyre_node.resources import default_tir_path
 
     try:
-        model = MagicFormula(read_tir(args.tir), args.use_mode)
+        model = MagicFormula(read_tir(args.tir or default_tir_path()), args.use_mode)
         columns, names = read_points(args.input)
     except (TirError, CsvInputError, OSError) as exc:
         return _fail(str(exc))
