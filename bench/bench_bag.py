@@ -19,9 +19,11 @@ import tempfile
 import time
 from pathlib import Path
 
+from tyre_node import contract
+
 N = 200_000
 RUNS = 3
-TOPIC = "/vehicle/wheels/fl/force/pacejka"
+TOPIC = contract.force_topic("fl", contract.PACEJKA, "/vehicle")
 
 
 def _payload() -> bytes:

@@ -23,7 +23,9 @@ from dataclasses import dataclass
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # DDS must never leave loopback
 os.environ.setdefault("ROS_DOMAIN_ID", "14")
 
-WHEELS = ("fl", "fr", "rl", "rr")
+from tyre_node import contract  # noqa: E402
+from tyre_node.contract import WHEELS  # noqa: E402
+
 RATES = (100, 500, 1000)
 EXTRA_RATES = (1500, 2000, 3000)
 SECONDS = 3.0
@@ -45,9 +47,9 @@ def echo_main() -> int:
     qos = reliable_qos(DEPTH)
     keep = []
     for w in WHEELS:
-        pub = node.create_publisher(WrenchStamped, f"wheels/{w}/force/fused", qos)
+        pub = node.create_publisher(WrenchStamped, contract.force_topic(w, contract.FUSED), qos)
         out = WrenchStamped()
-        out.header.frame_id = f"wheel_{w}"
+        out.header.frame_id = contract.frame_id(w)
 
         def echo_one(msg, pub=pub, out=out):
             out.header.stamp = msg.header.stamp
@@ -64,7 +66,7 @@ def echo_main() -> int:
                 if taken is None:
                     return
                 echo_one(taken[0])
-        keep.append(node.create_subscription(JointState, f"wheels/{w}/state", on_state, qos))
+        keep.append(node.create_subscription(JointState, contract.state_topic(w), on_state, qos))
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
@@ -103,7 +105,7 @@ class Driver:
         deadline = time.monotonic() + timeout
         node = self.load.node
         while time.monotonic() < deadline:
-            if self.load.ready() and all(node.count_publishers(f"/wheels/{w}/force/fused") > 0
+            if self.load.ready() and all(node.count_publishers(contract.force_topic(w, contract.FUSED, "")) > 0
                                          for w in WHEELS):
                 time.sleep(0.5)
                 return

@@ -78,8 +78,9 @@ def _diag_array(rmse_by_wheel: dict[str, np.ndarray], windows: dict[str, int]):
     """A DiagnosticArray built by the node's own diagnostics code (real message, real key names)."""
     from builtin_interfaces.msg import Time
 
+    from tyre_node.core.models import ModelInfo
     from tyre_node.ros import diagnostics as diag
-    info = diag.ModelInfo("t.tir", "a" * 64, 111, "learned", "derived", False, "b" * 64, 3)
+    info = ModelInfo("t.tir", "a" * 64, 111, "learned", "derived", False, "b" * 64, 3)
     statuses = []
     for wheel, errors in rmse_by_wheel.items():
         tracker = diag.ReferenceTracker(100000)

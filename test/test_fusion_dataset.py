@@ -163,7 +163,7 @@ def test_fault_table_is_what_the_node_rejects():
 
 
 def test_drops_use_the_node_reasons_and_the_profile_limits(faulty_bag, model, tmp_path):
-    from tyre_node.cli.train import node_physics
+    from tyre_node.core.profiles import node_physics
 
     profile = tmp_path / "profile.yaml"
     profile.write_text("/**:\n  ros__parameters:\n    bad_input:\n      max_vertical_load: 5000.0\n"

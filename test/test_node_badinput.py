@@ -14,7 +14,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tyre_node.ros.state_msg import (DROP_REASONS, KNOWN_CHANNELS, OPTIONAL_CHANNELS,
+from tyre_node.physics.state import (DROP_REASONS, KNOWN_CHANNELS, OPTIONAL_CHANNELS,
                                      REQUIRED_CHANNELS, ChannelDefaults, InputLimits, parse_state)
 
 LIMITS = InputLimits()

@@ -88,7 +88,7 @@ def learned_fused(model, fusion, ch, out):
 
 def test_built_in_defaults_are_the_default_profile():
     """A node started with no params file behaves like config/tyre_node.yaml (issues 4, 6)."""
-    from tyre_node.ros.params import default_values
+    from tyre_node.core.params import default_values
     profile = default_profile_values()
     assert profile == default_values()
     assert profile["record.enabled"] is True and profile["fusion.method"] == "learned"

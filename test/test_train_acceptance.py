@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("sensor_msgs.msg")
 
-from tyre_node.cli.train import node_physics  # noqa: E402
+from tyre_node.core.profiles import node_physics  # noqa: E402
 from tyre_node.fusion.inference import load_fusion  # noqa: E402
 from tyre_node.fusion.report import acceptance_ratios  # noqa: E402
 from tyre_node.fusion.simbags import DEFAULT_EVALUATION, DEFAULT_TRAINING, write_sim_bags  # noqa: E402

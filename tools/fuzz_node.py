@@ -12,7 +12,7 @@ The node subscribes raw, so every message published reaches its callback and is 
 input. The prediction for every message comes from the node's documented rules: bytes that are
 not a JointState are `malformed_cdr` (decided here with the same typesupport,
 rclpy.serialization, on the payload zero-padded to a multiple of 4 bytes, as DDS delivers it);
-the rest go through `tyre_node.ros.state_msg.parse_state` with the node's default limits. The node
+the rest go through `tyre_node.physics.state.parse_state` with the node's default limits. The node
 runs in its own process. The run fails unless: the node is alive at the end, it counted exactly
 the messages sent, its drop counters per reason equal the prediction exactly (only
 `non_finite_output`, decided by the physics, is not predicted), it published exactly one fused /
@@ -54,10 +54,10 @@ for p in (str(REPO), str(REPO / "tools")):
 
 import numpy as np  # noqa: E402
 
-WHEELS = ("fl", "fr", "rl", "rr")
-MODELS = ("fused", "pacejka", "brush")
-REQUIRED = ("slip_ratio", "slip_angle", "vertical_load")
-OPTIONAL = ("inclination_angle", "longitudinal_speed", "pressure", "turn_slip", "road_friction", "angular_speed")
+from tyre_node import contract  # noqa: E402
+from tyre_node.contract import MODELS, REQUIRED_CHANNELS as REQUIRED, WHEELS  # noqa: E402
+
+OPTIONAL = tuple(c for c in contract.CHANNEL_FIELDS if c not in REQUIRED)
 MAX_LAG = 600  # states per wheel the node may be behind (its subscription depth is 1000)
 _SPECIAL = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, 1e308, -1e308, 5e-324, 1e6, -1e6, 1e-12])
 
@@ -154,7 +154,7 @@ class _Outputs:
         self.non_finite = 0
         for w in WHEELS:
             for m in MODELS:
-                driver.subscribe(WrenchStamped, f"/wheels/{w}/force/{m}", lambda msg, k=(w, m): self._on(k, msg), qos)
+                driver.subscribe(WrenchStamped, contract.force_topic(w, m, namespace=""), lambda msg, k=(w, m): self._on(k, msg), qos)
 
     def per_model(self) -> Counter:
         with self.lock:
@@ -178,7 +178,7 @@ def fuzz(n_messages: int, seed: int = 0, raw_share: float = 0.2, progress: bool 
 
     from tyre_node.ros.harness import LoadDriver, NodeProcess, wait_for_count
     from tyre_node.ros.node import reliable_qos
-    from tyre_node.ros.state_msg import DROP_REASONS, ChannelDefaults, InputLimits, parse_state
+    from tyre_node.physics.state import DROP_REASONS, ChannelDefaults, InputLimits, parse_state
 
     rng = np.random.default_rng(seed)
     limits = InputLimits()

@@ -10,15 +10,15 @@ from __future__ import annotations
 import collections
 import csv
 import math
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator
 
+from tyre_node import contract
 from tyre_node.bag.reader import BagReader
 from tyre_node.physics.state import FIELD_CHANNELS
 
-MODELS = ("pacejka", "brush", "fused", "reference")
+MODELS = (*contract.MODELS, contract.REFERENCE)  # the force columns' models, in column order
 # CSV column (named like the WheelInput field) -> state channel
 STATE_COLUMNS = {column: FIELD_CHANNELS[column] for column in ("kappa", "alpha", "gamma", "Fz", "Vx")}
 FORCE_COLUMNS = tuple(f"{c}_{m}" for m in MODELS for c in ("Fx", "Fy", "Mz"))
@@ -26,8 +26,6 @@ COLUMNS = ("stamp", "wheel", *STATE_COLUMNS, *FORCE_COLUMNS)
 # A force arriving this long (log time) after its state is no longer waited for.
 PAIRING_WINDOW_NS = 5_000_000_000
 _MAX_UNPAIRED = 100_000
-
-_TOPIC_RE = re.compile(r"^(?P<ns>.*)/wheels/(?P<wheel>[^/]+)/(?:(?P<state>state)|force/(?P<model>[^/]+))$")
 
 
 @dataclass
@@ -67,9 +65,9 @@ def wheel_topics(reader: BagReader) -> dict[str, tuple[str, str, str | None]]:
     """topic -> (namespace, wheel, model or None for the state topic) of the contract topics."""
     out = {}
     for name in reader.topics:
-        match = _TOPIC_RE.match(name)
-        if match and (match["state"] or match["model"] in MODELS):
-            out[name] = (match["ns"], match["wheel"], match["model"])
+        topic = contract.parse_topic(name)
+        if topic is not None and (topic.leaf == contract.STATE or topic.leaf in MODELS):
+            out[name] = (topic.namespace, topic.wheel, None if topic.leaf == contract.STATE else topic.leaf)
     return out
 
 
@@ -79,7 +77,7 @@ def iter_wheel_samples(reader: BagReader) -> Iterator[WheelSample]:
     namespaces = {ns for ns, _, _ in topics.values()}
 
     def label(ns: str, wheel: str) -> str:
-        return wheel if len(namespaces) <= 1 else f"{ns}/wheels/{wheel}"
+        return wheel if len(namespaces) <= 1 else contract.wheel_stream(wheel, ns)
 
     pending: collections.OrderedDict[tuple[str, int], WheelSample] = collections.OrderedDict()
     early_forces: dict[tuple[str, int], dict[str, tuple[float, float, float]]] = {}

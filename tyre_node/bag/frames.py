@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import struct
+from dataclasses import dataclass
 from typing import Callable
 
 CONFIG, ATTACHMENT, ATTACHMENTS_END, TOPIC, MESSAGE = 1, 2, 3, 4, 5
@@ -27,6 +28,18 @@ MAX_PAYLOAD = 1 << 30  # no message of ours comes near 1 GiB; refuse absurd leng
 MAX_TOPICS = 1 << 16
 
 
+@dataclass(frozen=True, slots=True)
+class Topic:
+    """A recorded topic, as the recorder declares it and the writer process registers it: the
+    one record of a topic on both sides of the pipe (`topic_id` numbers its MESSAGE frames)."""
+    topic_id: int
+    name: str
+    type_name: str
+    qos_yaml: str
+    definition: str
+    type_hash: str
+
+
 def encode(kind: int, payload: bytes) -> bytes:
     return HEADER.pack(kind, len(payload)) + payload
 
@@ -34,6 +47,21 @@ def encode(kind: int, payload: bytes) -> bytes:
 def encode_json(kind: int, data: dict, topic_id: int | None = None) -> bytes:
     text = json.dumps(data, sort_keys=True).encode("utf-8")
     return encode(kind, text if topic_id is None else _TOPIC_ID.pack(topic_id) + text)
+
+
+def encode_topic(topic: Topic) -> bytes:
+    """The TOPIC frame that declares `topic` to the writer process."""
+    return encode_json(TOPIC, {"name": topic.name, "type": topic.type_name, "qos": topic.qos_yaml,
+                               "definition": topic.definition, "hash": topic.type_hash}, topic.topic_id)
+
+
+def decode_topic(payload: bytes) -> Topic:
+    """The Topic of a TOPIC frame's payload; ValueError, KeyError, TypeError or struct.error
+    when it is malformed."""
+    (topic_id,) = _TOPIC_ID.unpack_from(payload)
+    data = json.loads(payload[_TOPIC_ID.size:].decode("utf-8"))
+    return Topic(topic_id, str(data["name"]), str(data["type"]), str(data["qos"]),
+                 str(data["definition"]), str(data["hash"]))
 
 
 def encode_attachment(name: str, data: bytes) -> bytes:
@@ -100,23 +128,16 @@ class Parser:
                 add(topic_id, log_time, publish_time, buffer[pos + message_size:end])
             elif kind == TOPIC:
                 try:
-                    self._topic(buffer[pos + header_size:end])
+                    topic = decode_topic(buffer[pos + header_size:end])
                 except (ValueError, KeyError, TypeError, struct.error) as exc:
                     self._stop(f"malformed topic frame: {exc}")
                     return
+                self._declare(topic.topic_id, topic)
             else:
                 self._stop(f"unexpected frame kind {kind}")
                 return
             pos = end
         self._buffer = buffer[pos:]
-
-    def _topic(self, payload: bytes) -> None:
-        from tyre_node.bag.writer_process import Topic
-
-        (topic_id,) = _TOPIC_ID.unpack_from(payload)
-        data = json.loads(payload[_TOPIC_ID.size:].decode("utf-8"))
-        self._declare(topic_id, Topic(str(data["name"]), str(data["type"]), str(data["qos"]),
-                                      str(data["definition"]), str(data["hash"])))
 
     def _stop(self, reason: str) -> None:
         self.error = reason

@@ -95,16 +95,6 @@ class RecorderStatus:
     state: str  # "recording" | "stopped" | "error"
 
 
-@dataclass
-class _Topic:
-    topic_id: int
-    name: str
-    type_name: str
-    qos_yaml: str
-    definition: str
-    type_hash: str
-
-
 def serialize_exact(msg: Any) -> bytes:
     """CDR bytes of an rclpy message, cut to their exact length (see cdr_size). Use these to
     publish (`publisher.publish(data)`) and record the same payload without serializing twice."""
@@ -154,7 +144,7 @@ class Recorder:
         for name, data in self.attachments.items():
             if not isinstance(data, (bytes, bytearray)):
                 raise TypeError(f"attachment {name!r} must be bytes")
-        self._topics: dict[str, _Topic] = {}
+        self._topics: dict[str, frames.Topic] = {}
         self._topics_lock = threading.Lock()
         self._control: list[bytes] = []  # topic frames not yet sent, in declaration order
         self._queue: collections.deque = collections.deque()
@@ -187,11 +177,9 @@ class Recorder:
                 return
             if len(self._topics) >= frames.MAX_TOPICS:
                 raise ValueError(f"at most {frames.MAX_TOPICS} topics per recording")
-            entry = _Topic(len(self._topics), topic, full, default_qos_yaml() if qos_yaml is None else qos_yaml,
-                           definition, type_hash)
-            self._control.append(frames.encode_json(frames.TOPIC, {
-                "name": entry.name, "type": entry.type_name, "qos": entry.qos_yaml,
-                "definition": entry.definition, "hash": entry.type_hash}, entry.topic_id))
+            entry = frames.Topic(len(self._topics), topic, full,
+                                 default_qos_yaml() if qos_yaml is None else qos_yaml, definition, type_hash)
+            self._control.append(frames.encode_topic(entry))
             self._topics[topic] = entry
 
     def start(self) -> None:
@@ -412,7 +400,7 @@ class Recorder:
         out.append(data)
         return len(data) + len(header)
 
-    def _serialized(self, topic: _Topic, msg: Any) -> bytes | None:
+    def _serialized(self, topic: frames.Topic, msg: Any) -> bytes | None:
         if _cached_type_name(msg.__class__) != topic.type_name:
             self._count_drop()
             self._warnings.append(f"dropped {msg.__class__.__name__} on {topic.name}: "
@@ -451,7 +439,7 @@ class Recorder:
         with self._drop_lock:
             self._dropped += dropped
 
-    def _topic_for(self, topic_name: str, msg: Any) -> _Topic | None:
+    def _topic_for(self, topic_name: str, msg: Any) -> frames.Topic | None:
         type_name = _type_name_of(msg)
         try:
             if type_name is None:

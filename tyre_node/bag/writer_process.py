@@ -33,6 +33,7 @@ from mcap.writer import CompressionType, Writer
 
 from tyre_node import __version__
 from tyre_node.bag import frames, metadata_yaml
+from tyre_node.bag.frames import Topic
 
 PROVENANCE_RECORD = "tyre_node"
 PROFILE = "ros2"
@@ -63,15 +64,6 @@ class WriterConfig:
                 or cfg.max_duration_s <= 0 or cfg.chunk_size <= 0 or not cfg.name or "/" in cfg.name:
             raise ValueError(f"invalid writer configuration {data!r}")
         return cfg
-
-
-@dataclass
-class Topic:
-    name: str
-    type_name: str
-    qos_yaml: str
-    definition: str
-    type_hash: str
 
 
 _NO_TIME = (2**63, -(2**63))  # (start, end) before the first message: any time replaces them

@@ -6,6 +6,8 @@ import datetime as _dt
 import sys
 from pathlib import Path
 
+from tyre_node import contract
+
 HELP = "inspect, export or repair MCAP recordings (info | export | repair)"
 
 _DESCRIPTION = """\
@@ -94,7 +96,7 @@ def _export(args: argparse.Namespace) -> int:
     topics = wheel_topics(reader)
     states = sum(reader.topics[t].count for t, (_, _, model) in topics.items() if model is None)
     if not states:
-        print(f"tyre bag export: error: no <ns>/wheels/<w>/state topics in {', '.join(map(str, args.path))}",
+        print(f"tyre bag export: error: no {contract.state_topic('<w>', '<ns>')} topics in {', '.join(map(str, args.path))}",
               file=sys.stderr)
         return 1
     with tqdm(total=states, unit="row", desc="export", disable=not sys.stderr.isatty()) as bar:

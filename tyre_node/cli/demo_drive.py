@@ -36,6 +36,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
+from tyre_node import contract
+
 NODE_NAME = "tyre_demo_drive"
 VEHICLE_TOPIC = "sim/vehicle"
 VEHICLE_PERIOD_S = 0.1   # wall seconds between sim/vehicle records
@@ -126,7 +128,8 @@ class Backpressure:
         self.max_lag_s, self.stall_s = max_lag_s, stall_s
         self.latest_s = -math.inf
         self.waited_s = 0.0
-        self._sub = node.create_subscription(WrenchStamped, f"wheels/{wheel}/force/fused", self._on_output,
+        self._sub = node.create_subscription(WrenchStamped, contract.force_topic(wheel, contract.FUSED),
+                                             self._on_output,
                                              QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
 
     def _on_output(self, msg) -> None:

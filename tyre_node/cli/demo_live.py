@@ -18,7 +18,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
-from tyre_node.ros.diagnostics import MODELS
+from tyre_node import contract
+from tyre_node.contract import MODELS
 
 CHANNELS: tuple[str, ...] = ("Fx", "Fy", "Mz")
 
@@ -86,7 +87,7 @@ def parse_diagnostics(msg: Any, node_fqn: str, wall_s: float) -> DiagSample | No
             node = values
         elif what.startswith("wheel "):
             wheels[what[len("wheel "):]] = WheelDiag(
-                rmse={m: {c: _float(values.get(f"rmse.{m}.{c}", "")) for c in CHANNELS} for m in MODELS},
+                rmse={m: {c: _float(values.get(contract.rmse_key(m, c), "")) for c in CHANNELS} for m in MODELS},
                 window=_int(values.get("rmse_window", "0")), pairs=_int(values.get("reference_pairs", "0")),
                 references=_int(values.get("references", "0")),
                 inputs=_int(values.get("inputs", "0")), dropped=_int(values.get("dropped", "0")),
@@ -127,7 +128,8 @@ class DemoMonitor:
         self.vehicle_wall_s = 0.0
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self._subs = [
-            self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, reliable),
+            self.node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, self._on_diagnostics,
+                                          reliable),
             self.node.create_subscription(JointState, f"{self.ns}/{VEHICLE_TOPIC}", self._on_vehicle, 10)]
         self._set = self.node.create_client(SetParameters, f"{self.target}/set_parameters")
         self._get = self.node.create_client(GetParameters, f"{self.target}/get_parameters")

@@ -22,9 +22,10 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from tyre_node.cli.demo_live import CHANNELS, DiagSample
+from tyre_node.contract import BRUSH, FUSED, MODELS, PACEJKA
 
-OFFLINE_MODELS: tuple[str, ...] = ("pacejka", "brush", "linear", "sigmoid", "fused")
-LIVE_MODELS: tuple[str, ...] = ("pacejka", "brush", "fused")
+OFFLINE_MODELS: tuple[str, ...] = (PACEJKA, BRUSH, "linear", "sigmoid", FUSED)
+LIVE_MODELS: tuple[str, ...] = MODELS
 UNITS = {"Fx": "N", "Fy": "N", "Mz": "N m"}
 MODEL_COLOURS = {"pacejka": "tab:blue", "brush": "tab:orange", "fused": "tab:red"}
 
@@ -43,7 +44,7 @@ class OfflineResult:
 
 def offline_evaluation(bags: Sequence[Path], checkpoint: Path, profile: Path) -> OfflineResult:
     """Evaluate every model on `bags` with the trainer's replay and metrics (see module docstring)."""
-    from tyre_node.cli.train import node_physics
+    from tyre_node.core.profiles import node_physics
     from tyre_node.fusion.dataset import fxfymz, load_bags
     from tyre_node.fusion.inference import load_fusion
     from tyre_node.fusion.metrics import as_json, compare_models, metrics_table

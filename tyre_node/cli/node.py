@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 import os
 
+from tyre_node import contract
+
 HELP = "run the ROS 2 tyre node: Magic Formula, brush and fused forces per wheel"
 
 EPILOG = """\
@@ -17,17 +19,14 @@ ROS arguments pass through after --ros-args, for example:
   tyre node --ros-args -p fusion.method:=sigmoid -p wheels:='[fl, fr]'
 
 Topics (inside the namespace), per wheel w:
-  wheels/<w>/state             sensor_msgs/JointState   in   (name[i] channel, position[i] value)
-  wheels/<w>/force/reference   geometry_msgs/WrenchStamped in (optional; pairs by stamp for live RMSE)
-  wheels/<w>/force/pacejka|brush|fused   geometry_msgs/WrenchStamped out
-  /diagnostics                 diagnostic_msgs/DiagnosticArray out
+%s
 
 Required state channels: slip_ratio, slip_angle [rad], vertical_load [N]. Optional:
 inclination_angle, longitudinal_speed, pressure, turn_slip, road_friction, angular_speed
 (defaults: the defaults.* parameters). Relative paths in a params file resolve against that
 file's folder, then the package's config/ folder (never the working directory). Exit status: 0 after SIGINT/SIGTERM, 2 on a bad
 configuration (the reason is printed).
-"""
+""" % contract.topic_table()
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -5,6 +5,7 @@ import argparse
 import math
 import sys
 
+from tyre_node import contract
 from tyre_node.sim.maneuvers import MANEUVERS, describe_maneuvers
 from tyre_node.sim.plant import DEFAULT_NOISE_STD, DEFAULT_SCALING, ROADS
 
@@ -17,14 +18,15 @@ examples:
   tyre sim --maneuver random --duration 120 --seed 3 --realtime-factor 5 --road wet_patch
   tyre sim --maneuver steady_circle -p radius=100 -p acceleration=0.2 --ideal-plant
 
-The run publishes in its namespace wheels/<w>/state (sensor_msgs/JointState) and
-wheels/<w>/force/reference (geometry_msgs/WrenchStamped) for w in fl fr rl rr, all with the
+The run publishes in its namespace %s (%s) and
+%s (%s) for w in %s, all with the
 sample's simulation time as stamp, and /clock, so the node can run with use_sim_time:=true.
 The plant tyre differs from the node's on purpose (see tyre_node/sim/plant.py):
 default scaling %s, slip relaxation, sensor noise std %s (Fx Fy Fz N, Mx My Mz N m).
 roads: %s
-""" % (" ".join(f"{k}={v}" for k, v in DEFAULT_SCALING.items()), " ".join(f"{s:g}" for s in DEFAULT_NOISE_STD),
-       ", ".join(ROADS))
+""" % (contract.state_topic("<w>"), contract.STATE_TYPE, contract.reference_topic("<w>"), contract.WRENCH_TYPE,
+       " ".join(contract.WHEELS), " ".join(f"{k}={v}" for k, v in DEFAULT_SCALING.items()),
+       " ".join(f"{s:g}" for s in DEFAULT_NOISE_STD), ", ".join(ROADS))
 
 
 class UserError(Exception):

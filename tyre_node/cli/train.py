@@ -6,11 +6,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from tyre_node import contract
+
 HELP = "train the learned fusion network from recorded bags (writes a checkpoint and a report)"
 
 EPILOG = """\
-Each bag is a recording folder (or .mcap file) holding <ns>/wheels/<w>/state and
-<ns>/wheels/<w>/force/reference. Every wheel's states are replayed in stamp order through the
+Each bag is a recording folder (or .mcap file) holding %s and
+%s. Every wheel's states are replayed in stamp order through the
 same physics the node runs with --profile (default: the package's config/tyre_node.yaml), then
 paired with their references by stamp. The --val bags are held out: the report evaluates
 pacejka, brush, linear, sigmoid and fused on them. Writes NAME.safetensors, NAME.json, and
@@ -20,7 +22,7 @@ examples:
   tyre train bags/run1 bags/run2 --val bags/wet_sine -o config/fusion/mine.safetensors
   torchrun --nproc-per-node 2 -m tyre_node train bags/run1 -o out/ddp.safetensors
   tyre train --sim-default -o config/fusion/default.safetensors   # the shipped checkpoint
-"""
+""" % (contract.state_topic("<w>", "<ns>"), contract.reference_topic("<w>", "<ns>"))
 
 
 class UserError(Exception):
@@ -55,61 +57,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
-def _flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    flat: dict[str, Any] = {}
-    for key, value in tree.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict):
-            flat.update(_flatten(value, name + "."))
-        else:
-            flat[name] = value
-    return flat
-
-
-def read_profile(path: Path) -> dict[str, Any]:
-    """The parameter values of a ROS params YAML file (every node section's ros__parameters)."""
-    import yaml
-
-    try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as err:
-        raise UserError(f"cannot read profile {path}: {err.strerror or err}") from None
-    except yaml.YAMLError as err:
-        raise UserError(f"profile {path} is not valid YAML: {err}") from None
-    if not isinstance(doc, dict):
-        raise UserError(f"profile {path}: expected '/**: ros__parameters: ...'")
-    values: dict[str, Any] = {}
-    for section in doc.values():
-        if isinstance(section, dict) and isinstance(section.get("ros__parameters"), dict):
-            values.update(_flatten(section["ros__parameters"]))
-    if not values:
-        raise UserError(f"profile {path}: no ros__parameters section")
-    return values
-
-
 def node_physics(profile: Path | None) -> tuple[Any, Any, Any, str]:
-    """(WheelModel, StateRules, TyreProperties, profile path) exactly as the node builds them: the
-    profile's `defaults.*` resolved against the .tir and its `bad_input.*` limits."""
-    from tyre_node.fusion.dataset import StateRules
-    from tyre_node.resources import ResourceNotFound, package_share
-    from tyre_node.ros.models import ModelBuildError, build_physics, resolved_defaults
-    from tyre_node.ros.params import ConfigError, config_from_values
+    """`core.profiles.node_physics` with its errors as user errors of this command."""
+    from tyre_node.core.models import ModelBuildError
+    from tyre_node.core.params import ConfigError
+    from tyre_node.core.profiles import node_physics as profile_physics
 
-    if profile is None:
-        try:
-            profile = package_share() / "config" / "tyre_node.yaml"
-        except ResourceNotFound as err:
-            raise UserError(str(err)) from None
-    profile = profile.expanduser().resolve()
-    values = read_profile(profile)
-    values["fusion.method"] = "pacejka"  # the trainer needs the physics only, never the old fusion
     try:
-        cfg = config_from_values(values)
-        physics = build_physics(cfg, [profile.parent])
+        return profile_physics(profile)
     except (ConfigError, ModelBuildError) as err:
-        raise UserError(f"profile {profile}: {err}") from None
-    rules = StateRules(resolved_defaults(cfg, physics.tyre), cfg.limits)
-    return physics.wheel_model, rules, physics.tyre, str(profile)
+        raise UserError(str(err)) from None
 
 
 def _hidden(text: str) -> tuple[int, ...]:

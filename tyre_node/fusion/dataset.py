@@ -16,7 +16,6 @@ serve it.
 from __future__ import annotations
 
 import hashlib
-import re
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,18 +23,17 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
+from tyre_node import contract
 from tyre_node.fusion.features import OPERATING_POINT
 from tyre_node.physics.state import ChannelDefaults, InputLimits, parse_state
 from tyre_node.physics.wheel import WheelInput
 
-STATE_TOPIC = re.compile(r"^(?P<stream>.*/wheels/(?P<wheel>[^/]+))/state$")
-REFERENCE_TOPIC = re.compile(r"^(?P<stream>.*/wheels/(?P<wheel>[^/]+))/force/reference$")
 
 
 @dataclass(frozen=True)
 class StateRules:
     """How the node reads a state: defaults of absent optional channels (already resolved against
-    the .tir) and the bad-input limits. `tyre_node.cli.train.node_physics` builds them from a profile
+    the .tir) and the bad-input limits. `tyre_node.core.profiles.node_physics` builds them from a profile
     exactly as the node does; the defaults here are the node's built-in ones."""
     defaults: ChannelDefaults = field(default_factory=ChannelDefaults)
     limits: InputLimits = field(default_factory=InputLimits)
@@ -137,11 +135,12 @@ def _read_streams(path: Path, rules: StateRules, stats: ReplayStats) -> dict[str
 
     reader = BagReader(path)
     streams: dict[str, _Stream] = {}
-    wanted = [t for t in reader.topics if STATE_TOPIC.match(t) or REFERENCE_TOPIC.match(t)]
+    parsed_topics = {t: contract.parse_topic(t) for t in reader.topics}
+    wanted = {t: p for t, p in parsed_topics.items() if p and p.leaf in (contract.STATE, contract.REFERENCE)}
     defaults, limits = rules.defaults, rules.limits
-    for m in reader.messages(topics=wanted):
-        state = STATE_TOPIC.match(m.topic)
-        if state:
+    for m in reader.messages(topics=list(wanted)):
+        topic = wanted[m.topic]
+        if topic.leaf == contract.STATE:
             stats.states += 1
             if m.msg is None:  # what the node counts when the CDR bytes are not a JointState
                 stats.invalid["malformed_cdr"] += 1
@@ -150,11 +149,11 @@ def _read_streams(path: Path, rules: StateRules, stats: ReplayStats) -> dict[str
             if parsed.values is None:
                 stats.invalid[parsed.reason] += 1
                 continue
-            streams.setdefault(state["stream"], _Stream()).states.append((_stamp_ns(m.msg.header), parsed.values))
+            streams.setdefault(topic.stream, _Stream()).states.append((_stamp_ns(m.msg.header), parsed.values))
         elif m.msg is None:
             stats.undecodable += 1
         else:
-            stream = streams.setdefault(REFERENCE_TOPIC.match(m.topic)["stream"], _Stream())
+            stream = streams.setdefault(topic.stream, _Stream())
             w = m.msg.wrench
             stamp = _stamp_ns(m.msg.header)
             if stamp in stream.references:

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from tyre_node import contract
 from tyre_node.fusion.dataset import fxfymz
 from tyre_node.fusion.metrics import CHANNELS, DISSERTATION_LABEL
 
@@ -118,7 +119,7 @@ def _plot_scatter(path: Path, samples: Any, predictions: dict[str, np.ndarray]) 
     for ax, (key, label, factor, col) in zip(axes, slips):
         x = samples.op[key][pick] * factor
         ax.scatter(x, ref[pick, col], s=4, color="0.5", label="reference", alpha=0.5)
-        for name in ("pacejka", "brush", "fused"):
+        for name in contract.MODELS:
             ax.scatter(x, predictions[name][pick, col], s=2, color=MODEL_STYLE[name][0], label=name, alpha=0.5)
         ax.set_xlabel(label)
         ax.set_ylabel(f"{CHANNELS[col]} (N)")

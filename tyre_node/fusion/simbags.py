@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-STATE_TYPE = "sensor_msgs/msg/JointState"
-WRENCH_TYPE = "geometry_msgs/msg/WrenchStamped"
+from tyre_node import contract
+from tyre_node.contract import STATE_TYPE, WRENCH_TYPE
 DEFAULT_NAMESPACE = "/vehicle"
 # Sim time 0 mapped to a fixed, plausible epoch (2026-01-01T00:00:00Z) so stamps look like a recording.
 DEFAULT_START_NS = 1_767_225_600_000_000_000
@@ -66,7 +66,7 @@ def write_sim_bag(directory: Path | str, maneuver: str, duration: float | None =
     recorder = Recorder(cfg, provenance)
     topics = {}
     for w in result.wheels:
-        topics[w] = (f"{ns}/wheels/{w}/state", f"{ns}/wheels/{w}/force/reference")
+        topics[w] = (contract.state_topic(w, ns), contract.reference_topic(w, ns))
         recorder.add_topic(topics[w][0], STATE_TYPE)
         recorder.add_topic(topics[w][1], WRENCH_TYPE)
     recorder.start()
@@ -76,12 +76,12 @@ def write_sim_bag(directory: Path | str, maneuver: str, duration: float | None =
         for i, w in enumerate(result.wheels):
             state = JointState()
             _stamp(state.header.stamp, stamp)
-            state.header.frame_id = f"wheel_{w}"
+            state.header.frame_id = contract.frame_id(w)
             state.name = channels
             state.position = [float(v) for v in result.states[k, i]]
             ref = WrenchStamped()
             _stamp(ref.header.stamp, stamp)
-            ref.header.frame_id = f"wheel_{w}"
+            ref.header.frame_id = contract.frame_id(w)
             fx, fy, fz, mx, my, mz = (float(v) for v in result.reference[k, i])
             ref.wrench.force.x, ref.wrench.force.y, ref.wrench.force.z = fx, fy, fz
             ref.wrench.torque.x, ref.wrench.torque.y, ref.wrench.torque.z = mx, my, mz

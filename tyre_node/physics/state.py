@@ -7,9 +7,10 @@ optional ones take `ChannelDefaults` when absent. A record that cannot be evalua
 with one reason from `DROP_REASONS`; the checks run in the order of that tuple, so a record with
 several faults is counted under the first one; `InputLimits` are the "absurd" bounds.
 
-Everyone reads states through this module: the node (`tyre_node.ros.state_msg` re-exports it),
+Everyone reads states through this module: the node,
 the trainer's bag replay (`tyre_node.fusion.dataset`), the CSV export and the simulator's channel
-list. Stdlib only (plus the physics layer's `WheelInput`): no rclpy, no torch.
+list. The channel names themselves are spelled in `tyre_node.contract`. Stdlib only (plus the
+physics layer's `WheelInput`): no rclpy, no torch.
 """
 from __future__ import annotations
 
@@ -17,26 +18,14 @@ import math
 from dataclasses import dataclass
 from typing import Sequence
 
+from tyre_node.contract import CHANNEL_FIELDS, REQUIRED_CHANNELS
 from tyre_node.physics.wheel import WheelInput
 
 __all__ = ["CHANNEL_FIELDS", "DROP_REASONS", "FIELD_CHANNELS", "KNOWN_CHANNELS", "OPTIONAL_CHANNELS",
            "REQUIRED_CHANNELS", "ChannelDefaults", "InputLimits", "ParseResult", "StateValues",
            "parse_state"]
 
-# channel name -> the WheelInput field it feeds (SI units, radians)
-CHANNEL_FIELDS: dict[str, str] = {
-    "slip_ratio": "kappa",               # -
-    "slip_angle": "alpha",               # rad
-    "vertical_load": "Fz",               # N
-    "inclination_angle": "gamma",        # rad
-    "longitudinal_speed": "Vx",          # m/s
-    "pressure": "P",                     # Pa
-    "turn_slip": "phit",                 # 1/m
-    "road_friction": "road_friction",    # - (scales LMUX, LMUY)
-    "angular_speed": "omega",            # rad/s
-}
 FIELD_CHANNELS: dict[str, str] = {f: c for c, f in CHANNEL_FIELDS.items()}
-REQUIRED_CHANNELS: tuple[str, ...] = ("slip_ratio", "slip_angle", "vertical_load")
 OPTIONAL_CHANNELS: tuple[str, ...] = tuple(c for c in CHANNEL_FIELDS if c not in REQUIRED_CHANNELS)
 KNOWN_CHANNELS = frozenset(CHANNEL_FIELDS)
 assert set(FIELD_CHANNELS) == set(WheelInput._fields), "every WheelInput field is fed by one channel"

@@ -8,6 +8,8 @@ import signal
 from pathlib import Path
 from typing import Callable, Sequence
 
+from tyre_node.contract import MODELS, WHEELS
+
 WHEEL_LOADS = {"fl": 4200.0, "fr": 4200.0, "rl": 3600.0, "rr": 3600.0}  # N, a front-heavy car
 SLIP_RATIOS = (-0.3, -0.1, -0.03, 0.0, 0.03, 0.1, 0.3)
 SLIP_ANGLES_DEG = (-8.0, -3.0, -1.0, 1.0, 3.0, 8.0)
@@ -20,7 +22,7 @@ def sweep_points() -> list[dict[str, float]]:
     return points
 
 
-def run_sweep_demo(wheels: Sequence[str] = ("fl", "fr", "rl", "rr"), namespace: str = "/demo",
+def run_sweep_demo(wheels: Sequence[str] = WHEELS, namespace: str = "/demo",
                    fusion_method: str = "linear", tir_file: str | Path | None = None,
                    timeout_s: float = 30.0,
                    echo: Callable[[str], None] | None = print) -> list[dict[str, float | str]]:
@@ -43,7 +45,7 @@ def run_sweep_demo(wheels: Sequence[str] = ("fl", "fr", "rl", "rr"), namespace: 
                 state = {**p, "vertical_load": WHEEL_LOADS.get(w, 4000.0)}
                 client.publish_state(w, state, stamp_ns=(k + 1) * 1_000_000_000)
         client.wait_until(lambda: all(client.count(w, m) >= len(points) for w in wheels
-                                      for m in ("pacejka", "brush", "fused")),
+                                      for m in MODELS),
                           timeout_s, proc, "the sweep's outputs")
         received = client.snapshot()
     finally:
@@ -65,7 +67,7 @@ def _rows(wheels, points, received) -> list[dict[str, float | str]]:
     rows = []
     for w in wheels:
         by_stamp = {m: {r.stamp_ns: r.values for r in received[(w, m)]}
-                    for m in ("pacejka", "brush", "fused")}
+                    for m in MODELS}
         for k, p in enumerate(points):
             stamp = (k + 1) * 1_000_000_000
             row: dict[str, float | str] = {"wheel": w, "kappa": p["slip_ratio"],

@@ -15,9 +15,9 @@ from typing import Iterable, Sequence
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-MODELS: tuple[str, ...] = ("pacejka", "brush", "fused")
-RMSE_CHANNELS: tuple[tuple[str, int], ...] = (("Fx", 0), ("Fy", 1), ("Fz", 2), ("Mx", 3),
-                                               ("My", 4), ("Mz", 5))
+from tyre_node.contract import MODELS, WRENCH_CHANNELS, rmse_key
+from tyre_node.core.models import ModelInfo
+
 _PENDING_MAX = 4096  # unpaired stamps kept per wheel (a reference more than this far behind is lost)
 
 Six = tuple[float, float, float, float, float, float]
@@ -96,19 +96,6 @@ class WheelStats:
         return sum(self.drops.values())
 
 
-@dataclass(frozen=True, slots=True)
-class ModelInfo:
-    """What diagnostics say about the active bundle."""
-    tir_name: str
-    tir_sha256: str
-    use_mode: int
-    fusion_method: str
-    brush_mode: str
-    pacejka_transient: bool
-    checkpoint_sha256: str
-    version: int
-
-
 def _kv(key: str, value: object) -> KeyValue:
     if isinstance(value, float):
         text = f"{value:.6g}"
@@ -158,9 +145,9 @@ def wheel_status(node_name: str, wheel: str, frame_id: str, stats: WheelStats,
 
 def _rmse_values(rmse: np.ndarray | None) -> Iterable[KeyValue]:
     for m, model in enumerate(MODELS):
-        for channel, c in RMSE_CHANNELS:
+        for c, channel in enumerate(WRENCH_CHANNELS):
             value = "" if rmse is None else f"{float(rmse[m, c]):.6g}"
-            yield KeyValue(key=f"rmse.{model}.{channel}", value=value)
+            yield KeyValue(key=rmse_key(model, channel), value=value)
 
 
 def node_status(node_name: str, model: ModelInfo, switches: int, last_switch: str,

@@ -30,11 +30,11 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
+from tyre_node import contract
+from tyre_node.contract import FUSED, MODELS, NODE_NAME, WHEELS
 from tyre_node.ros.cdr import joint_state_packer, read_stamp
-from tyre_node.ros.node import NODE_NAME, reliable_qos
+from tyre_node.ros.node import reliable_qos
 from tyre_node.ros.serving import take_one
-
-MODELS: tuple[str, ...] = ("pacejka", "brush", "fused")
 
 
 def sets_parameter(ros_args: Sequence[str], name: str) -> bool:
@@ -164,7 +164,6 @@ def run_paced(tick: Callable[[int], None], seconds: float, rate_hz: float,
         time.sleep(max(0.0, start + i * period - time.monotonic()))
 
 
-WHEELS: tuple[str, ...] = ("fl", "fr", "rl", "rr")
 LOAD_CHANNELS: tuple[str, ...] = ("slip_ratio", "slip_angle", "vertical_load", "longitudinal_speed")
 LOAD_POSITIONS: tuple[float, ...] = (0.03, 0.02, 4000.0, 16.7)
 POLL_S = 0.0005  # LoadDriver: how often arrived outputs are taken (adds at most this to latencies)
@@ -187,7 +186,7 @@ class LoadDriver:
         self.node = Node(f"load_driver_{os.getpid()}_{id(self) % 10000}", context=self.context)
         qos = reliable_qos(depth)
         self.lock = threading.Lock()
-        self.pubs = {w: self.node.create_publisher(JointState, f"{self.ns}/wheels/{w}/state", qos)
+        self.pubs = {w: self.node.create_publisher(JointState, contract.state_topic(w, self.ns), qos)
                      for w in self.wheels}
         self.pack = joint_state_packer(channels)
         self.positions = {w: LOAD_POSITIONS for w in self.wheels}
@@ -197,10 +196,10 @@ class LoadDriver:
         self.answers: dict[str, list[tuple[int, int]]] = {w: [] for w in self.wheels}  # (stamp, receive) ns
         self.diagnostics: list[DiagnosticArray] = []
         self._polled: list[tuple[Any, Callable[[Any], None], bool]] = []  # (subscription, callback, raw)
-        self.subscribe(DiagnosticArray, "/diagnostics", self._on_diag, reliable_qos(100))
+        self.subscribe(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, self._on_diag, reliable_qos(100))
         if outputs:
             for w in self.wheels:
-                self.subscribe(WrenchStamped, f"{self.ns}/wheels/{w}/force/fused",
+                self.subscribe(WrenchStamped, contract.force_topic(w, FUSED, self.ns),
                                lambda data, w=w: self._on_out(w, data), qos, raw=True)
         self._running = True
         self._thread = threading.Thread(target=self._poll, name="load-driver", daemon=True)
@@ -317,7 +316,7 @@ def ns_to_stamp(stamp_ns: int):
 class ForceClient:
     """The other side of the topic contract, in its own rclpy context and executor thread."""
 
-    def __init__(self, wheels: Sequence[str] = ("fl", "fr", "rl", "rr"), namespace: str = "",
+    def __init__(self, wheels: Sequence[str] = WHEELS, namespace: str = "",
                  depth: int = 1000, node_name: str = NODE_NAME,
                  on_output: Callable[[str, str, WrenchStamped], None] | None = None) -> None:
         self.wheels = list(wheels)
@@ -332,16 +331,16 @@ class ForceClient:
             (w, m): [] for w in self.wheels for m in MODELS}
         self.diagnostics: list[DiagnosticArray] = []
         self._on_output = on_output
-        self.state_pubs = {w: self.node.create_publisher(JointState, self.topic(w, "state"), qos)
-                           for w in self.wheels}
+        self.state_pubs = {w: self.node.create_publisher(
+            JointState, contract.state_topic(w, self.ns), qos) for w in self.wheels}
         self.reference_pubs = {w: self.node.create_publisher(
-            WrenchStamped, self.topic(w, "force/reference"), qos) for w in self.wheels}
+            WrenchStamped, contract.reference_topic(w, self.ns), qos) for w in self.wheels}
         self._subs = [self.node.create_subscription(
-            WrenchStamped, self.topic(w, f"force/{m}"),
+            WrenchStamped, contract.force_topic(w, m, self.ns),
             lambda msg, w=w, m=m: self._on_wrench(w, m, msg), qos)
             for w in self.wheels for m in MODELS]
         self._subs.append(self.node.create_subscription(
-            DiagnosticArray, "/diagnostics", self._on_diagnostics, reliable_qos(100)))
+            DiagnosticArray, contract.DIAGNOSTICS_TOPIC, self._on_diagnostics, reliable_qos(100)))
         self._set_client = self.node.create_client(SetParameters, f"{self.target}/set_parameters")
         self._get_client = self.node.create_client(GetParameters, f"{self.target}/get_parameters")
         self._set_atomic_client = self.node.create_client(
@@ -350,9 +349,6 @@ class ForceClient:
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, name="force-client", daemon=True)
         self._thread.start()
-
-    def topic(self, wheel: str, leaf: str) -> str:
-        return f"{self.ns}/wheels/{wheel}/{leaf}"
 
     def _spin(self) -> None:
         try:
@@ -495,4 +491,4 @@ def diagnostics_values(msg: DiagnosticArray) -> dict[str, dict[str, str]]:
 
 
 __all__ = ["NodeProcess", "sets_parameter", "ForceClient", "Received", "diagnostics_values", "wrench_values",
-           "ns_to_stamp", "MODELS"]
+           "ns_to_stamp"]

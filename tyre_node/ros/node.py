@@ -43,17 +43,15 @@ from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
-from tyre_node import __version__
+from tyre_node import __version__, contract
+from tyre_node.contract import BRUSH, FUSED, MODELS, NODE_NAME, PACEJKA
+from tyre_node.core.models import ModelBuildError, ModelBundle, ModelInfo, build_bundle
+from tyre_node.core.params import PARAMETERS, ConfigError, NodeConfig, ParamSpec, \
+    config_from_values, params_files_from_ros_args
+from tyre_node.physics.state import DROP_REASONS, parse_state
 from tyre_node.ros import diagnostics as diag
 from tyre_node.ros.cdr import decode_joint_state, wrench_stamped_packer
-from tyre_node.ros.models import ModelBuildError, ModelBundle, build_bundle
-from tyre_node.ros.params import PARAMETERS, ConfigError, NodeConfig, ParamSpec, \
-    config_from_values, params_files_from_ros_args
 from tyre_node.ros.serving import Batch, HandOverGroup, ServingLoop, take_queued
-from tyre_node.ros.state_msg import DROP_REASONS, parse_state
-
-NODE_NAME = "tyre_node"
-OUTPUT_MODELS: tuple[str, ...] = ("fused", "pacejka", "brush")  # publish order: fused first
 
 
 def reliable_qos(depth: int) -> QoSProfile:
@@ -127,7 +125,7 @@ class TyreNode(Node):
         self._serving_group = HandOverGroup()  # the wheels' subscriptions, see serving_loop()
         self._qos = reliable_qos(cfg.qos_depth)
         self._wheels = [self._make_wheel(i, w, cfg) for i, w in enumerate(cfg.wheels)]
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", self._qos)
+        self._diag_pub = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, self._qos)
         # Recording starts before the subscriptions exist: once a client sees the node take its
         # states, every one of them is recorded (and a stop signal never finds it half set up).
         self._swap_in(self._recorder_for(cfg, None, self._bundle))
@@ -135,7 +133,8 @@ class TyreNode(Node):
             for ctx in self._wheels:
                 self._subscribe_wheel(ctx)
             self._param_events_sub = self.create_subscription(
-                ParameterEvent, "/parameter_events", self._on_parameter_event, reliable_qos(1000))
+                ParameterEvent, contract.PARAMETER_EVENTS_TOPIC, self._on_parameter_event,
+                reliable_qos(1000))
             self._diag_timer = self.create_timer(cfg.diagnostics_period, self.publish_diagnostics)
             self.add_on_set_parameters_callback(self._on_set_parameters)
         except BaseException:
@@ -153,13 +152,12 @@ class TyreNode(Node):
     def _make_wheel(self, index: int, name: str, cfg: NodeConfig) -> WheelContext:
         """A wheel's publishers and topic names; its subscriptions come later (_subscribe_wheel)."""
         ctx = WheelContext(index=index, name=name, tracker=diag.ReferenceTracker(cfg.rmse_window))
-        base = f"wheels/{name}"
-        for model in OUTPUT_MODELS:
-            pub = self.create_publisher(WrenchStamped, f"{base}/force/{model}", self._qos)
+        for model in MODELS:
+            pub = self.create_publisher(WrenchStamped, contract.force_topic(name, model), self._qos)
             ctx.publishers[model] = pub
             ctx.output_topics[model] = pub.topic_name
-        ctx.state_topic = self.resolve_topic_name(f"{base}/state")
-        ctx.reference_topic = self.resolve_topic_name(f"{base}/force/reference")
+        ctx.state_topic = self.resolve_topic_name(contract.state_topic(name))
+        ctx.reference_topic = self.resolve_topic_name(contract.reference_topic(name))
         return ctx
 
     def _subscribe_wheel(self, ctx: WheelContext) -> None:
@@ -272,7 +270,8 @@ class TyreNode(Node):
         pack = ctx.packer
         publishers, topics = ctx.publishers, ctx.output_topics
         pacejka, brush = e.out.pacejka, e.out.brush
-        for model, values in (("fused", fused), ("pacejka", pacejka), ("brush", brush)):
+        # fused first: it is the output clients wait for (its latency is the one measured)
+        for model, values in ((FUSED, fused), (PACEJKA, pacejka), (BRUSH, brush)):
             out = pack(e.sec, e.nanosec, values)  # serialized once: published and recorded as is
             publishers[model].publish(out)
             if recorder is not None:
@@ -343,7 +342,7 @@ class TyreNode(Node):
         with self._serve_lock:
             recorder = self._recorder
             if recorder is not None and msg.node == self.get_fully_qualified_name():
-                recorder.write("/parameter_events", msg, time.time_ns())
+                recorder.write(contract.PARAMETER_EVENTS_TOPIC, msg, time.time_ns())
 
     # ------------------------------------------------------------------ switching
     def _on_set_parameters(self, changed: list[Parameter]) -> SetParametersResult:
@@ -427,13 +426,12 @@ class TyreNode(Node):
             attachments={bundle.physics.tyre.name: bundle.physics.tyre.text.encode()})
         qos = qos_yaml_from_rclpy(self._qos)
         for ctx in self._wheels:
-            recorder.add_topic(ctx.state_topic, "sensor_msgs/msg/JointState", qos)
-            recorder.add_topic(ctx.reference_topic, "geometry_msgs/msg/WrenchStamped", qos)
-            for model in OUTPUT_MODELS:
-                recorder.add_topic(ctx.publishers[model].topic_name,
-                                   "geometry_msgs/msg/WrenchStamped", qos)
-        recorder.add_topic(self._diag_pub.topic_name, "diagnostic_msgs/msg/DiagnosticArray", qos)
-        recorder.add_topic("/parameter_events", "rcl_interfaces/msg/ParameterEvent",
+            recorder.add_topic(ctx.state_topic, contract.STATE_TYPE, qos)
+            recorder.add_topic(ctx.reference_topic, contract.WRENCH_TYPE, qos)
+            for model in MODELS:
+                recorder.add_topic(ctx.output_topics[model], contract.WRENCH_TYPE, qos)
+        recorder.add_topic(self._diag_pub.topic_name, contract.DIAGNOSTICS_TYPE, qos)
+        recorder.add_topic(contract.PARAMETER_EVENTS_TOPIC, contract.PARAMETER_EVENT_TYPE,
                            qos_yaml_from_rclpy(reliable_qos(1000)))
         return recorder
 
@@ -472,7 +470,7 @@ def read_joint_state(data: bytes) -> tuple[int, int, Sequence[str], Sequence[flo
     return msg.header.stamp.sec, msg.header.stamp.nanosec, msg.name, msg.position
 
 
-def _same_version(info: diag.ModelInfo, version: int) -> diag.ModelInfo:
+def _same_version(info: ModelInfo, version: int) -> ModelInfo:
     """`info` with another version number, to compare two bundles' model descriptions."""
     from dataclasses import replace
     return replace(info, version=version)

@@ -11,10 +11,11 @@ Offline use (no ROS):
     run.channel("slip_angle")      # (N, 4) rad, wheels fl, fr, rl, rr
     run.force("Fy")                # (N, 4) N, measured reference (with sensor noise)
 """
+from tyre_node.contract import WHEELS
 from tyre_node.sim.integrator import ALL_CHANNELS, SimResult, Simulator, simulate
 from tyre_node.sim.maneuvers import MANEUVERS, describe_maneuvers, make_maneuver
 from tyre_node.sim.plant import DEFAULT_SCALING, ROADS, FrictionMap, FrictionZone, PlantConfig
-from tyre_node.sim.vehicle import WHEELS, VehicleParams
+from tyre_node.sim.vehicle import VehicleParams
 
 __all__ = ["ALL_CHANNELS", "DEFAULT_SCALING", "MANEUVERS", "ROADS", "WHEELS", "FrictionMap", "FrictionZone",
            "PlantConfig", "SimResult", "Simulator", "VehicleParams", "describe_maneuvers", "make_maneuver",

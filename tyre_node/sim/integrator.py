@@ -20,10 +20,11 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from tyre_node.contract import WHEELS, WRENCH_CHANNELS
 from tyre_node.physics.state import CHANNEL_FIELDS, FIELD_CHANNELS
 from tyre_node.sim.maneuvers import Maneuver, Observation, make_maneuver
-from tyre_node.sim.plant import ROADS, WRENCH_CHANNELS, FrictionMap, PlantConfig, TyrePlant, road
-from tyre_node.sim.vehicle import (WHEELS, BodyState, VehicleParams, aero_drag, inclination_angles,
+from tyre_node.sim.plant import ROADS, FrictionMap, PlantConfig, TyrePlant, road
+from tyre_node.sim.vehicle import (BodyState, VehicleParams, aero_drag, inclination_angles,
                                    kinematic_slips, roll_angle, spin_update, split_torques,
                                    wheel_center_velocity, wheel_loads, wheel_to_body)
 

@@ -40,7 +40,6 @@ DEFAULT_SCALING: Mapping[str, float] = MappingProxyType(
     {"LMUX": 1.05, "LMUY": 0.93, "LKX": 1.10, "LKY": 0.88, "LTR": 1.15})
 # Load-cell noise, 1 sigma: Fx, Fy, Fz (N), Mx, My, Mz (N m); a wheel force transducer class figure.
 DEFAULT_NOISE_STD: tuple[float, ...] = (25.0, 25.0, 15.0, 2.0, 1.0, 2.0)
-WRENCH_CHANNELS: tuple[str, ...] = ("Fx", "Fy", "Fz", "Mx", "My", "Mz")
 INF = math.inf
 
 

@@ -27,9 +27,9 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from tyre_node.contract import CLOCK_TOPIC, WHEELS, frame_id, reference_topic, state_topic
 from tyre_node.ros.cdr import joint_state_packer, wrench_stamped_packer
 from tyre_node.sim.integrator import Sample, Simulator
-from tyre_node.sim.vehicle import WHEELS
 
 NODE_NAME = "tyre_sim"
 
@@ -38,14 +38,6 @@ def stamp_of(t: float) -> TimeMsg:
     """builtin_interfaces/Time of a simulation time in seconds (rounded to the nanosecond)."""
     ns = int(round(t * 1e9))
     return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-def state_topic(wheel: str) -> str:
-    return f"wheels/{wheel}/state"
-
-
-def reference_topic(wheel: str) -> str:
-    return f"wheels/{wheel}/force/reference"
 
 
 class SimPublisher:
@@ -57,11 +49,11 @@ class SimPublisher:
         self.node = node
         self.wheels = tuple(wheels)
         self.channels = list(channels)
-        self.clock = node.create_publisher(Clock, "/clock", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        self.clock = node.create_publisher(Clock, CLOCK_TOPIC, QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self.states = [node.create_publisher(JointState, state_topic(w), qos) for w in self.wheels]
         self.references = [node.create_publisher(WrenchStamped, reference_topic(w), qos) for w in self.wheels]
-        self._pack_state = [joint_state_packer(self.channels, f"wheel_{w}") for w in self.wheels]
-        self._pack_reference = [wrench_stamped_packer(f"wheel_{w}") for w in self.wheels]
+        self._pack_state = [joint_state_packer(self.channels, frame_id(w)) for w in self.wheels]
+        self._pack_reference = [wrench_stamped_packer(frame_id(w)) for w in self.wheels]
 
     def publish(self, sample: Sample) -> None:
         stamp = stamp_of(sample.t)

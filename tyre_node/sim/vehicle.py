@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-WHEELS: tuple[str, ...] = ("fl", "fr", "rl", "rr")
 GRAVITY = 9.81  # m/s^2
 
 

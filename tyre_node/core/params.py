@@ -20,9 +20,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from tyre_node.ros.state_msg import ChannelDefaults, InputLimits
+from tyre_node import contract
+from tyre_node.physics.state import ChannelDefaults, InputLimits
 
-FUSION_METHODS: tuple[str, ...] = ("learned", "linear", "sigmoid", "pacejka", "brush")
+# what force/fused carries: a fusion of the two models, or one of them as it is
+FUSION_METHODS: tuple[str, ...] = ("learned", "linear", "sigmoid", contract.PACEJKA, contract.BRUSH)
 BRUSH_MODES: tuple[str, ...] = ("derived", "explicit")
 COMPRESSIONS: tuple[str, ...] = ("zstd", "lz4", "none")
 MAX_F = 1.0e308  # "no upper bound" for float ranges
@@ -47,9 +49,9 @@ class ParamSpec:
 _LIM = InputLimits()
 
 PARAMETERS: tuple[ParamSpec, ...] = (
-    ParamSpec("wheels", ["fl", "fr", "rl", "rr"], "wheel names; topics are wheels/<w>/...",
+    ParamSpec("wheels", list(contract.WHEELS), f"wheel names; topics are {contract.wheel_stream('<w>')}/...",
               read_only=True),
-    ParamSpec("frame_prefix", "wheel_", "output header.frame_id = frame_prefix + wheel name"),
+    ParamSpec("frame_prefix", contract.DEFAULT_FRAME_PREFIX, "output header.frame_id = frame_prefix + wheel name"),
     ParamSpec("qos.depth", 100, "history depth of every subscription and publisher (reliable QoS)",
               1, 100000, read_only=True),
     ParamSpec("diagnostics.period", 1.0, "seconds between /diagnostics messages", 0.05, 3600.0,

@@ -19,9 +19,9 @@ from tyre_node.physics import blends, wheel
 from tyre_node.physics.brush import BrushParams
 from tyre_node.physics.mf import MagicFormula
 from tyre_node.physics.tir import TirError, TyreProperties, read_tir
-from tyre_node.ros.diagnostics import ModelInfo
-from tyre_node.ros.params import ConfigError, NodeConfig, resolve_model_path
-from tyre_node.ros.state_msg import ChannelDefaults, StateValues
+from tyre_node import contract
+from tyre_node.core.params import FUSION_METHODS, ConfigError, NodeConfig, resolve_model_path
+from tyre_node.physics.state import ChannelDefaults, StateValues
 
 if TYPE_CHECKING:
     from tyre_node.fusion.inference import LearnedFusion
@@ -30,6 +30,19 @@ Six = tuple[float, float, float, float, float, float]
 # fuse([(input, wheel output), ...]) -> the fused wrenches, one per pair: a batch, so that the
 # learned fusion runs its network once for all the states of one wake-up
 FuseFunction = Callable[[Sequence[tuple[StateValues, "wheel.WheelOutput"]]], list[Six]]
+
+
+@dataclass(frozen=True, slots=True)
+class ModelInfo:
+    """What the active bundle is, as diagnostics and the logs report it."""
+    tir_name: str
+    tir_sha256: str
+    use_mode: int
+    fusion_method: str
+    brush_mode: str
+    pacejka_transient: bool
+    checkpoint_sha256: str
+    version: int
 
 
 class ModelBuildError(ValueError):
@@ -55,14 +68,6 @@ class ModelBundle:
     checkpoint_sha256: str
     frame_ids: tuple[str, ...]
     info: ModelInfo
-
-    @property
-    def wheel_model(self) -> "wheel.WheelModel":
-        return self.physics.wheel_model
-
-    @property
-    def limits(self):
-        return self.config.limits
 
     def new_state(self) -> "wheel.WheelState":
         return wheel.WheelState()
@@ -240,7 +245,7 @@ def build_bundle(cfg: NodeConfig, profile_dirs: Sequence[Path], version: int,
     `previous` when nothing it depends on changed (so the transient state carries over). The
     checkpoint is loaded (and validated) only for fusion.method=learned; otherwise only its
     sha256 is taken, for provenance."""
-    if cfg.fusion_method not in ("learned", "linear", "sigmoid", "pacejka", "brush"):
+    if cfg.fusion_method not in FUSION_METHODS:
         raise ModelBuildError(f"unknown fusion.method {cfg.fusion_method!r}")
     if cfg.fusion_method == "learned" and not cfg.fusion_checkpoint:
         fusion_function(cfg)  # raises the reason before any model is built
@@ -263,4 +268,4 @@ def build_bundle(cfg: NodeConfig, profile_dirs: Sequence[Path], version: int,
                      checkpoint_sha256=ckpt, version=version)
     return ModelBundle(config=cfg, version=version, physics=physics, defaults=defaults,
                        fuse=fuse, checkpoint_sha256=ckpt,
-                       frame_ids=tuple(cfg.frame_prefix + w for w in cfg.wheels), info=info)
+                       frame_ids=tuple(contract.frame_id(w, cfg.frame_prefix) for w in cfg.wheels), info=info)
