@@ -1,5 +1,6 @@
-"""The rclpy node serving tyre forces over the topic contract (`tyre_node.contract`): a thin
-adapter over `tyre_node.core` (parameters, profiles, models), which it declares and serves.
+"""The rclpy node serving tyre forces over the topic contract of docs/DESIGN.md
+(`tyre_node.contract`): a thin adapter over `tyre_node.core` (parameters, profiles, models),
+which it declares and serves.
 
 Modules:
 - `node`         `TyreNode` and `run_node()` (what `tyre node` runs).
