@@ -10,8 +10,8 @@ Statically, from every import statement of `tyre_node/` (module level and inside
 - the module-level imports form no cycle;
 - no module but `contract.py` spells a `wheels/` topic in a string.
 
-Dynamically, in a fresh interpreter: `tyre train`, `tyre mf`, `tyre bag`, `tyre sim --list`, the
-simulator's offline path and the core's model builder run for real and leave no rclpy and no ROS
+Dynamically, in a fresh interpreter: the core's model builder (no torch either), `tyre train`, `tyre mf`, `tyre bag`, `tyre sim --list`, the
+simulator's offline path run for real and leave no rclpy and no ROS
 message package in `sys.modules`.
 """
 from __future__ import annotations
@@ -198,6 +198,15 @@ def ros_modules():
                   if m.split(".")[0] in ("rclpy", "rosidl_runtime_py", "rpyutils")
                   or m.split(".")[0].endswith(("_msgs", "_interfaces")))
 
+# first, in a clean interpreter: the core builds the node's default bundle (the shipped learned
+# fusion) with neither ROS nor torch
+from tyre_node.core.models import build_bundle
+from tyre_node.core.params import config_from_values
+bundle = build_bundle(config_from_values({}), [], 1)
+checks["core build_bundle (learned)"] = {
+    "exit": 0 if bundle.info.fusion_method == "learned" else 1,
+    "ros": ros_modules() + sorted(m for m in sys.modules if m.split(".")[0] == "torch")}
+
 (work / "points.csv").write_text("Fz,kappa,alpha,gamma,phit,Vx,P\n4000,0.05,0.02,0,0,16.7,220000\n")
 steps = {
     "tyre mf": ["mf", "--tir", tir, str(work / "points.csv"), "-o", str(work / "mf.csv")],
@@ -215,11 +224,6 @@ from tyre_node.sim import simulate
 run = simulate("step_steer", duration=0.5, rate=100.0, seed=1)
 checks["sim offline"] = {"exit": 0 if run.channel("slip_angle").shape[0] > 10 else 1, "ros": ros_modules()}
 
-from tyre_node.core.models import build_bundle
-from tyre_node.core.params import config_from_values
-bundle = build_bundle(config_from_values({"fusion.checkpoint": str(work / "fusion.safetensors")}), [], 1)
-checks["core build_bundle (learned)"] = {"exit": 0 if bundle.info.fusion_method == "learned" else 1,
-                                          "ros": ros_modules()}
 import importlib, importlib.util
 if importlib.util.find_spec("tyre_node.fit") is not None:  # `tyre fit` (issue 15), once it lands
     for name in ("tyre_node.fit", "tyre_node.cli.fit"):
