@@ -47,6 +47,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"),
                         help="auto: CUDA when present, else CPU (default)")
     parser.add_argument("--no-report", action="store_true", help="skip report.md and the PNGs")
+    parser.add_argument("--unmeasured", nargs="+", default=[], choices=("Fx", "Fy", "Mz"), metavar="CH",
+                        help="reference channels (Fx, Fy, Mz) the bags do not measure: left out of the loss and "
+                             "metrics, the fused force is the Magic Formula's for them. A channel that is NaN or "
+                             "exactly zero in every training sample is detected and treated so anyway. (The fused "
+                             "Fz, Mx and My are always the Magic Formula's.)")
     parser.add_argument("--sim-default", action="store_true",
                         help="first write the default checkpoint's simulator bags (see tyre_node/fusion/"
                              "simbags.py DEFAULT_TRAINING/DEFAULT_EVALUATION) into --sim-dir and train on them")
@@ -159,7 +164,8 @@ def _run(args: argparse.Namespace) -> int:
                          batch_size=args.batch_size, learning_rate=args.lr, hidden=_hidden(args.hidden),
                          device=args.device, progress=not args.quiet)
     job = TrainJob(train_bags=train_bags, output=args.output, model=model, tyre=tyre, rules=rules,
-                   eval_bags=val_bags, config=config, report=not args.no_report, profile=profile)
+                   eval_bags=val_bags, config=config, report=not args.no_report, profile=profile,
+                   unmeasured=tuple(args.unmeasured))
     try:
         outcome = run_training(job)
     except (BagError, CheckpointError, ValueError, OSError) as err:
@@ -183,8 +189,11 @@ def _print_summary(outcome: Any) -> None:
 
     print(f"held-out data: {outcome.held_out_label} ({len(outcome.held_out)} samples)")
     print(f"{'model':<8} {'Fx RMSE':>9} {'Fy RMSE':>9} {'Mz RMSE':>9}   (N, N, N m)")
+    def cell(value: float | None, digits: int) -> str:
+        return f"{'unmeas.':>9}" if value is None else f"{value:9.{digits}f}"
+
     for name, per in outcome.metrics.items():
-        print(f"{name:<8} {per['Fx']['rmse']:9.1f} {per['Fy']['rmse']:9.1f} {per['Mz']['rmse']:9.2f}")
+        print(f"{name:<8} {cell(per['Fx']['rmse'], 1)} {cell(per['Fy']['rmse'], 1)} {cell(per['Mz']['rmse'], 2)}")
     for ch, r in acceptance_ratios(outcome.metrics).items():
         print(f"{ch}: fused / best single = {r['vs_best_single']:.3f}, / linear = {r['vs_linear']:.3f}, "
               f"/ sigmoid = {r['vs_sigmoid']:.3f}")

@@ -3,8 +3,10 @@
 `NAME.safetensors` holds everything that determines the fused output: the MLP weights, the feature
 normalisation (`norm.center`, `norm.scale`), the tyre constants the features are relative to
 (`tyre.constants` = FNOMIN, R0, NOMPRES) and the guard bounds (`guard.bounds` = B_F, B_M); its
-header metadata names the format, the feature list, the outputs and the hidden sizes. So the file's
-sha256 (which bags record as provenance) pins the model completely.
+header metadata names the format, the feature list, the outputs, the hidden sizes and the outputs the
+training reference did not measure (`unmeasured`, a JSON list; absent in older files = none: the
+fused force is the Magic Formula's for those, `channels.py`). So the file's sha256 (which bags record
+as provenance) pins the model completely.
 
 `NAME.json` describes it: the weights' sha256, the feature list, the normalisation again (for
 people), training-bag hashes, metrics, seed, package/torch/numpy versions.
@@ -14,6 +16,10 @@ bytes before anything else looks at them (they are never unpickled), the safeten
 by hand before the safetensors library parses it, the sidecar's sha256 compared with the weights,
 the feature list compared with the one this code builds, every tensor's name, dtype and shape
 checked and every value finite. Any failure raises `CheckpointError` with the reason.
+
+Saving runs exactly these checks on the encoded bytes *before* anything is written, so a checkpoint
+the loader would refuse never reaches the disk; each file is then written to a temporary name,
+fsynced and renamed into place.
 """
 from __future__ import annotations
 
@@ -24,7 +30,7 @@ import stat
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -57,6 +63,7 @@ class Checkpoint:
     hidden: tuple[int, ...]
     sha256: str
     info: dict[str, Any] = field(default_factory=dict)
+    unmeasured: tuple[str, ...] = ()  # outputs the training reference lacked: the fused force is the MF's
 
     @property
     def features(self) -> tuple[str, ...]:
@@ -78,8 +85,28 @@ def mlp_shapes(hidden: tuple[int, ...]) -> dict[str, tuple[int, ...]]:
 
 
 def save_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidden: tuple[int, ...],
-                    info: Mapping[str, Any]) -> Checkpoint:
-    """Write NAME.safetensors and NAME.json atomically; returns the checkpoint as `load_checkpoint` sees it."""
+                    info: Mapping[str, Any], unmeasured: tuple[str, ...] = ()) -> Checkpoint:
+    """Validate, then write NAME.safetensors and NAME.json; returns the checkpoint as `load_checkpoint`
+    sees it. Raises `CheckpointError`, and writes nothing, when the loader would refuse it."""
+    path = Path(path)
+    checkpoint, blob, sidecar = encode_checkpoint(path, tensors, hidden, info, unmeasured)
+    write_checkpoint(path, blob, sidecar)
+    return checkpoint
+
+
+def write_checkpoint(path: Path | str, blob: bytes, sidecar: bytes) -> None:
+    """Write the bytes `encode_checkpoint` validated: weights first, then the sidecar, each atomically
+    (a crash between the two leaves a pair whose hashes differ, which the loader refuses by name)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _write_atomic(path, blob)
+    _write_atomic(sidecar_path(path), sidecar)
+
+
+def encode_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidden: tuple[int, ...],
+                      info: Mapping[str, Any], unmeasured: tuple[str, ...] = ()) -> tuple[Checkpoint, bytes, bytes]:
+    """(checkpoint as the loader sees it, safetensors bytes, sidecar JSON bytes), validated by the loader's
+    own checks, nothing written. Raises `CheckpointError` with the reason the loader would give."""
     from safetensors.numpy import save
 
     path = Path(path)
@@ -91,38 +118,72 @@ def save_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidden:
     arrays = {k: np.ascontiguousarray(v, dtype=np.float32 if k.startswith("mlp.") else np.float64)
               for k, v in tensors.items()}
     metadata = {"format": FORMAT, "architecture": ARCHITECTURE, "features": json.dumps(list(FEATURES)),
-                "outputs": json.dumps(list(OUTPUTS)), "hidden": json.dumps(list(hidden))}
+                "outputs": json.dumps(list(OUTPUTS)), "hidden": json.dumps(list(hidden)),
+                "unmeasured": json.dumps(list(unmeasured))}
     blob = save(arrays, metadata=metadata)
     digest = hashlib.sha256(blob).hexdigest()
     sidecar = {"format": FORMAT, "weights_file": path.name, "weights_sha256": digest,
-               "features": list(FEATURES), "outputs": list(OUTPUTS), "hidden": list(hidden), **info}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    _write_atomic(path, blob)
-    _write_atomic(sidecar_path(path), (json.dumps(sidecar, indent=2, sort_keys=False) + "\n").encode())
-    return load_checkpoint(path)
+               "features": list(FEATURES), "outputs": list(OUTPUTS), "hidden": list(hidden),
+               "unmeasured": list(unmeasured), **info}
+    try:
+        text = (json.dumps(sidecar, indent=2, sort_keys=False, allow_nan=False) + "\n").encode()
+    except ValueError as err:  # NaN or inf: Python's json would read it back, but it is not JSON
+        raise CheckpointError(f"{sidecar_path(path)}: metadata holds a non-finite number ({err})") from None
+    checkpoint = _decode(path, blob, lambda d: _parse_sidecar(sidecar_path(path), text, d, path))
+    return checkpoint, blob, text
 
 
 def _write_atomic(path: Path, data: bytes) -> None:
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as stream:
+            stream.write(data)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def load_checkpoint(path: Path | str) -> Checkpoint:
     """Read and validate a checkpoint (module docstring); raises `CheckpointError` with the reason."""
     path = Path(path)
     blob = _read_bounded(path)
+    return _decode(path, blob, lambda digest: _read_sidecar(path, digest))
+
+
+def _decode(path: Path, blob: bytes, sidecar: Callable[[str], dict[str, Any]]) -> Checkpoint:
+    """Validate a checkpoint's bytes; `sidecar(digest)` reads and validates its JSON."""
     header = _parse_header(path, blob)
     metadata = header.get("__metadata__")
     if not isinstance(metadata, dict):
         raise CheckpointError(f"{path}: no tyre_node metadata in the safetensors header")
     _check_metadata(path, metadata)
     hidden = _parse_hidden(path, metadata.get("hidden"))
+    unmeasured = _parse_unmeasured(path, metadata.get("unmeasured"))
     tensors = _load_tensors(path, blob)
     _check_tensors(path, tensors, hidden)
     digest = hashlib.sha256(blob).hexdigest()
-    info = _read_sidecar(path, digest)
-    return Checkpoint(path, {k: v.astype(np.float64) for k, v in tensors.items()}, hidden, digest, info)
+    info = sidecar(digest)
+    if info.get("unmeasured", []) != list(unmeasured):
+        raise CheckpointError(f"{sidecar_path(path)}: unmeasured channels {info.get('unmeasured')} differ from "
+                              f"the weights' {list(unmeasured)}")
+    return Checkpoint(path, {k: v.astype(np.float64) for k, v in tensors.items()}, hidden, digest, info, unmeasured)
+
+
+def _parse_unmeasured(path: Path, text: Any) -> tuple[str, ...]:
+    """The header's `unmeasured` list: distinct names of OUTPUTS, at least one output left; absent = none."""
+    if text is None:
+        return ()
+    try:
+        names = json.loads(text)
+    except (TypeError, json.JSONDecodeError):
+        names = None
+    if (not isinstance(names, list) or not all(isinstance(n, str) and n in OUTPUTS for n in names)
+            or len(set(names)) != len(names) or len(names) >= len(OUTPUTS)):
+        raise CheckpointError(f"{path}: invalid unmeasured channels {text!r} (a list of at most "
+                              f"{len(OUTPUTS) - 1} of {list(OUTPUTS)})")
+    return tuple(ch for ch in OUTPUTS if ch in names)
 
 
 def _read_bounded(path: Path) -> bytes:
@@ -239,6 +300,10 @@ def _read_sidecar(path: Path, digest: str) -> dict[str, Any]:
         blob = _read_regular_file(side, side)
     except CheckpointError as err:
         raise CheckpointError(f"{path}: its metadata {side.name} cannot be read: {err}") from None
+    return _parse_sidecar(side, blob, digest, path)
+
+
+def _parse_sidecar(side: Path, blob: bytes, digest: str, path: Path) -> dict[str, Any]:
     try:
         info = json.loads(blob.decode("utf-8"))
     except UnicodeDecodeError as err:

@@ -14,6 +14,10 @@ either (Fx, Fy, Fz, Mx, My, Mz) or (Fx, Fy, Mz); kappa_relaxed / alpha_relaxed a
 slip state the wheel evaluator carried to this sample (`WheelOutput.kappa_relaxed`, ...).
 The computation is exactly `network.FusionNet.forward` in float64 (same features, mirror average,
 guard); a test holds it equal to the torch forward.
+
+A channel the checkpoint marks unmeasured (`Checkpoint.unmeasured`, `channels.py`: the training
+reference lacked it) falls back to the Magic Formula: its correction and gain are zero (so the
+friction circle sees the MF's value for it) and its output is the MF's, exactly, unclamped.
 """
 from __future__ import annotations
 
@@ -25,8 +29,8 @@ import numpy as np
 
 from tyre_node.fusion.checkpoint import Checkpoint, CheckpointError, load_checkpoint
 from tyre_node.fusion.features import (FEATURE_SIGNS, FEATURES, FORCE_SCALE_FLOOR, MU_FLOOR, NET_OUTPUT_SIGNS,
-                                       SLIP_SCALE,
-                                       TyreConstants, build_features, force_scale)
+                                       NET_OUTPUTS, OUTPUTS, SLIP_SCALE, TyreConstants, build_features,
+                                       force_scale)
 
 __all__ = ["CheckpointError", "LearnedFusion", "load_fusion"]
 
@@ -60,6 +64,12 @@ class LearnedFusion:
         n_layers = len(checkpoint.hidden) + 1
         self._weights = [np.ascontiguousarray(t[f"mlp.{2 * i}.weight"].T) for i in range(n_layers)]
         self._biases = [t[f"mlp.{2 * i}.bias"] for i in range(n_layers)]
+        self.unmeasured: tuple[str, ...] = checkpoint.unmeasured
+        self._measured = np.array([ch not in self.unmeasured for ch in OUTPUTS])
+        self._fallback = tuple(bool(f) for f in ~self._measured)  # per (Fx, Fy, Mz): serve the MF's value
+        keep = np.array([not any(name.endswith(ch) for ch in self.unmeasured) for name in NET_OUTPUTS])
+        self._weights[-1] = self._weights[-1] * keep
+        self._biases[-1] = self._biases[-1] * keep
         self._center = t["norm.center"]
         self._inv_scale = 1.0 / t["norm.scale"]
         fnomin, r0, nompres = (float(v) for v in t["tyre.constants"])
@@ -94,7 +104,8 @@ class LearnedFusion:
         magnitude = np.sqrt(Fx * Fx + Fy * Fy + MAGNITUDE_EPS ** 2)
         radial = np.minimum(self.force_bound * S / magnitude, 1.0)
         limit = self.moment_bound * S * r0
-        return np.stack([Fx * radial, Fy * radial, np.clip(Mz, -limit, limit)], axis=1)
+        fused = np.stack([Fx * radial, Fy * radial, np.clip(Mz, -limit, limit)], axis=1)
+        return np.where(self._measured, fused, pac)
 
     def fuse_batch(self, op: Mapping[str, np.ndarray], pacejka: np.ndarray, brush: np.ndarray,
                    relaxed: np.ndarray) -> np.ndarray:
@@ -160,6 +171,9 @@ class LearnedFusion:
         limit = self.moment_bound * ms
         Mz = -limit if -limit > Mz else Mz                                   # min(max(Mz, -limit), limit)
         Mz = limit if limit < Mz else Mz
+        if True in self._fallback:
+            fx, fy, fm = self._fallback
+            return (pfx if fx else Fx * radial), (pfy if fy else Fy * radial), (pmz if fm else Mz)
         return Fx * radial, Fy * radial, Mz
 
 

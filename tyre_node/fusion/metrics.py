@@ -5,6 +5,8 @@
 - The dissertation's "accuracy" 1 - |err|/|actual| is meaningless near zero force (it explodes as
   actual -> 0), so it is reported only over samples with |actual| > 5 % of peak, as a mean in %, and
   always labelled with that restriction (`DISSERTATION_LABEL`), with the count of samples it used.
+- A NaN in the reference is an unmeasured sample (`channels.py`): it is left out of that channel's
+  metrics. A channel with no measured sample has NaN metrics and `samples` 0 (JSON: null, "unmeasured").
 """
 from __future__ import annotations
 
@@ -32,12 +34,21 @@ class ChannelMetrics:
         return asdict(self)
 
 
+UNMEASURED = ChannelMetrics(rmse=float("nan"), rmse_pct_peak=float("nan"), r2=float("nan"), max_error=float("nan"),
+                            dissertation_accuracy_pct=float("nan"), dissertation_samples=0, samples=0)
+
+
 def channel_metrics(predicted: np.ndarray, actual: np.ndarray) -> ChannelMetrics:
-    """Metrics of one channel; both arrays (N,), N >= 1."""
+    """Metrics of one channel; both arrays (N,), N >= 1. Samples whose `actual` is NaN (unmeasured)
+    are left out; with none left the result is `UNMEASURED`."""
     pred = np.asarray(predicted, float).ravel()
     act = np.asarray(actual, float).ravel()
     if pred.shape != act.shape or pred.size == 0:
         raise ValueError(f"need two equal, non-empty arrays, got {pred.shape} and {act.shape}")
+    measured = ~np.isnan(act)
+    if not measured.any():
+        return UNMEASURED
+    pred, act = pred[measured], act[measured]
     err = pred - act
     rmse = float(np.sqrt(np.mean(err ** 2)))
     peak = float(np.max(np.abs(act)))
@@ -68,6 +79,9 @@ def metrics_table(results: Mapping[str, Mapping[str, ChannelMetrics]]) -> str:
     for model, per_channel in results.items():
         for ch, m in per_channel.items():
             unit = "N*m" if ch == "Mz" else "N"
+            if m.samples == 0:
+                lines.append(f"| {model} | {ch} | unmeasured | | | | |")
+                continue
             lines.append(f"| {model} | {ch} | {m.rmse:.1f} {unit} | {m.rmse_pct_peak:.2f} | {m.r2:.4f} | "
                          f"{m.max_error:.1f} {unit} | {m.dissertation_accuracy_pct:.1f} |")
     lines.append(f"\n\\* {DISSERTATION_LABEL}.")

@@ -33,6 +33,8 @@ The physics guard (exact, by construction, in this order):
    when training starts: GUARD_MARGIN times the 99.9th percentile of |F_ref|/S and |Mz_ref|/(S R0)
    on the training data, and stored in the checkpoint. Both the radial factor and the clamp are
    even under the mirrors, so step 2 keeps step 1's symmetry.
+3. Unmeasured channels (`channels.py`): a channel the training reference lacks has its correction
+   and gain held at zero (the friction circle sees the MF's value) and its output is the MF's.
 """
 from __future__ import annotations
 
@@ -40,7 +42,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from tyre_node.fusion.features import FEATURE_SIGNS, FEATURES, NET_OUTPUT_SIGNS, NET_OUTPUTS
+from tyre_node.fusion.features import FEATURE_SIGNS, FEATURES, NET_OUTPUT_SIGNS, NET_OUTPUTS, OUTPUTS
 
 GUARD_MARGIN = 1.25
 GUARD_QUANTILE = 0.999
@@ -55,7 +57,8 @@ class FusionNet(nn.Module):
     """MLP correction g with the mirror-equivariant average and the friction guard (module docstring)."""
 
     def __init__(self, center: np.ndarray, scale: np.ndarray, R0: float, force_bound: float,
-                 moment_bound: float, hidden: tuple[int, ...] = DEFAULT_HIDDEN) -> None:
+                 moment_bound: float, hidden: tuple[int, ...] = DEFAULT_HIDDEN,
+                 unmeasured: tuple[str, ...] = ()) -> None:
         super().__init__()
         sizes = (len(FEATURES), *hidden)
         layers: list[nn.Module] = []
@@ -74,6 +77,10 @@ class FusionNet(nn.Module):
         self.register_buffer("R0", torch.tensor(float(R0)))
         self.register_buffer("force_bound", torch.tensor(float(force_bound)))
         self.register_buffer("moment_bound", torch.tensor(float(moment_bound)))
+        self.unmeasured = tuple(unmeasured)
+        self.register_buffer("measured", torch.tensor([ch not in unmeasured for ch in OUTPUTS]))
+        self.register_buffer("keep", torch.tensor([float(not any(n.endswith(ch) for ch in unmeasured))
+                                                   for n in NET_OUTPUTS]))
 
     def correction(self, features: torch.Tensor) -> torch.Tensor:
         """(d, raw gain)(x): the group-averaged network output (N, 6); d in units of S (forces) and
@@ -85,7 +92,7 @@ class FusionNet(nn.Module):
 
     def forward(self, features: torch.Tensor, pacejka: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
         """Fused (Fx, Fy, Mz), shape (N, 3); `pacejka` is the MF's (Fx, Fy, Mz), S the force scale."""
-        d = self.correction(features)
+        d = self.correction(features) * self.keep
         gain = 1.0 + GAIN_LIMIT * torch.tanh(d[:, 3:] / GAIN_LIMIT)
         Fx = pacejka[:, 0] * gain[:, 0] + S * d[:, 0]
         Fy = pacejka[:, 1] * gain[:, 1] + S * d[:, 1]
@@ -94,7 +101,7 @@ class FusionNet(nn.Module):
         radial = torch.clamp(self.force_bound * S / magnitude, max=1.0)
         moment_limit = self.moment_bound * S * self.R0
         Mz = torch.maximum(torch.minimum(Mz, moment_limit), -moment_limit)
-        return torch.stack([Fx * radial, Fy * radial, Mz], dim=1)
+        return torch.where(self.measured, torch.stack([Fx * radial, Fy * radial, Mz], dim=1), pacejka)
 
 
 def guard_bounds(reference: np.ndarray, S: np.ndarray, R0: float) -> tuple[float, float]:

@@ -4,6 +4,8 @@ On the held-out data: the metrics table of pacejka, brush, linear, sigmoid and f
 of peak, R^2, max error, the restricted dissertation metric), the acceptance ratios (fused RMSE
 over the best single model's and over each blend's, Fx and Fy), a transient manoeuvre over time,
 error histograms and force-vs-slip scatter, plus the training curve. Angles in degrees on plots.
+A reference channel the data did not measure (`channels.py`) is shown as "unmeasured" in the tables,
+left out of the ratios and the plots' reference, and listed with the reason it was left out.
 """
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from tyre_node.fusion.channels import blank_unmeasured
 from tyre_node.fusion.dataset import fxfymz
 from tyre_node.fusion.metrics import CHANNELS, DISSERTATION_LABEL
 
@@ -25,10 +28,12 @@ SCATTER_POINTS = 4000
 
 
 def acceptance_ratios(metrics: dict[str, dict[str, dict[str, float]]]) -> dict[str, dict[str, float]]:
-    """Per force channel: fused RMSE / best single model's, / linear's, / sigmoid's."""
+    """Per measured force channel: fused RMSE / best single model's, / linear's, / sigmoid's."""
     out = {}
     for ch in ("Fx", "Fy"):
         fused = metrics["fused"][ch]["rmse"]
+        if fused is None:  # unmeasured: nothing to compare with
+            continue
         best = min(metrics["pacejka"][ch]["rmse"], metrics["brush"][ch]["rmse"])
         out[ch] = {"vs_best_single": fused / best, "vs_linear": fused / metrics["linear"][ch]["rmse"],
                    "vs_sigmoid": fused / metrics["sigmoid"][ch]["rmse"]}
@@ -41,6 +46,9 @@ def _table(metrics: dict[str, dict[str, dict[str, float]]]) -> str:
     for model, per in metrics.items():
         for ch, m in per.items():
             u = UNITS[ch]
+            if m["rmse"] is None:
+                lines.append(f"| {model} | {ch} | unmeasured | | | | |")
+                continue
             r2 = "n/a" if m["r2"] is None else f"{m['r2']:.4f}"
             acc = "n/a" if m["dissertation_accuracy_pct"] is None else f"{m['dissertation_accuracy_pct']:.1f}"
             lines.append(f"| {model} | {ch} | {m['rmse']:.1f} {u} | {m['rmse_pct_peak']:.2f} | {r2} | "
@@ -51,22 +59,22 @@ def _table(metrics: dict[str, dict[str, dict[str, float]]]) -> str:
 
 def _transient_stream(samples: Any) -> np.ndarray:
     """Row indices of the held-out stream with the most lateral force variation (time-ordered)."""
-    ref = fxfymz(samples.reference)
+    fy = samples.pacejka[:, 1]  # the MF's: the reference's Fy may be unmeasured
     best, best_var = None, -1.0
     for s in np.unique(samples.stream):
         rows = np.flatnonzero(samples.stream == s)
-        var = float(np.var(ref[rows, 1]))
+        var = float(np.var(fy[rows]))
         if var > best_var:
             best, best_var = rows, var
     return best[np.argsort(samples.stamp_ns[best], kind="stable")]
 
 
-def _plot_transient(path: Path, samples: Any, predictions: dict[str, np.ndarray]) -> str:
+def _plot_transient(path: Path, samples: Any, reference: np.ndarray, predictions: dict[str, np.ndarray]) -> str:
     import matplotlib.pyplot as plt
 
     rows = _transient_stream(samples)
     t = (samples.stamp_ns[rows] - samples.stamp_ns[rows][0]) * 1e-9
-    ref = fxfymz(samples.reference)[rows]
+    ref = reference[rows]
     fig, axes = plt.subplots(3, 1, figsize=(10, 9), sharex=True)
     for i, (ax, ch) in enumerate(zip(axes, CHANNELS)):
         ax.plot(t, ref[:, i], color="0.55", lw=2.5, label="reference (plant, with sensor noise)")
@@ -84,14 +92,18 @@ def _plot_transient(path: Path, samples: Any, predictions: dict[str, np.ndarray]
     return samples.streams[int(samples.stream[rows[0]])]
 
 
-def _plot_histograms(path: Path, samples: Any, predictions: dict[str, np.ndarray]) -> None:
+def _plot_histograms(path: Path, reference: np.ndarray, predictions: dict[str, np.ndarray]) -> None:
     import matplotlib.pyplot as plt
 
-    ref = fxfymz(samples.reference)
+    ref = reference
+    measured = ~np.isnan(ref)
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
     for i, (ax, ch) in enumerate(zip(axes, CHANNELS)):
-        errors = {n: p[:, i] - ref[:, i] for n, p in predictions.items()}
-        lim = max(np.quantile(np.abs(e), 0.995) for e in errors.values())
+        if not measured[:, i].any():
+            ax.text(0.5, 0.5, f"{ch}: unmeasured in the reference", ha="center", transform=ax.transAxes)
+            continue
+        errors = {n: p[measured[:, i], i] - ref[measured[:, i], i] for n, p in predictions.items()}
+        lim = max(max(np.quantile(np.abs(e), 0.995) for e in errors.values()), 1e-9)
         bins = np.linspace(-lim, lim, 81)
         for name, e in errors.items():
             c, lw, ls = MODEL_STYLE[name]
@@ -107,10 +119,10 @@ def _plot_histograms(path: Path, samples: Any, predictions: dict[str, np.ndarray
     plt.close(fig)
 
 
-def _plot_scatter(path: Path, samples: Any, predictions: dict[str, np.ndarray]) -> None:
+def _plot_scatter(path: Path, samples: Any, reference: np.ndarray, predictions: dict[str, np.ndarray]) -> None:
     import matplotlib.pyplot as plt
 
-    ref = fxfymz(samples.reference)
+    ref = reference
     rng = np.random.default_rng(0)
     pick = rng.choice(len(samples), size=min(SCATTER_POINTS, len(samples)), replace=False)
     slips = (("kappa", "slip ratio κ (-)", 1.0, 0), ("alpha", "slip angle α (deg)", 180 / np.pi, 1))
@@ -156,9 +168,10 @@ def write_report(outcome: Any, info: dict[str, Any]) -> Path:
     stem = outcome.checkpoint.stem
     figures = {"transient": folder / f"{stem}_transient.png", "histograms": folder / f"{stem}_errors.png",
                "scatter": folder / f"{stem}_scatter.png", "training": folder / f"{stem}_training.png"}
-    stream = _plot_transient(figures["transient"], outcome.held_out, outcome.predictions)
-    _plot_histograms(figures["histograms"], outcome.held_out, outcome.predictions)
-    _plot_scatter(figures["scatter"], outcome.held_out, outcome.predictions)
+    reference = blank_unmeasured(fxfymz(outcome.held_out.reference), outcome.channels.unmeasured)
+    stream = _plot_transient(figures["transient"], outcome.held_out, reference, outcome.predictions)
+    _plot_histograms(figures["histograms"], reference, outcome.predictions)
+    _plot_scatter(figures["scatter"], outcome.held_out, reference, outcome.predictions)
     _plot_training(figures["training"], outcome.result.history, outcome.result.best_epoch)
     ratios = acceptance_ratios(outcome.metrics)
     training = info["training"]
@@ -176,6 +189,7 @@ def write_report(outcome: Any, info: dict[str, Any]) -> Path:
         "",
         _table(outcome.metrics),
         "",
+        *_unmeasured_lines(outcome.channels),
         "## Acceptance (issue 6): fused RMSE <= 0.5 x the best single model's, and below both blends",
         "",
         "| channel | fused / best of (pacejka, brush) | fused / linear | fused / sigmoid | pass |",
@@ -217,6 +231,15 @@ def write_report(outcome: Any, info: dict[str, Any]) -> Path:
                        or _report_owner(folder / "report.md") == outcome.checkpoint.name else f"{stem}_report.md")
     report.write_text("\n".join(lines), encoding="utf-8")
     return report
+
+
+def _unmeasured_lines(plan: Any) -> list[str]:
+    """The report's note on reference channels the training data did not measure (empty if none)."""
+    if not plan.unmeasured:
+        return []
+    return ["**Unmeasured reference channels:** " + "; ".join(f"{ch} ({plan.reasons[ch]})" for ch in plan.unmeasured)
+            + ". They are left out of the loss and the metrics; the fused force is the Magic Formula's for them "
+            "(the checkpoint marks them, header metadata `unmeasured`).", ""]
 
 
 def _report_owner(report: Path) -> str:

@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from tyre_node.fusion.channels import WRENCH_CHANNELS
+
 STATE_TYPE = "sensor_msgs/msg/JointState"
 WRENCH_TYPE = "geometry_msgs/msg/WrenchStamped"
 DEFAULT_NAMESPACE = "/vehicle"
@@ -45,10 +47,13 @@ def _stamp(msg_stamp: Any, ns: int) -> None:
 def write_sim_bag(directory: Path | str, maneuver: str, duration: float | None = None, seed: int = 0,
                   road: str | None = None, rate: float = 100.0, namespace: str = DEFAULT_NAMESPACE,
                   start_ns: int = DEFAULT_START_NS, plant: Any = None, compression: str = "zstd",
-                  internal_rate: float = 1000.0, params: dict[str, float] | None = None) -> Path:
+                  internal_rate: float = 1000.0, params: dict[str, float] | None = None,
+                  unmodelled: dict[str, float] | None = None) -> Path:
     """Simulate one manoeuvre and record it as a bag folder inside `directory`; returns that folder.
 
-    `internal_rate` is the simulator's integration rate (Hz); tests use 500 Hz for speed."""
+    `internal_rate` is the simulator's integration rate (Hz); tests use 500 Hz for speed.
+    `unmodelled` maps reference channels (Fx ... Mz) to the value published instead of the plant's,
+    e.g. {"Mz": 0.0} or {"Mz": nan}: a simulator or rig that does not model or measure them."""
     from geometry_msgs.msg import WrenchStamped
     from sensor_msgs.msg import JointState
 
@@ -71,6 +76,9 @@ def write_sim_bag(directory: Path | str, maneuver: str, duration: float | None =
         recorder.add_topic(topics[w][1], WRENCH_TYPE)
     recorder.start()
     channels = list(result.channels)
+    reference = np.array(result.reference, float)
+    for name, value in (unmodelled or {}).items():
+        reference[..., WRENCH_CHANNELS.index(name)] = value
     for k in range(n_samples):
         stamp = int(stamps[k])
         for i, w in enumerate(result.wheels):
@@ -82,7 +90,7 @@ def write_sim_bag(directory: Path | str, maneuver: str, duration: float | None =
             ref = WrenchStamped()
             _stamp(ref.header.stamp, stamp)
             ref.header.frame_id = f"wheel_{w}"
-            fx, fy, fz, mx, my, mz = (float(v) for v in result.reference[k, i])
+            fx, fy, fz, mx, my, mz = (float(v) for v in reference[k, i])
             ref.wrench.force.x, ref.wrench.force.y, ref.wrench.force.z = fx, fy, fz
             ref.wrench.torque.x, ref.wrench.torque.y, ref.wrench.torque.z = mx, my, mz
             recorder.write(topics[w][0], state, stamp)

@@ -7,7 +7,9 @@ checkpoint and the report.
 - Determinism: `torch.manual_seed(seed)`, one seeded generator for the shuffles, deterministic
   algorithms; the same seed, data and thread count give bit-identical weights.
 - Loss: mean squared error of the fused (Fx, Fy, Mz) against the reference, each channel divided by
-  its mean square on the training set (so Mz counts as much as the forces).
+  its mean square on the training set (so Mz counts as much as the forces). A channel the reference
+  does not measure (`channels.py`: named, NaN throughout or zero throughout; decided before the fit)
+  has no loss and falls back to the MF; a NaN sample of a measured channel is masked out of its loss.
 - Early stopping: on the validation loss, patience `patience` epochs; the best epoch's weights are
   kept; the learning rate halves after `lr_patience` epochs without improvement.
 - Devices: CPU by default, CUDA when present (`device="auto"`).
@@ -20,8 +22,9 @@ from __future__ import annotations
 
 import copy
 import os
+import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +32,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from tyre_node.fusion.channels import ChannelPlan, blank_unmeasured, measured_mask, plan_channels
 from tyre_node.fusion.dataset import SampleSet, fxfymz
 from tyre_node.fusion.features import Normalisation, TyreConstants, build_features, force_scale
 from tyre_node.fusion.network import DEFAULT_HIDDEN, FusionNet, guard_bounds
@@ -47,6 +51,7 @@ class TrainConfig:
     device: str = "auto"
     threads: int | None = None
     progress: bool = True
+    unmeasured: tuple[str, ...] = ()  # outputs without a reference (`channels.py`): no loss, MF fallback
 
 
 @dataclass
@@ -110,23 +115,26 @@ def _device(name: str, world: int) -> torch.device:
     return torch.device(name)
 
 
-def _tensors(a: Arrays, device: torch.device) -> tuple[torch.Tensor, ...]:
+def _tensors(a: Arrays, device: torch.device, unmeasured: tuple[str, ...]) -> tuple[torch.Tensor, ...]:
+    """features, MF, S, reference (0 where unmeasured) and the measured mask (1/0), on `device`."""
+    mask = measured_mask(a.reference, unmeasured)
+    ref = np.where(mask, a.reference, 0.0)
     return tuple(torch.as_tensor(x, dtype=torch.float32, device=device)
-                 for x in (a.features, a.pacejka, a.S, a.reference))
+                 for x in (a.features, a.pacejka, a.S, ref, mask))
 
 
-def _loss(net: torch.nn.Module, x, pac, S, ref, weights) -> torch.Tensor:
-    err = net(x, pac, S) - ref
+def _loss(net: torch.nn.Module, x, pac, S, ref, mask, weights) -> torch.Tensor:
+    err = (net(x, pac, S) - ref) * mask
     return (err * err * weights).mean(dim=0).sum()
 
 
 @torch.no_grad()
 def _evaluate(net: torch.nn.Module, data: tuple[torch.Tensor, ...], weights: torch.Tensor,
               chunk: int = 65536) -> float:
-    x, pac, S, ref = data
+    x, pac, S, ref, mask = data
     total = torch.zeros((), dtype=torch.float64, device=x.device)
     for i in range(0, len(S), chunk):
-        err = net(x[i:i + chunk], pac[i:i + chunk], S[i:i + chunk]) - ref[i:i + chunk]
+        err = (net(x[i:i + chunk], pac[i:i + chunk], S[i:i + chunk]) - ref[i:i + chunk]) * mask[i:i + chunk]
         total += (err * err * weights).sum(dim=0).sum().double()
     return float(total / len(S))
 
@@ -142,16 +150,18 @@ def fit(train: Arrays, val: Arrays, constants: TyreConstants, config: TrainConfi
     torch.use_deterministic_algorithms(True)
     device = _device(config.device, world)
     norm = Normalisation.fit(train.features)
-    force_bound, moment_bound = guard_bounds(train.reference, train.S, constants.R0)
-    net = FusionNet(norm.center, norm.scale, constants.R0, force_bound, moment_bound, config.hidden).to(device)
+    mask = measured_mask(train.reference, config.unmeasured)
+    # an unmeasured value's bound is the MF's: the fused force falls back to it there
+    force_bound, moment_bound = guard_bounds(np.where(mask, train.reference, train.pacejka), train.S, constants.R0)
+    net = FusionNet(norm.center, norm.scale, constants.R0, force_bound, moment_bound, config.hidden,
+                    config.unmeasured).to(device)
     model: torch.nn.Module = net
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
 
         model = DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
-    weights = torch.as_tensor(1.0 / np.maximum(np.mean(train.reference ** 2, axis=0), 1e-12),
-                              dtype=torch.float32, device=device)
-    train_t, val_t = _tensors(train, device), _tensors(val, device)
+    weights = torch.as_tensor(_channel_weights(train.reference, mask), dtype=torch.float32, device=device)
+    train_t, val_t = _tensors(train, device, config.unmeasured), _tensors(val, device, config.unmeasured)
     optimiser = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     schedule = torch.optim.lr_scheduler.ReduceLROnPlateau(optimiser, factor=0.5, patience=config.lr_patience)
     generator = torch.Generator().manual_seed(config.seed)
@@ -190,6 +200,18 @@ def fit(train: Arrays, val: Arrays, constants: TyreConstants, config: TrainConfi
                        time.perf_counter() - start, world, str(device), n)
 
 
+def _channel_weights(reference: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """1 / mean square of each channel's measured reference (0 for a channel with none): each measured
+    channel counts equally in the loss. `channels.plan_channels` has refused all-zero channels, so the
+    mean square of a measured channel is > 0."""
+    count = mask.sum(axis=0)
+    measured = np.where(mask, reference, 0.0)
+    mean_square = (measured * measured).sum(axis=0) / np.maximum(count, 1)
+    if np.any((count > 0) & (mean_square <= 0)):
+        raise ValueError("a measured reference channel is zero in every training sample (see fusion/channels.py)")
+    return np.where(count > 0, 1.0 / np.where(mean_square > 0, mean_square, 1.0), 0.0)
+
+
 def checkpoint_tensors(net: FusionNet, constants: TyreConstants) -> dict[str, np.ndarray]:
     """The tensors `checkpoint.save_checkpoint` stores for this network."""
     tensors = {k: v.detach().cpu().numpy() for k, v in net.mlp.state_dict().items()}
@@ -202,11 +224,11 @@ def checkpoint_tensors(net: FusionNet, constants: TyreConstants) -> dict[str, np
 
 
 def net_from_tensors(tensors: dict[str, np.ndarray], hidden: tuple[int, ...],
-                     dtype: torch.dtype = torch.float32) -> FusionNet:
+                     dtype: torch.dtype = torch.float32, unmeasured: tuple[str, ...] = ()) -> FusionNet:
     """A FusionNet holding checkpoint tensors (for tests and further training)."""
     r0 = float(tensors["tyre.constants"][1])
     fb, mb = (float(v) for v in tensors["guard.bounds"])
-    net = FusionNet(tensors["norm.center"], tensors["norm.scale"], r0, fb, mb, hidden)
+    net = FusionNet(tensors["norm.center"], tensors["norm.scale"], r0, fb, mb, hidden, unmeasured)
     net.mlp.load_state_dict({k.removeprefix("mlp."): torch.as_tensor(np.asarray(v))
                              for k, v in tensors.items() if k.startswith("mlp.")})
     net = net.to(dtype)
@@ -254,6 +276,7 @@ class TrainJob:
     block_s: float = 1.0
     report: bool = True
     profile: str = ""
+    unmeasured: tuple[str, ...] = ()  # reference channels declared unmeasured (`tyre train --unmeasured`)
 
 
 @dataclass
@@ -266,6 +289,7 @@ class TrainOutcome:
     result: TrainResult
     replay: dict[str, Any]
     report: Path | None = None
+    channels: ChannelPlan = field(default_factory=lambda: ChannelPlan((), {}))
 
 
 def baseline_predictions(samples: SampleSet, fusion: Any) -> dict[str, np.ndarray]:
@@ -301,7 +325,7 @@ def portable_path(path: str) -> str:
 
 def run_training(job: TrainJob) -> TrainOutcome:
     """Replay, split, fit, evaluate every model on held-out data, write checkpoint (+ report)."""
-    from tyre_node.fusion.checkpoint import Checkpoint, save_checkpoint
+    from tyre_node.fusion.checkpoint import Checkpoint, encode_checkpoint, write_checkpoint
     from tyre_node.fusion.dataset import load_bags
     from tyre_node.fusion.inference import LearnedFusion
     from tyre_node.fusion.metrics import as_json, compare_models
@@ -310,9 +334,14 @@ def run_training(job: TrainJob) -> TrainOutcome:
     show = job.config.progress and my_rank == 0
     constants = TyreConstants.from_tir(job.tyre)
     samples, train_stats, train_hashes = load_bags(job.train_bags, job.model, job.rules, progress=show)
+    plan = plan_channels(fxfymz(samples.reference), job.unmeasured)  # before the fit: say what is left out
+    if my_rank == 0:
+        for line in plan.messages():
+            print(f"tyre train: note: {line}", file=sys.stderr)
+    config = replace(job.config, unmeasured=plan.unmeasured)
     fit_idx, val_idx = split_blocks(samples, job.val_fraction, job.block_s, job.config.seed)
     result = fit(prepare(samples.subset(fit_idx), constants), prepare(samples.subset(val_idx), constants),
-                 constants, job.config)
+                 constants, config)
     if job.eval_bags:
         held_out, eval_stats, eval_hashes = load_bags(job.eval_bags, job.model, job.rules, progress=show)
         label = "held-out bags: " + ", ".join(p.name for p in job.eval_bags)
@@ -320,9 +349,9 @@ def run_training(job: TrainJob) -> TrainOutcome:
         held_out, eval_stats, eval_hashes = samples.subset(val_idx), None, []
         label = "the early-stopping blocks of the training bags (no --val bags given)"
     draft = LearnedFusion(Checkpoint(job.output, {k: np.asarray(v, float) for k, v in result.tensors.items()},
-                                     result.hidden, ""))
+                                     result.hidden, "", unmeasured=plan.unmeasured))
     predictions = baseline_predictions(held_out, draft)
-    metrics = as_json(compare_models(predictions, fxfymz(held_out.reference)))
+    metrics = as_json(compare_models(predictions, blank_unmeasured(fxfymz(held_out.reference), plan.unmeasured)))
     replay = {"train": train_stats.as_dict(), "eval": eval_stats.as_dict() if eval_stats else None}
     info = {
         "architecture_note": "fused = MF * (1 + bounded gain) + S * correction, mirror-averaged MLP, friction-circle guard "
@@ -338,15 +367,18 @@ def run_training(job: TrainJob) -> TrainOutcome:
                           "scale": result.tensors["norm.scale"].tolist()},
         "guard": {"force_bound": float(result.tensors["guard.bounds"][0]),
                   "moment_bound": float(result.tensors["guard.bounds"][1])},
+        "reference_channels": {"unmeasured": list(plan.unmeasured), "reasons": plan.reasons},
         "metrics": {"data": label, "samples": len(held_out), "models": metrics},
         "versions": _versions(),
     }
-    outcome = TrainOutcome(job.output, metrics, predictions, held_out, label, result, replay)
+    outcome = TrainOutcome(job.output, metrics, predictions, held_out, label, result, replay, channels=plan)
     if my_rank == 0:
-        saved = save_checkpoint(job.output, result.tensors, result.hidden, info)
-        served = LearnedFusion(saved).fuse_batch(held_out.op, held_out.pacejka, held_out.brush, held_out.relaxed)
+        # validated and checked in memory first: a checkpoint the node would refuse is never written
+        checkpoint, blob, sidecar = encode_checkpoint(job.output, result.tensors, result.hidden, info, plan.unmeasured)
+        served = LearnedFusion(checkpoint).fuse_batch(held_out.op, held_out.pacejka, held_out.brush, held_out.relaxed)
         if not np.allclose(served, predictions["fused"], rtol=1e-9, atol=1e-6):
-            raise RuntimeError("the saved checkpoint does not reproduce the evaluated predictions")
+            raise RuntimeError("the encoded checkpoint does not reproduce the evaluated predictions; nothing written")
+        write_checkpoint(job.output, blob, sidecar)
         if job.report:
             from tyre_node.fusion.report import write_report
 
