@@ -63,6 +63,15 @@ def publish_paced(client: ForceClient, wheels, seconds: float, rate_hz: float = 
     return run_paced(tick, seconds, rate_hz, stop), walls
 
 
+def wait_for(predicate, seconds: float) -> bool:
+    deadline = time.monotonic() + seconds
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.1)
+    return True
+
+
 def ros_now_ns() -> int:
     return time.time_ns()  # the node's ROS clock is the system clock
 
@@ -206,6 +215,10 @@ def test_disk_full_keeps_forces_flowing_reports_the_error_and_resumes(small_tmpf
             files_after = sorted(p.name for p in folder.glob("*.mcap"))
             new_files = sorted(set(files_after) - set(files_before))
             assert new_files, (files_before, files_after)
+            # the file the full disk cut short is made whole once recording resumes: no manual
+            # `tyre bag repair` (issue 14 defect 7); the repair runs in the writer process
+            cut_whole = wait_for(lambda: all(BagReader(folder / f).closed_cleanly for f in files_before), 5.0)
+            assert cut_whole, [(f, BagReader(folder / f).reports[0].error) for f in files_before]
             print(f"disk full: error reported at level ERROR ({values['recorder.error']!r}); resumed "
                   f"{resume_s:.2f} s after space returned (flush period {FLUSH_S} s) in {new_files}, "
                   f"{resumed['recorder.dropped']} messages counted as lost")
@@ -226,6 +239,10 @@ def test_disk_full_keeps_forces_flowing_reports_the_error_and_resumes(small_tmpf
             assert len([p for p in bags.iterdir() if p.is_dir()]) == 2
         finally:
             client.close()
+    # the whole bag reads with rosbags, which refuses a bag with a cut file
+    from rosbags.rosbag2 import Reader
+    with Reader(folder) as whole:
+        assert sum(1 for _ in whole.messages()) == BagReader(folder).message_count > 0
     # the resumed file holds the states published after the resume, and reads back
     resumed_file = BagReader(folder / new_files[-1])
     stamps = [m.msg.header.stamp for m in resumed_file.messages(topics=["/wheels/fl/state"])]

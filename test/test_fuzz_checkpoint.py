@@ -328,3 +328,60 @@ def test_a_fifo_named_safetensors_is_refused_at_once(tmp_path):
     except subprocess.TimeoutExpired:
         pytest.fail("load_checkpoint blocked on a FIFO for 8 s")
     assert out.stdout.startswith("refused:"), out.stdout + out.stderr
+
+
+# ------------------------------------------------------------------ safetensors recognised by structure
+def _tensors_for(hidden: tuple[int, ...]) -> dict[str, np.ndarray]:
+    tensors = {k: np.full(s, 0.01, np.float32) for k, s in mlp_shapes(hidden).items()}
+    tensors.update({"norm.center": np.zeros(len(FEATURES)), "norm.scale": np.ones(len(FEATURES)),
+                    "tyre.constants": np.array([4000.0, 0.3135, 2.2e5]), "guard.bounds": np.array([1.3, 0.08])})
+    return tensors
+
+
+def _header_length(path: Path) -> int:
+    with open(path, "rb") as f:
+        return struct.unpack("<Q", f.read(8))[0]
+
+
+def _trainable_hidden_sizes() -> list[tuple[int, ...]]:
+    """Every size `tyre train --hidden` accepts up to a bound: every width 1..256 with one layer,
+    every pair of widths 1..24, equal widths 1..48 for 3..8 layers, and the issue's examples."""
+    from tyre_node.cli.train import MAX_TRAIN_WIDTH, _hidden
+    from tyre_node.fusion.checkpoint import MAX_HIDDEN_LAYERS
+
+    sizes = {(w,) for w in range(1, 257)}
+    sizes |= {(a, b) for a in range(1, 25) for b in range(1, 25)}
+    sizes |= {(w,) * n for n in range(3, MAX_HIDDEN_LAYERS + 1) for w in range(1, 49)}
+    sizes |= {(32,) * 4, (64,) * 4, (MAX_TRAIN_WIDTH,) * 2, (MAX_TRAIN_WIDTH,) * MAX_HIDDEN_LAYERS}
+    for hidden in sizes:  # each is one the CLI accepts
+        assert _hidden(",".join(map(str, hidden))) == hidden
+    return sorted(sizes, key=lambda h: (len(h), h))
+
+
+def test_every_hidden_size_tyre_train_accepts_saves_and_loads(tmp_path):
+    """Issue 14 defect 4: a header length with low byte 0x80 (--hidden 32,32,32,32, 64,64,64,64 and
+    many more) was refused as a pickle when `tyre train` saved its result."""
+    path = tmp_path / "h.safetensors"
+    low_bytes = set()
+    for hidden in _trainable_hidden_sizes():
+        try:
+            loaded = save_checkpoint(path, _tensors_for(hidden), hidden, {"seed": 0})
+        except CheckpointError as exc:
+            raise AssertionError(f"--hidden {','.join(map(str, hidden))}: {exc}") from None
+        assert loaded.hidden == hidden
+        low_bytes.add(_header_length(path) & 0xFF)
+    assert 0x80 in low_bytes  # the colliding case is among them (e.g. 32,32,32,32)
+
+
+@pytest.mark.parametrize("low_byte", range(256))
+def test_a_header_length_ending_in_any_byte_loads(good, tmp_path, low_byte):
+    """The same checkpoint with its JSON header padded (spaces, as safetensors pads) to a length
+    ending in each byte value: all are the same valid safetensors file."""
+    header, data = _split(good.read_bytes())
+    text = json.dumps(header).encode()
+    target = len(text) + (low_byte - len(text)) % 256
+    blob = struct.pack("<Q", target) + text + b" " * (target - len(text)) + data
+    assert blob[0] == low_byte
+    path = write_pair(tmp_path, f"len{low_byte}", blob, json.loads(sidecar_path(good).read_text()))
+    assert load_checkpoint(path).hidden == HIDDEN
+    assert load_fusion(path).sha256 == hashlib.sha256(blob).hexdigest()

@@ -158,3 +158,57 @@ def test_packed_states_are_what_rclpy_reads(sec, nanosec, names, frame, draw):
     assert list(msg.velocity) == [] and list(msg.effort) == []
     fields = read_joint_state(data)
     assert (*fields[:2], tuple(fields[2])) == (sec, nanosec, tuple(names)) and _bits(fields[3]) == _bits(positions)
+
+
+# ------------------------------------------------------------------ names compared as raw bytes
+def _pack_names(raw_names: list[bytes], order: str = "<", frame: bytes = b"wheel_fl") -> bytes:
+    """A JointState in XCDR1 with these exact name bytes (NULs inside kept), positions 0.0 ... ."""
+    u32 = struct.Struct(order + "I")
+    out = bytearray(b"\x00\x01\x00\x00" if order == "<" else b"\x00\x00\x00\x00")
+    out += struct.pack(order + "iI", 7, 8)
+
+    def align(n: int) -> None:
+        out.extend(b"\x00" * (-(len(out) - 4) % n))
+
+    for i, item in enumerate([frame, None, *raw_names]):
+        align(4)
+        if item is None:
+            out += u32.pack(len(raw_names))
+        else:
+            out += u32.pack(len(item) + 1) + item + b"\x00"
+    align(4)
+    out += u32.pack(len(raw_names))
+    align(8)
+    out += struct.pack(f"{order}{len(raw_names)}d", *[float(i) for i in range(len(raw_names))])
+    return bytes(out + u32.pack(0) + u32.pack(0))
+
+
+REQUIRED = [b"slip_ratio", b"slip_angle", b"vertical_load"]
+
+
+@pytest.mark.parametrize("order", ["<", ">"])
+@pytest.mark.parametrize("which", range(3))
+@pytest.mark.parametrize("junk", [b"\x00", b"\x00junk", b"\x00\x00", b"\x00\xff\xfe", b"\x00slip_ratio"])
+def test_an_embedded_nul_is_part_of_the_name(order, which, junk):
+    """Issue 14 defect 7: `slip_ratio\\0junk` was read as `slip_ratio` (rclpy ends a string at
+    its first NUL). The node sees the raw bytes: the name matches no channel, the state is dropped
+    as missing a required channel."""
+    from tyre_node.physics.state import ChannelDefaults, InputLimits, parse_state
+
+    names = list(REQUIRED)
+    names[which] += junk
+    data = _pack_names(names, order)
+    assert list(deserialize_message(data, JointState).name)[which] == REQUIRED[which].decode()  # rclpy's reading
+    sec, nanosec, read, positions = read_joint_state(data)
+    assert (sec, nanosec) == (7, 8)
+    assert read[which].encode("utf-8", "surrogateescape") == names[which]
+    parsed = parse_state(read, positions, ChannelDefaults(), InputLimits())
+    assert parsed.values is None and parsed.reason == "missing_channel", parsed
+
+
+@pytest.mark.parametrize("order", ["<", ">"])
+def test_plain_names_read_the_same_in_both_byte_orders(order):
+    data = _pack_names(REQUIRED + [b"pressure"], order)
+    fields = read_joint_state(data)
+    assert fields[2] == ("slip_ratio", "slip_angle", "vertical_load", "pressure")
+    assert list(fields[3]) == [0.0, 1.0, 2.0, 3.0] == list(deserialize_message(data, JointState).position)

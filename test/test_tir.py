@@ -201,7 +201,7 @@ def test_error_names_the_line(tmp_path):
 
 
 def test_unreadable_inputs(tmp_path):
-    with pytest.raises(TirError, match="cannot read file"):
+    with pytest.raises(TirError, match="cannot read"):
         read_tir(tmp_path / "missing.tir")
     binary = tmp_path / "binary.tir"
     binary.write_bytes(b"\x00\x01\x02[MODEL]")
@@ -300,7 +300,7 @@ def test_lines_end_only_at_cr_lf(separator):
     ("[" + " " * 3_000 + "!", "malformed section header"),
     ("[" + " \t" * 300_000 + "!", "malformed section header"),
     ("[" + "A " * 300_000 + "junk] x", "malformed section header"),
-    ("NOTE = " + "'" + "x" * (2 << 20), "longer than the"),
+    ("NOTE = " + "'" + "x" * ((1 << 20) + 10), "longer than the"),
 ])
 def test_long_malformed_lines_are_refused_in_linear_time(line, message):
     """The old patterns took ~20 s on the 20 000 digits and ~40 s on the 3 000 blanks here (O(n^2),
@@ -330,5 +330,5 @@ def test_oversized_file_is_refused(tmp_path):
     with open(path, "wb") as stream:
         stream.write(MINIMAL.encode())
         stream.truncate(tir.MAX_FILE_BYTES + 10)  # sparse: NULs are never read past the cap
-    with pytest.raises(TirError, match="larger than 64 MiB"):
+    with pytest.raises(TirError, match="larger than the 2097152 byte limit"):
         read_tir(path)

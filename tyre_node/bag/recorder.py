@@ -17,7 +17,8 @@ still in the deque (a few ms) is lost. The writer stays in the caller's process 
 of the whole group also kills it: then up to one flush period is lost and `tyre bag repair`
 completes the files. A disk that fills up (or an unwritable folder) sets state "error": writes
 are dropped and counted while the writer retries every flush period, and recording resumes in a
-new file `<name>_<n+1>.mcap` when space returns.
+new file `<name>_<n+1>.mcap` when space returns; the file the error cut short is then repaired in
+place (as `tyre bag repair` does), so the bag reads whole without a manual step.
 
 Each file carries: profile "ros2", ros2msg schemas built from msg_defs/, cdr channels with
 `offered_qos_profiles` and `topic_type_hash`, a "tyre_node" metadata record with the provenance

@@ -12,7 +12,7 @@ The process owns the Writer, chunking, the flush period, rotation, metadata.yaml
 handling. It stops on end of file on the frames pipe, which happens both on `Recorder.close()`
 and when the recording process dies (even by kill -9): everything received is written, the file
 is finished (summary, footer) and metadata.yaml written, so a killed node leaves complete files.
-SIGINT/SIGTERM are ignored so that a Ctrl-C or a terminate sent to the node's process group
+SIGINT/SIGTERM/SIGHUP are ignored so that a Ctrl-C, a terminate or a closed terminal sent to the node's process group
 cannot cut the file short; the end of the pipe is the only stop signal.
 """
 from __future__ import annotations
@@ -247,6 +247,7 @@ class Session:
         self.state = "recording"
         self.error: str | None = None
         self.warnings: list[str] = []
+        self.cut: list[Path] = []  # files cut by a write error, to be made whole once there is space
         self.max_duration_ns = int(cfg.max_duration_s * 1e9)
 
     # --------------------------------------------------------------- input
@@ -281,6 +282,8 @@ class Session:
         """Once per flush period: flush (and rotate by size), or retry after an error."""
         if self.state == "recording":
             self._guarded(self._flush_and_maybe_rotate)
+            if self.cut:
+                self._repair_cut()
         elif self.state == "error":
             self._retry()
         self.send_status()
@@ -299,6 +302,8 @@ class Session:
             self._guarded(self._finish_file)
         if self.state == "recording":
             self.state = "stopped"
+        if self.cut:
+            self._repair_cut()
         if self.finished and self.cfg.folder.is_dir():
             try:
                 metadata_yaml.write(self.cfg.folder, self._bag_metadata())
@@ -388,10 +393,26 @@ class Session:
         self.messages -= stats.messages - kept
         stats.messages = kept
         self.finished.append(stats)
+        self.cut.append(stats.path)
         try:
             self.bytes_done += stats.path.stat().st_size
         except OSError:
             pass
+
+    def _repair_cut(self) -> None:
+        """Make the files cut by a write error whole (`tyre bag repair`, in place), so that the
+        bag reads as one without a manual step. A repair that fails (the disk is still too full
+        for the copy) is tried again at the next flush period."""
+        from tyre_node.bag.repair import repair_file  # only after a write error
+
+        for path in list(self.cut):
+            try:
+                repair_file(path, keep_backup=False)
+            except Exception as exc:  # noqa: BLE001 - e.g. still no space: the file stays cut for now
+                self.warnings.append(f"{path.name} is still cut short, repair retried: {exc}")
+                continue
+            self.cut.remove(path)
+            self.warnings.append(f"{path.name}, cut by the write error, repaired")
 
     def _retry(self) -> None:
         try:
@@ -402,6 +423,7 @@ class Session:
         self.warnings.append(f"recording resumed in {self.file.stats.path.name} "
                              f"({self.lost} messages lost so far)")
         self.state, self.error = "recording", None
+        self._repair_cut()
 
     # --------------------------------------------------------------- metadata
     def _bag_metadata(self) -> metadata_yaml.BagMetadata:
@@ -513,6 +535,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the end of the pipe is the stop signal
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
     return run(int(args[0]), int(args[1]))
 
 

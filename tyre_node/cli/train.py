@@ -112,13 +112,19 @@ def node_physics(profile: Path | None) -> tuple[Any, Any, Any, str]:
     return physics.wheel_model, rules, physics.tyre, str(profile)
 
 
+MAX_TRAIN_WIDTH = 1024  # 8 layers of 1024 keep the checkpoint (29 MB) under the loader's size limit
+
+
 def _hidden(text: str) -> tuple[int, ...]:
+    """--hidden as widths, within what the checkpoint loader accepts (so a run never fails at its end)."""
+    from tyre_node.fusion.checkpoint import MAX_HIDDEN_LAYERS
+
     try:
         sizes = tuple(int(t) for t in text.split(","))
     except ValueError:
         raise UserError(f"--hidden must be comma-separated integers, got {text!r}") from None
-    if not sizes or any(s < 1 or s > 1024 for s in sizes):
-        raise UserError(f"--hidden widths must be 1..1024, got {text!r}")
+    if not 1 <= len(sizes) <= MAX_HIDDEN_LAYERS or any(s < 1 or s > MAX_TRAIN_WIDTH for s in sizes):
+        raise UserError(f"--hidden takes 1..{MAX_HIDDEN_LAYERS} widths of 1..{MAX_TRAIN_WIDTH} each, got {text!r}")
     return sizes
 
 

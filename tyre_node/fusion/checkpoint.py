@@ -9,9 +9,10 @@ sha256 (which bags record as provenance) pins the model completely.
 `NAME.json` describes it: the weights' sha256, the feature list, the normalisation again (for
 people), training-bag hashes, metrics, seed, package/torch/numpy versions.
 
-Loading treats both files as untrusted: size limit, pickle/zip archives refused by their magic
-bytes before anything else looks at them (they are never unpickled), the safetensors header checked
-by hand before the safetensors library parses it, the sidecar's sha256 compared with the weights,
+Loading treats both files as untrusted: read without blocking and within a size limit
+(`tyre_node.files`), the safetensors header recognised by its structure and checked by hand before
+the safetensors library parses it, a file that is not structurally safetensors refused (named as a
+pickle or zip archive by its magic bytes; it is never unpickled), the sidecar's sha256 compared with the weights,
 the feature list compared with the one this code builds, every tensor's name, dtype and shape
 checked and every value finite. Any failure raises `CheckpointError` with the reason.
 """
@@ -20,7 +21,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import stat
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +28,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from tyre_node.files import FileRefused, read_regular_file
 from tyre_node.fusion.features import FEATURES, NET_OUTPUTS, OUTPUTS
 
 FORMAT = "tyre_node.fusion/1"
@@ -111,7 +112,7 @@ def _write_atomic(path: Path, data: bytes) -> None:
 def load_checkpoint(path: Path | str) -> Checkpoint:
     """Read and validate a checkpoint (module docstring); raises `CheckpointError` with the reason."""
     path = Path(path)
-    blob = _read_bounded(path)
+    blob = read_checkpoint_bytes(path)
     header = _parse_header(path, blob)
     metadata = header.get("__metadata__")
     if not isinstance(metadata, dict):
@@ -125,59 +126,55 @@ def load_checkpoint(path: Path | str) -> Checkpoint:
     return Checkpoint(path, {k: v.astype(np.float64) for k, v in tensors.items()}, hidden, digest, info)
 
 
-def _read_bounded(path: Path) -> bytes:
+def read_checkpoint_bytes(path: Path) -> bytes:
+    """The bytes of a .safetensors file, read without blocking and within the size limit."""
     if path.suffix != ".safetensors":
         raise CheckpointError(f"{path}: not a .safetensors file (only safetensors checkpoints are loaded)")
-    blob = _read_regular_file(path, path)
-    if blob.startswith(_PICKLE_OR_ZIP):
-        raise CheckpointError(f"{path}: this is a pickle or zip archive (e.g. torch.save output) renamed to "
-                              ".safetensors; refused, it is never unpickled")
-    return blob
+    return _read_regular_file(path, path)
 
 
 def _read_regular_file(path: Path, what: Path) -> bytes:
-    """At most MAX_CHECKPOINT_BYTES of a regular file. Opened non-blocking and checked with fstat on
-    the open descriptor, so a FIFO or device (even behind a symlink) is refused at once, and the read
-    is bounded even if the file grows after the check."""
+    """At most MAX_CHECKPOINT_BYTES of a regular file, read without blocking (`tyre_node.files`)."""
     try:
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
-    except OSError as err:
-        raise CheckpointError(f"{what}: cannot read: {err.strerror or err}") from None
-    try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            raise CheckpointError(f"{what}: not a regular file (a FIFO, device or folder is never read)")
-        if st.st_size > MAX_CHECKPOINT_BYTES:
-            raise CheckpointError(f"{what}: {st.st_size} bytes is larger than the {MAX_CHECKPOINT_BYTES} byte limit")
-        with os.fdopen(fd, "rb", closefd=True) as stream:
-            fd = -1
-            blob = stream.read(MAX_CHECKPOINT_BYTES + 1)
-    except OSError as err:
-        raise CheckpointError(f"{what}: cannot read: {err.strerror or err}") from None
-    finally:
-        if fd >= 0:
-            os.close(fd)
-    if len(blob) > MAX_CHECKPOINT_BYTES:
-        raise CheckpointError(f"{what}: larger than the {MAX_CHECKPOINT_BYTES} byte limit")
-    return blob
+        return read_regular_file(path, MAX_CHECKPOINT_BYTES)
+    except FileRefused as err:
+        raise CheckpointError(f"{what}: {err}") from None
 
 
 def _parse_header(path: Path, blob: bytes) -> dict[str, Any]:
+    """The safetensors header, recognised by its structure: a little-endian u64 length that fits
+    the file, then that many bytes of a JSON object. Only a file that is not one is checked for
+    pickle or zip magic: a header length whose low byte is 0x80 (e.g. the header of
+    `--hidden 32,32,32,32`) starts the file like a pickle does."""
+    header, problem = _safetensors_header(blob)
+    if header is not None:
+        return header
+    if blob.startswith(_PICKLE_OR_ZIP):
+        raise CheckpointError(f"{path}: this is a pickle or zip archive (e.g. torch.save output) renamed to "
+                              ".safetensors; refused, it is never unpickled")
+    raise CheckpointError(f"{path}: {problem}")
+
+
+def _safetensors_header(blob: bytes) -> tuple[dict[str, Any] | None, str]:
+    """(header, "") of a structurally valid safetensors file, else (None, what is wrong)."""
     if len(blob) < 8:
-        raise CheckpointError(f"{path}: truncated ({len(blob)} bytes, no safetensors header)")
+        return None, f"truncated ({len(blob)} bytes, no safetensors header)"
     (n,) = struct.unpack("<Q", blob[:8])
     if n < 2 or n > MAX_HEADER_BYTES or 8 + n > len(blob):
-        raise CheckpointError(f"{path}: corrupt or truncated safetensors header (declares {n} bytes, "
-                              f"file has {len(blob)})")
+        return None, f"corrupt or truncated safetensors header (declares {n} bytes, file has {len(blob)})"
     try:
         header = json.loads(blob[8:8 + n].decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise CheckpointError(f"{path}: corrupt safetensors header: {err}") from None
+        return None, f"corrupt safetensors header: {type(err).__name__} at byte {_error_position(err)}"
     except RecursionError:
-        raise CheckpointError(f"{path}: corrupt safetensors header: JSON nested too deeply") from None
+        return None, "corrupt safetensors header: JSON nested too deeply"
     if not isinstance(header, dict):
-        raise CheckpointError(f"{path}: corrupt safetensors header (not a JSON object)")
-    return header
+        return None, "corrupt safetensors header (not a JSON object)"
+    return header, ""
+
+
+def _error_position(err: UnicodeDecodeError | json.JSONDecodeError) -> int:
+    return err.start if isinstance(err, UnicodeDecodeError) else err.pos
 
 
 def _check_metadata(path: Path, metadata: dict[str, Any]) -> None:

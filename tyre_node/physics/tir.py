@@ -20,7 +20,8 @@ a file is never half read.
 
 The file is untrusted input: parsing is linear in its size (no backtracking regular expression),
 lines end only at CR LF, LF or CR (as an editor counts them), and a file above `MAX_FILE_BYTES` or
-a non-comment line above `MAX_LINE_CHARS` is refused.
+a non-comment line above `MAX_LINE_CHARS` is refused. `read_tir` reads through
+`tyre_node.files`: it never blocks (a FIFO, device or folder is refused after opening it).
 """
 from __future__ import annotations
 
@@ -30,6 +31,8 @@ import re
 from pathlib import Path
 from types import MappingProxyType
 from typing import Iterator, Mapping
+
+from tyre_node.files import FileRefused, read_regular_file
 
 __all__ = ["TirError", "TyreProperties", "read_tir", "parse_tir", "MFEVAL_DEFAULTS", "REQUIRED_KEYS",
            "SANE_RANGES", "MAX_FILE_BYTES", "MAX_LINE_CHARS"]
@@ -127,10 +130,10 @@ SANE_RANGES: Mapping[str, tuple[float, float, str]] = MappingProxyType({
     "LONGVL": (1.0e-2, 1.0e3, "m/s"),
     "NOMPRES": (1.0e3, 1.0e8, "Pa"),
 })
-# Real .tir files are tens of kB with lines under 200 characters; the caps bound memory and the size
-# of error messages, and are far above anything a tyre file needs. Comment lines are skipped unread,
-# so only the file cap applies to them.
-MAX_FILE_BYTES = 64 * 1024 * 1024
+# Real .tir files are tens of kB with lines under 200 characters; the caps bound memory, parse time
+# (2 MiB parse in about 30 ms) and the size of error messages, and are far above anything a tyre file
+# needs. Comment lines are skipped unread, so only the file cap applies to them.
+MAX_FILE_BYTES = 2 * 1024 * 1024
 MAX_LINE_CHARS = 1024 * 1024
 _RANGES = (("FZMIN", "FZMAX"), ("KPUMIN", "KPUMAX"), ("ALPMIN", "ALPMAX"), ("CAMMIN", "CAMMAX"),
            ("PRESMIN", "PRESMAX"))
@@ -273,10 +276,9 @@ def read_tir(path: str | Path) -> TyreProperties:
     """Read a .tir file. Raises `TirError` (a ValueError) naming file and line on any problem."""
     path = str(path)
     try:
-        with open(path, "rb") as stream:
-            data = stream.read(MAX_FILE_BYTES + 1)
-    except OSError as exc:
-        raise TirError(path, None, f"cannot read file: {exc.strerror or exc}") from None
+        data = read_regular_file(path, MAX_FILE_BYTES)  # never blocks: a FIFO or device is refused
+    except FileRefused as exc:
+        raise TirError(path, None, str(exc)) from None
     return parse_tir(data, path=path)
 
 

@@ -92,6 +92,7 @@ def joint_state_packer(names: Sequence[str], frame_id: str = "") -> Callable[[in
 # non-ASCII or odd string, a count running past the end) is left to rclpy, which is the one judge
 # of what is a JointState: `decode_joint_state` returns None for those.
 _U32 = struct.Struct("<I")
+_U32_BE = struct.Struct(">I")
 _STAMP = struct.Struct("<iI")  # header.stamp: sec, nanosec
 _DOUBLES: dict[int, struct.Struct] = {}    # count -> its struct, made once per count seen
 
@@ -110,20 +111,58 @@ def _doubles(count: int) -> struct.Struct:
     return layout
 
 
-def _string_at(data: bytes, off: int, end: int) -> tuple[str, int] | None:
-    """(text, offset after it) of the plain CDR string at `off` (aligned), else None."""
+def _raw_string_at(data: bytes, off: int, end: int, u32: struct.Struct) -> tuple[bytes, int] | None:
+    """(the bytes before the terminating NUL, offset after it) of the CDR string at `off`
+    (aligned), else None. An embedded NUL stays part of the bytes."""
     off += -(off - 4) % 4
     if off + 4 > end:
         return None
-    (length,) = _U32.unpack_from(data, off)
+    (length,) = u32.unpack_from(data, off)
     off += 4
     stop = off + length
     if length == 0 or stop > end or data[stop - 1] != 0:
         return None
-    raw = data[off:stop - 1]
+    return data[off:stop - 1], stop
+
+
+def _string_at(data: bytes, off: int, end: int) -> tuple[str, int] | None:
+    """(text, offset after it) of the plain CDR string at `off` (aligned), else None."""
+    item = _raw_string_at(data, off, end, _U32)
+    if item is None:
+        return None
+    raw, stop = item
     if not raw.isascii() or b"\x00" in raw:
         return None
     return raw.decode("ascii"), stop
+
+
+def joint_state_names(data: bytes) -> tuple[str, ...] | None:
+    """The `name` strings of JointState CDR bytes (little or big endian) exactly as received, or
+    None if they cannot be read. rclpy ends a string at its first NUL, so `slip_ratio\\0junk`
+    would read as `slip_ratio`; here every byte up to the terminating NUL is part of the name
+    (decoded as UTF-8, other bytes kept as surrogate escapes), so it matches no channel."""
+    end = len(data)
+    if end < 16 or data[0] != 0:
+        return None
+    u32 = _U32 if data[1] & 1 else _U32_BE
+    item = _raw_string_at(data, 12, end, u32)          # header.frame_id
+    if item is None:
+        return None
+    off = item[1] + -(item[1] - 4) % 4
+    if off + 4 > end:
+        return None
+    (count,) = u32.unpack_from(data, off)
+    off += 4
+    if 5 * count > end - off:
+        return None
+    names = []
+    for _ in range(count):
+        item = _raw_string_at(data, off, end, u32)
+        if item is None:
+            return None
+        names.append(item[0].decode("utf-8", "surrogateescape"))
+        off = item[1]
+    return tuple(names)
 
 
 # (bytes 12.. up to the end of `name`, names) of recently decoded messages: a sender's frame_id and

@@ -227,10 +227,11 @@ def resolved_defaults(cfg: NodeConfig, tp: TyreProperties) -> ChannelDefaults:
 def checkpoint_sha256(cfg: NodeConfig, profile_dirs: Sequence[Path]) -> str:
     if not cfg.fusion_checkpoint:
         return ""
+    from tyre_node.fusion.checkpoint import CheckpointError, read_checkpoint_bytes
     try:
         path = resolve_model_path(cfg.fusion_checkpoint, profile_dirs)
-        return hashlib.sha256(path.read_bytes()).hexdigest()
-    except (ConfigError, OSError) as exc:
+        return hashlib.sha256(read_checkpoint_bytes(path)).hexdigest()
+    except (ConfigError, CheckpointError) as exc:
         raise ModelBuildError(f"fusion.checkpoint: {exc}") from None
 
 

@@ -45,7 +45,7 @@ from sensor_msgs.msg import JointState
 
 from tyre_node import __version__
 from tyre_node.ros import diagnostics as diag
-from tyre_node.ros.cdr import decode_joint_state, wrench_stamped_packer
+from tyre_node.ros.cdr import decode_joint_state, joint_state_names, wrench_stamped_packer
 from tyre_node.ros.models import ModelBuildError, ModelBundle, build_bundle
 from tyre_node.ros.params import PARAMETERS, ConfigError, NodeConfig, ParamSpec, \
     config_from_values, params_files_from_ros_args
@@ -464,12 +464,17 @@ class TyreNode(Node):
 
 def read_joint_state(data: bytes) -> tuple[int, int, Sequence[str], Sequence[float]]:
     """(sec, nanosec, names, positions) of JointState CDR bytes; raises if they are not one.
-    Plain messages take the direct decoder (a third of rclpy's cost); the rest go to rclpy."""
+    Plain messages take the direct decoder (a third of rclpy's cost); the rest go to rclpy, and
+    their names are then taken from the bytes (`joint_state_names`): rclpy's strings end at an
+    embedded NUL, so `slip_ratio\\0junk` would pass for `slip_ratio`."""
     fields = decode_joint_state(data)
     if fields is not None:
         return fields
     msg = deserialize_message(data, JointState)
-    return msg.header.stamp.sec, msg.header.stamp.nanosec, msg.name, msg.position
+    names = joint_state_names(data)
+    if names is None or len(names) != len(msg.name):
+        raise ValueError("its channel names are not readable CDR strings")
+    return msg.header.stamp.sec, msg.header.stamp.nanosec, names, msg.position
 
 
 def _same_version(info: diag.ModelInfo, version: int) -> diag.ModelInfo:
@@ -490,15 +495,18 @@ def _close_in_background(recorder) -> None:
 
 
 class StopSignals:
-    """SIGINT and SIGTERM request a stop, taken between two callbacks and never inside one (so a
-    state's three outputs are published and recorded together, and a signal during start-up
-    does not leave a half-built node); a second signal stops at once (KeyboardInterrupt)."""
+    """SIGINT, SIGTERM and SIGHUP (the terminal closed) request a stop, taken between two callbacks
+    and never inside one (so a state's three outputs are published and recorded together, and a
+    signal during start-up does not leave a half-built node); a second signal stops at once
+    (KeyboardInterrupt). Either way the recording is closed cleanly (summary, metadata.yaml)."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
     def __init__(self) -> None:
         self.requested = False
 
     def install(self) -> None:
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in self.SIGNALS:
             signal.signal(sig, self._on_signal)
 
     def _on_signal(self, signum: int, frame: Any) -> None:
@@ -508,7 +516,7 @@ class StopSignals:
 
 
 def run_node(ros_args: Sequence[str]) -> int:
-    """Run the node until SIGINT/SIGTERM; 0 on a clean stop, 2 on a configuration error."""
+    """Run the node until SIGINT/SIGTERM/SIGHUP; 0 on a clean stop, 2 on a configuration error."""
     stop = StopSignals()
     stop.install()  # before rclpy: its own handlers would shut the context mid-callback
     try:

@@ -7,7 +7,10 @@ and wraps each callback in a Task. That costs about 0.4-0.7 ms of CPU per wake-u
 machine. This loop keeps one rcl wait set holding only the subscriptions it serves, the pattern of
 rclpy's own `wait_for_message`. After each wake-up it drains what is queued on all of them. The
 executor keeps the rest (parameter services, the diagnostics timer, /parameter_events), polled
-without blocking every HOUSEKEEPING_PERIOD_S from the same loop.
+without blocking every HOUSEKEEPING_PERIOD_S from a second thread: a parameter change reads,
+parses and builds its new models there, so the states keep being served meanwhile, and the new
+models are swapped in between two batches (the node's lock). A callback that raises is logged,
+and serving goes on.
 
 The node's mutable serving state (trackers, recorder, counters) is touched under one lock, so
 that a node served by a multi-threaded executor instead is safe too.
@@ -15,7 +18,7 @@ that a node served by a multi-threaded executor instead is safe too.
 from __future__ import annotations
 
 import threading
-import time
+import traceback
 from contextlib import ExitStack
 from typing import Any, Callable, Sequence
 
@@ -24,11 +27,14 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.context import Context
 from rclpy.executors import ConditionReachedException, Executor, ShutdownException, TimeoutException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.logging import get_logger
 from rclpy.subscription import Subscription
 
 HOUSEKEEPING_PERIOD_S = 0.1  # how often the executor gets the rest (a turn costs ~1-3 ms); how soon a stop is seen
 HOUSEKEEPING_MAX = 16  # executor callbacks run per housekeeping turn, at most
 DRAIN_MAX = 32  # messages taken per subscription and wake-up (bounds how long the lock is held)
+
+_LOG = get_logger("tyre_node.serving")
 
 Tagged = Sequence[tuple[Subscription, Any]]           # subscriptions, each with its tag (e.g. a wheel)
 Batch = list[tuple[Any, bytes]]                        # (tag, raw message) in the order taken
@@ -76,12 +82,14 @@ def take_queued(subscriptions: Tagged) -> Batch:
 
 class ServingLoop:
     """Serve `sources` (raw subscriptions in `group`, and the handler of their batches) from the
-    calling thread, and give `executor` everything else (`spin_once(0)`) every
-    `housekeeping_period_s`. Each wake-up's batches are handled under `lock`.
+    calling thread, and give `executor` everything else (`wait_for_ready_callbacks(0)`) every
+    `housekeeping_period_s` from a second thread. Each wake-up's batches are handled under `lock`.
 
-    One thread, not two. With the executor spinning in a second thread, that thread used 90-100 %
-    of a core at 4 wheels x 1 kHz while py-spy showed it inside rcl_wait (Fast DDS's wait set; the
-    cause was not pinned down), and it competed with this loop for the GIL."""
+    The executor is polled, not spun. Spun in a second thread (blocking in rcl_wait), it used
+    90-100 % of a core at 4 wheels x 1 kHz while py-spy showed it inside rcl_wait (Fast DDS's wait
+    set; the cause was not pinned down), and it competed with this loop for the GIL. Polled every
+    0.1 s it costs what it cost inline (1-3 ms a turn), and a slow callback (a model build) no
+    longer holds up the serving of states."""
 
     def __init__(self, context: Context, group: HandOverGroup, sources: Sequence[Source],
                  lock: threading.Lock, executor: Executor,
@@ -92,6 +100,7 @@ class ServingLoop:
         self._subscriptions = [sub for subscriptions, _ in self._sources for sub, _ in subscriptions]
         self._lock = lock
         self._executor = executor
+        self._period_s = housekeeping_period_s
         self._period_ns = int(housekeeping_period_s * 1e9)
 
     def run(self, keep_going: Callable[[], bool]) -> None:
@@ -99,15 +108,13 @@ class ServingLoop:
         the context is shut down."""
         self._group.taken_over = True  # the executor leaves these subscriptions from now on
         wait_set = _rclpy.WaitSet(len(self._subscriptions), 0, 0, 0, 0, 0, self._context.handle)
-        next_housekeeping = time.monotonic_ns()
+        stop = threading.Event()
+        housekeeper = threading.Thread(target=self._housekeep, args=(stop,), name="tyre-housekeeping",
+                                       daemon=True)
+        housekeeper.start()
         try:
-            while keep_going() and self._context.ok():
-                now = time.monotonic_ns()
-                if now >= next_housekeeping:
-                    self._housekeeping()
-                    next_housekeeping = now + self._period_ns
-                    continue
-                self._wait(wait_set, next_housekeeping - now)
+            while keep_going() and self._context.ok() and housekeeper.is_alive():
+                self._wait(wait_set, self._period_ns)
                 with self._lock:
                     for subscriptions, handle in self._sources:
                         batch = take_queued(subscriptions)
@@ -116,7 +123,19 @@ class ServingLoop:
         except (rclpy.exceptions.InvalidHandle, rclpy.exceptions.ROSInterruptException):
             return  # the context or a subscription went away: shutting down
         finally:
+            stop.set()
+            housekeeper.join()
             self._group.taken_over = False
+
+    def _housekeep(self, stop: threading.Event) -> None:
+        """The second thread: a housekeeping turn every period until `stop`."""
+        while not stop.wait(self._period_s):
+            try:
+                self._housekeeping()
+            except (rclpy.exceptions.InvalidHandle, rclpy.exceptions.ROSInterruptException, ShutdownException):
+                return  # shutting down: the serving loop sees it too
+            except Exception:  # noqa: BLE001 - one failing callback must not stop the node
+                _LOG.error(f"a node callback failed (serving goes on):\n{traceback.format_exc()}")
 
     def _housekeeping(self) -> None:
         """Run what is ready in the executor (parameter services, timers, /parameter_events),
@@ -124,7 +143,7 @@ class ServingLoop:
         for _ in range(HOUSEKEEPING_MAX):
             try:
                 handler, _, _ = self._executor.wait_for_ready_callbacks(timeout_sec=0.0)
-            except (TimeoutException, ShutdownException, ConditionReachedException):
+            except (TimeoutException, ConditionReachedException):
                 return
             handler()
             handler.result()  # raises what the callback raised
