@@ -1,7 +1,8 @@
 """The package's layering, checked on the code itself (issue 17).
 
 Statically, from every import statement of `tyre_node/` (module level and inside functions):
-- `contract` imports nothing of tyre_node; `physics` imports only physics and the contract;
+- the leaves (`contract`, `files`: stdlib only) import nothing of tyre_node; `physics` imports only
+  physics and the leaves;
 - `core` imports no rclpy, no ROS message package and no ROS adapter (`ros`, `cli`, `demo`);
 - `bag` imports no `ros` and no `core`;
 - rclpy and the ROS message packages are imported only by the ROS adapter (`ros/`), the ROS
@@ -27,6 +28,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "tyre_node"
 
+# Stdlib-only modules every layer may import, physics included.
+LEAVES = ("tyre_node.contract", "tyre_node.files")
 # Where rclpy or a ROS message package may be imported, and why.
 ROS_IMPORTERS = {
     "tyre_node.ros": "the ROS adapter",
@@ -90,14 +93,18 @@ def _violations(rule) -> list[str]:
     return found
 
 
-def test_contract_imports_nothing_of_the_package():
-    assert not [n for n in _imports(PACKAGE / "contract.py") if _within(n, "tyre_node")]
+def test_leaves_import_nothing_of_the_package():
+    def rule(module, imported):
+        if module in LEAVES and _within(imported, "tyre_node"):
+            return "a leaf is stdlib only"
+    assert _violations(rule) == []
 
 
-def test_physics_imports_only_physics_and_the_contract():
+def test_physics_imports_only_physics_and_the_leaves():
     def rule(module, imported):
         if _within(module, "tyre_node.physics") and _within(imported, "tyre_node") \
-                and not _within(imported, "tyre_node.physics") and not _within(imported, "tyre_node.contract"):
+                and not _within(imported, "tyre_node.physics") \
+                and not any(_within(imported, leaf) for leaf in LEAVES):
             return "physics is the ground floor"
     assert _violations(rule) == []
 
