@@ -6,11 +6,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from tyre_node import contract
+
 HELP = "train the learned fusion network from recorded bags (writes a checkpoint and a report)"
 
 EPILOG = """\
-Each bag is a recording folder (or .mcap file) holding <ns>/wheels/<w>/state and
-<ns>/wheels/<w>/force/reference. Every wheel's states are replayed in stamp order through the
+Each bag is a recording folder (or .mcap file) holding %s and
+%s. Every wheel's states are replayed in stamp order through the
 same physics the node runs with --profile (default: the package's config/tyre_node.yaml), then
 paired with their references by stamp. The --val bags are held out: the report evaluates
 pacejka, brush, linear, sigmoid and fused on them. Writes NAME.safetensors, NAME.json, and
@@ -20,7 +22,7 @@ examples:
   tyre train bags/run1 bags/run2 --val bags/wet_sine -o config/fusion/mine.safetensors
   torchrun --nproc-per-node 2 -m tyre_node train bags/run1 -o out/ddp.safetensors
   tyre train --sim-default -o config/fusion/default.safetensors   # the shipped checkpoint
-"""
+""" % (contract.state_topic("<w>", "<ns>"), contract.reference_topic("<w>", "<ns>"))
 
 
 class UserError(Exception):
@@ -55,6 +57,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"),
                         help="auto: CUDA when present, else CPU (default)")
     parser.add_argument("--no-report", action="store_true", help="skip report.md and the PNGs")
+    parser.add_argument("--unmeasured", nargs="+", default=[], choices=("Fx", "Fy", "Mz"), metavar="CH",
+                        help="reference channels (Fx, Fy, Mz) the bags do not measure: left out of the loss and "
+                             "metrics, the fused force is the Magic Formula's for them. A channel that is NaN or "
+                             "exactly zero in every training sample is detected and treated so anyway. (The fused "
+                             "Fz, Mx and My are always the Magic Formula's.)")
     parser.add_argument("--sim-default", action="store_true",
                         help="first write the default checkpoint's simulator bags (see tyre_node/fusion/"
                              "simbags.py DEFAULT_TRAINING/DEFAULT_EVALUATION) into --sim-dir and train on them")
@@ -63,70 +70,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
-def _flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    flat: dict[str, Any] = {}
-    for key, value in tree.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict):
-            flat.update(_flatten(value, name + "."))
-        else:
-            flat[name] = value
-    return flat
-
-
-def read_profile(path: Path) -> dict[str, Any]:
-    """The parameter values of a ROS params YAML file (every node section's ros__parameters)."""
-    import yaml
-
-    try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as err:
-        raise UserError(f"cannot read profile {path}: {err.strerror or err}") from None
-    except yaml.YAMLError as err:
-        raise UserError(f"profile {path} is not valid YAML: {err}") from None
-    if not isinstance(doc, dict):
-        raise UserError(f"profile {path}: expected '/**: ros__parameters: ...'")
-    values: dict[str, Any] = {}
-    for section in doc.values():
-        if isinstance(section, dict) and isinstance(section.get("ros__parameters"), dict):
-            values.update(_flatten(section["ros__parameters"]))
-    if not values:
-        raise UserError(f"profile {path}: no ros__parameters section")
-    return values
-
-
 def node_physics(profile: Path | None) -> tuple[Any, Any, Any, str]:
-    """(WheelModel, StateRules, TyreProperties, profile path) exactly as the node builds them: the
-    profile's `defaults.*` resolved against the .tir and its `bad_input.*` limits."""
-    from tyre_node.fusion.dataset import StateRules
-    from tyre_node.resources import ResourceNotFound, package_share
-    from tyre_node.ros.models import ModelBuildError, build_physics, resolved_defaults
-    from tyre_node.ros.params import ConfigError, config_from_values
+    """`core.profiles.node_physics` with its errors as user errors of this command."""
+    from tyre_node.core.models import ModelBuildError
+    from tyre_node.core.params import ConfigError
+    from tyre_node.core.profiles import node_physics as profile_physics
 
-    if profile is None:
-        try:
-            profile = package_share() / "config" / "tyre_node.yaml"
-        except ResourceNotFound as err:
-            raise UserError(str(err)) from None
-    profile = profile.expanduser().resolve()
-    values = read_profile(profile)
-    values["fusion.method"] = "pacejka"  # the trainer needs the physics only, never the old fusion
     try:
-        cfg = config_from_values(values)
-        physics = build_physics(cfg, [profile.parent])
+        return profile_physics(profile)
     except (ConfigError, ModelBuildError) as err:
-        raise UserError(f"profile {profile}: {err}") from None
-    rules = StateRules(resolved_defaults(cfg, physics.tyre), cfg.limits)
-    return physics.wheel_model, rules, physics.tyre, str(profile)
+        raise UserError(str(err)) from None
+
+
+MAX_TRAIN_WIDTH = 1024  # 8 layers of 1024 keep the checkpoint (29 MB) under the loader's size limit
 
 
 def _hidden(text: str) -> tuple[int, ...]:
+    """--hidden as widths, within what the checkpoint loader accepts (so a run never fails at its end)."""
+    from tyre_node.fusion.checkpoint import MAX_HIDDEN_LAYERS
+
     try:
         sizes = tuple(int(t) for t in text.split(","))
     except ValueError:
         raise UserError(f"--hidden must be comma-separated integers, got {text!r}") from None
-    if not sizes or any(s < 1 or s > 1024 for s in sizes):
-        raise UserError(f"--hidden widths must be 1..1024, got {text!r}")
+    if not 1 <= len(sizes) <= MAX_HIDDEN_LAYERS or any(s < 1 or s > MAX_TRAIN_WIDTH for s in sizes):
+        raise UserError(f"--hidden takes 1..{MAX_HIDDEN_LAYERS} widths of 1..{MAX_TRAIN_WIDTH} each, got {text!r}")
     return sizes
 
 
@@ -146,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from tyre_node.bag.reader import BagError
-    from tyre_node.fusion.checkpoint import MAX_MEMBERS, CheckpointError
+    from tyre_node.fusion.checkpoint import MAX_CHECKPOINT_BYTES, MAX_MEMBERS, CheckpointError, network_bytes
     from tyre_node.fusion.train import TrainConfig, TrainJob, rank, run_training
 
     if args.output.suffix != ".safetensors":
@@ -164,13 +132,19 @@ def _run(args: argparse.Namespace) -> int:
         raise UserError("--epochs, --patience and --batch-size must be >= 1 and --lr > 0")
     if not 1 <= args.members <= MAX_MEMBERS or not args.asymmetry_prior >= 0:
         raise UserError(f"--members must be 1..{MAX_MEMBERS} and --asymmetry-prior >= 0")
+    size = network_bytes(_hidden(args.hidden), args.members)
+    if size > MAX_CHECKPOINT_BYTES * 0.9:   # the rest of the file is small; the loader refuses more
+        raise UserError(f"--hidden {args.hidden} with --members {args.members} makes a {size / 2**20:.0f} MiB "
+                        f"checkpoint, over the loader's {MAX_CHECKPOINT_BYTES / 2**20:.0f} MiB limit; "
+                        "use fewer members or narrower layers")
     model, rules, tyre, profile = node_physics(args.profile)
     config = TrainConfig(seed=args.seed, max_epochs=args.epochs, patience=args.patience,
                          batch_size=args.batch_size, learning_rate=args.lr, hidden=_hidden(args.hidden),
                          members=args.members, asymmetry_prior=args.asymmetry_prior,
                          device=args.device, progress=not args.quiet)
     job = TrainJob(train_bags=train_bags, output=args.output, model=model, tyre=tyre, rules=rules,
-                   eval_bags=val_bags, config=config, report=not args.no_report, profile=profile)
+                   eval_bags=val_bags, config=config, report=not args.no_report, profile=profile,
+                   unmeasured=tuple(args.unmeasured))
     try:
         outcome = run_training(job)
     except (BagError, CheckpointError, ValueError, OSError) as err:
@@ -194,8 +168,11 @@ def _print_summary(outcome: Any) -> None:
 
     print(f"held-out data: {outcome.held_out_label} ({len(outcome.held_out)} samples)")
     print(f"{'model':<8} {'Fx RMSE':>9} {'Fy RMSE':>9} {'Mz RMSE':>9}   (N, N, N m)")
+    def cell(value: float | None, digits: int) -> str:
+        return f"{'unmeas.':>9}" if value is None else f"{value:9.{digits}f}"
+
     for name, per in outcome.metrics.items():
-        print(f"{name:<8} {per['Fx']['rmse']:9.1f} {per['Fy']['rmse']:9.1f} {per['Mz']['rmse']:9.2f}")
+        print(f"{name:<8} {cell(per['Fx']['rmse'], 1)} {cell(per['Fy']['rmse'], 1)} {cell(per['Mz']['rmse'], 2)}")
     for ch, r in acceptance_ratios(outcome.metrics).items():
         print(f"{ch}: fused / best single = {r['vs_best_single']:.3f}, / linear = {r['vs_linear']:.3f}, "
               f"/ sigmoid = {r['vs_sigmoid']:.3f}")

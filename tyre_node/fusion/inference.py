@@ -17,6 +17,11 @@ The fused force is exactly `network.FusionNet.forward` in float64 (same features
 mirror average, asymmetric head, guard); a test holds it equal to the torch forward. The standard
 deviation, one per wrench component (Fx, Fy, Fz, Mx, My, Mz), is `uncertainty.calibrated_std` of
 the members' spread.
+
+A channel the checkpoint marks unmeasured (`Checkpoint.unmeasured`, `channels.py`: the training
+reference lacked it) falls back to the Magic Formula: its correction and gain are zero (so the
+friction circle sees the MF's value for it, and the members do not spread) and its output is the
+MF's, exactly, unclamped.
 """
 from __future__ import annotations
 
@@ -28,8 +33,8 @@ import numpy as np
 
 from tyre_node.fusion.checkpoint import Checkpoint, CheckpointError, load_checkpoint
 from tyre_node.fusion.features import (FEATURE_SIGNS, FEATURES, FORCE_SCALE_FLOOR, MU_FLOOR, NET_OUTPUT_SIGNS,
-                                       SLIP_SCALE,
-                                       TyreConstants, build_features, force_scale)
+                                       NET_OUTPUTS, OUTPUTS, SLIP_SCALE, TyreConstants, build_features,
+                                       force_scale)
 from tyre_node.fusion.uncertainty import LEARNED_COMPONENTS
 
 __all__ = ["CheckpointError", "LearnedFusion", "load_fusion"]
@@ -70,6 +75,14 @@ class LearnedFusion:
         self._biases = [t[f"mlp.{2 * i}.bias"] for i in range(n_layers)]
         self._asym_weight = np.ascontiguousarray(t["asym.weight"].transpose(0, 2, 1))
         self._asym_bias = t["asym.bias"]
+        self.unmeasured: tuple[str, ...] = checkpoint.unmeasured
+        self._measured = np.array([ch not in self.unmeasured for ch in OUTPUTS])
+        self._fallback = tuple(bool(f) for f in ~self._measured)  # per (Fx, Fy, Mz): serve the MF's value
+        keep = np.array([not any(name.endswith(ch) for ch in self.unmeasured) for name in NET_OUTPUTS])
+        self._weights[-1] = self._weights[-1] * keep
+        self._biases[-1] = self._biases[-1] * keep
+        self._asym_weight = self._asym_weight * keep
+        self._asym_bias = self._asym_bias * keep
         self._center = t["norm.center"]
         self._inv_scale = 1.0 / t["norm.scale"]
         fnomin, r0, nompres = (float(v) for v in t["tyre.constants"])
@@ -102,14 +115,18 @@ class LearnedFusion:
     def combine(self, pacejka: np.ndarray, S: np.ndarray, correction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(fused (N, 3), std (N, 6)) from the MF's (Fx, Fy, Mz) (N, 3), the force scale (N,) and the
         members' corrections (N, K, 6): each member's force, their guarded mean and calibrated spread."""
-        gain = 1.0 + GAIN_LIMIT * np.tanh(correction[..., 3:] / GAIN_LIMIT)
-        forces = pacejka[:, None, :] * gain + (S[:, None] * self._unit)[:, None, :] * correction[..., :3]
+        forces = self.member_forces(pacejka, S, correction)
         mean = forces.mean(axis=1)
         std = np.empty((len(S), 6))
         a, b = self.calibration[:, 0], self.calibration[:, 1]
         std[:] = b
         std[:, self._learned] = np.sqrt(a[self._learned] ** 2 * forces.var(axis=1) + b[self._learned] ** 2)
-        return self._guard(mean, S), std
+        return np.where(self._measured, self._guard(mean, S), pacejka), std
+
+    def member_forces(self, pacejka: np.ndarray, S: np.ndarray, correction: np.ndarray) -> np.ndarray:
+        """Each member's unguarded (Fx, Fy, Mz), (N, K, 3), as `network.FusionNet.member_forces`."""
+        gain = 1.0 + GAIN_LIMIT * np.tanh(correction[..., 3:] / GAIN_LIMIT)
+        return pacejka[:, None, :] * gain + (S[:, None] * self._unit)[:, None, :] * correction[..., :3]
 
     def _guard(self, forces: np.ndarray, S: np.ndarray) -> np.ndarray:
         Fx, Fy, Mz = forces[:, 0], forces[:, 1], forces[:, 2]
@@ -188,11 +205,14 @@ class LearnedFusion:
         limit = self.moment_bound * unit[2]
         Mz = -limit if -limit > Mz else Mz                                   # min(max(Mz, -limit), limit)
         Mz = limit if limit < Mz else Mz
+        fused = (Fx * radial, Fy * radial, Mz)
+        if True in self._fallback:
+            fused = tuple(p if fallback else f for p, f, fallback in zip(pac, fused, self._fallback))
         (ax, bx), (ay, by), (_, bz), (_, bmx), (_, bmy), (am, bm) = self._calibration_rows
         sqrt = math.sqrt
         std = [sqrt(ax * ax * var[0] + bx * bx), sqrt(ay * ay * var[1] + by * by), bz, bmx, bmy,
                sqrt(am * am * var[2] + bm * bm)]
-        return (Fx * radial, Fy * radial, Mz), std
+        return fused, std
 
     def _features(self, inp: Any, pacejka: Sequence[float], brush: Sequence[float], kappa_relaxed: float,
                   alpha_relaxed: float) -> tuple[list[float], tuple[float, float, float, float]]:

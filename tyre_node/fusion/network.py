@@ -37,6 +37,9 @@ radially so that |(Fx, Fy)| <= B_F * S (a friction circle with B_F = `force_boun
 is clamped to |Mz| <= B_M * S * R0 (B_M = `moment_bound`). B_F and B_M are fixed when training
 starts: GUARD_MARGIN times the 99.9th percentile of |F_ref|/S and |Mz_ref|/(S R0) on the training
 data, and stored in the checkpoint.
+
+Unmeasured channels (`channels.py`): a channel the training reference lacks has its correction
+and gain held at zero (the friction circle sees the MF's value) and its output is the MF's.
 """
 from __future__ import annotations
 
@@ -44,7 +47,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from tyre_node.fusion.features import DEFAULT_MEMBERS, FEATURE_SIGNS, FEATURES, NET_OUTPUT_SIGNS, NET_OUTPUTS
+from tyre_node.fusion.features import DEFAULT_MEMBERS, FEATURE_SIGNS, FEATURES, NET_OUTPUT_SIGNS, NET_OUTPUTS, OUTPUTS
 
 GUARD_MARGIN = 1.25
 GUARD_QUANTILE = 0.999
@@ -67,7 +70,7 @@ class FusionNet(nn.Module):
 
     def __init__(self, center: np.ndarray, scale: np.ndarray, R0: float, force_bound: float,
                  moment_bound: float, hidden: tuple[int, ...] = DEFAULT_HIDDEN,
-                 members: int = DEFAULT_MEMBERS) -> None:
+                 members: int = DEFAULT_MEMBERS, unmeasured: tuple[str, ...] = ()) -> None:
         super().__init__()
         sizes = (len(FEATURES), *hidden, len(NET_OUTPUTS))
         self.weights = nn.ParameterList()
@@ -89,6 +92,10 @@ class FusionNet(nn.Module):
         self.register_buffer("R0", torch.tensor(float(R0)))
         self.register_buffer("force_bound", torch.tensor(float(force_bound)))
         self.register_buffer("moment_bound", torch.tensor(float(moment_bound)))
+        self.unmeasured = tuple(unmeasured)
+        self.register_buffer("measured", torch.tensor([ch not in unmeasured for ch in OUTPUTS]))
+        self.register_buffer("keep", torch.tensor([float(not any(n.endswith(ch) for ch in unmeasured))
+                                                   for n in NET_OUTPUTS]))
 
     def correction(self, features: torch.Tensor) -> torch.Tensor:
         """(d, raw gain)(x) of every member, (K, N, 6): the mirror-averaged output plus the
@@ -104,7 +111,7 @@ class FusionNet(nn.Module):
 
     def member_forces(self, features: torch.Tensor, pacejka: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
         """Each member's unguarded (Fx, Fy, Mz), (K, N, 3)."""
-        d = self.correction(features)
+        d = self.correction(features) * self.keep
         gain = 1.0 + GAIN_LIMIT * torch.tanh(d[..., 3:] / GAIN_LIMIT)
         unit = torch.stack([S, S, S * self.R0], dim=1)                          # (N, 3)
         return pacejka * gain + unit * d[..., :3]
@@ -123,7 +130,7 @@ class FusionNet(nn.Module):
         """The served fused (Fx, Fy, Mz), (N, 3): the guarded mean of the members' forces; with
         `members`, each member's guarded forces (K, N, 3) instead (what each member is trained on)."""
         forces = self.member_forces(features, pacejka, S)
-        return self.guard(forces if members else forces.mean(dim=0), S)
+        return torch.where(self.measured, self.guard(forces if members else forces.mean(dim=0), S), pacejka)
 
     def asymmetry_penalty(self) -> torch.Tensor:
         """|A|^2 + |c|^2 summed over the members: the symmetry prior's log-density (up to scale)."""

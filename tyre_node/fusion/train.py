@@ -11,7 +11,9 @@ checkpoint and the report.
 - Loss: per member, mean squared error of its guarded (Fx, Fy, Mz) against the reference, each
   channel divided by its mean square on the training set (so Mz counts as much as the forces),
   summed over the members; plus `asymmetry_prior` times the squared weights of the asymmetric heads
-  (the symmetry prior, `network.py`).
+  (the symmetry prior, `network.py`). A channel the reference
+  does not measure (`channels.py`: named, NaN throughout or zero throughout; decided before the fit)
+  has no loss and falls back to the MF; a NaN sample of a measured channel is masked out of its loss.
 - Uncertainty: after the fit, the spread's calibration (`uncertainty.fit_calibration`) is fitted on
   the early-stopping split.
 - Early stopping: on the validation loss, patience `patience` epochs; the best epoch's weights are
@@ -26,8 +28,9 @@ from __future__ import annotations
 
 import copy
 import os
+import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +38,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from tyre_node.fusion.channels import ChannelPlan, blank_unmeasured, measured_mask, plan_channels
 from tyre_node.fusion.dataset import SampleSet, fxfymz
 from tyre_node.fusion.features import (DEFAULT_ASYMMETRY_PRIOR, DEFAULT_MEMBERS, Normalisation, TyreConstants,
                                        build_features, force_scale)
@@ -57,17 +61,18 @@ class TrainConfig:
     device: str = "auto"
     threads: int | None = None
     progress: bool = True
+    unmeasured: tuple[str, ...] = ()  # outputs without a reference (`channels.py`): no loss, MF fallback
 
 
 @dataclass
 class Arrays:
-    """What the network trains on: raw features, the MF's (Fx, Fy, Mz), force scale, reference
-    (Fx, Fy, Mz); and for the uncertainty calibration the whole reference wrench and the MF's
-    (Fz, Mx, My), which the fused wrench passes through."""
+    """What the network trains on: raw features, the MF's (Fx, Fy, Mz), force scale, reference."""
     features: np.ndarray
     pacejka: np.ndarray
     S: np.ndarray
     reference: np.ndarray
+    # for the uncertainty calibration: the whole reference wrench and the MF's (Fz, Mx, My), which the
+    # fused wrench passes through (None: only Fx, Fy, Mz are calibrated)
     wrench: np.ndarray | None = None
     mf_passthrough: np.ndarray | None = None
 
@@ -125,9 +130,12 @@ def _device(name: str, world: int) -> torch.device:
     return torch.device(name)
 
 
-def _tensors(a: Arrays, device: torch.device) -> tuple[torch.Tensor, ...]:
+def _tensors(a: Arrays, device: torch.device, unmeasured: tuple[str, ...]) -> tuple[torch.Tensor, ...]:
+    """features, MF, S, reference (0 where unmeasured) and the measured mask (1/0), on `device`."""
+    mask = measured_mask(a.reference, unmeasured)
+    ref = np.where(mask, a.reference, 0.0)
     return tuple(torch.as_tensor(x, dtype=torch.float32, device=device)
-                 for x in (a.features, a.pacejka, a.S, a.reference))
+                 for x in (a.features, a.pacejka, a.S, ref, mask))
 
 
 def _members_forward(model: torch.nn.Module, x, pac, S) -> torch.Tensor:
@@ -136,8 +144,8 @@ def _members_forward(model: torch.nn.Module, x, pac, S) -> torch.Tensor:
     return model(x, pac, S, members=True)
 
 
-def _loss(model: torch.nn.Module, net: FusionNet, x, pac, S, ref, weights, prior: float) -> torch.Tensor:
-    err = _members_forward(model, x, pac, S) - ref
+def _loss(model: torch.nn.Module, net: FusionNet, x, pac, S, ref, mask, weights, prior: float) -> torch.Tensor:
+    err = (_members_forward(model, x, pac, S) - ref) * mask
     return (err * err * weights).mean(dim=1).sum() + prior * net.asymmetry_penalty()
 
 
@@ -145,10 +153,11 @@ def _loss(model: torch.nn.Module, net: FusionNet, x, pac, S, ref, weights, prior
 def _evaluate(net: torch.nn.Module, data: tuple[torch.Tensor, ...], weights: torch.Tensor,
               chunk: int = 65536) -> float:
     """The members' validation loss (summed over the members, as `_loss` without the prior)."""
-    x, pac, S, ref = data
+    x, pac, S, ref, mask = data
     total = torch.zeros((), dtype=torch.float64, device=x.device)
     for i in range(0, len(S), chunk):
-        err = _members_forward(net, x[i:i + chunk], pac[i:i + chunk], S[i:i + chunk]) - ref[i:i + chunk]
+        err = (_members_forward(net, x[i:i + chunk], pac[i:i + chunk], S[i:i + chunk]) - ref[i:i + chunk]) \
+            * mask[i:i + chunk]
         total += (err * err * weights).sum().double()
     return float(total / len(S))
 
@@ -164,17 +173,18 @@ def fit(train: Arrays, val: Arrays, constants: TyreConstants, config: TrainConfi
     torch.use_deterministic_algorithms(True)
     device = _device(config.device, world)
     norm = Normalisation.fit(train.features)
-    force_bound, moment_bound = guard_bounds(train.reference, train.S, constants.R0)
+    mask = measured_mask(train.reference, config.unmeasured)
+    # an unmeasured value's bound is the MF's: the fused force falls back to it there
+    force_bound, moment_bound = guard_bounds(np.where(mask, train.reference, train.pacejka), train.S, constants.R0)
     net = FusionNet(norm.center, norm.scale, constants.R0, force_bound, moment_bound, config.hidden,
-                    config.members).to(device)
+                    config.members, config.unmeasured).to(device)
     model: torch.nn.Module = net
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
 
         model = DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
-    weights = torch.as_tensor(1.0 / np.maximum(np.mean(train.reference ** 2, axis=0), 1e-12),
-                              dtype=torch.float32, device=device)
-    train_t, val_t = _tensors(train, device), _tensors(val, device)
+    weights = torch.as_tensor(_channel_weights(train.reference, mask), dtype=torch.float32, device=device)
+    train_t, val_t = _tensors(train, device, config.unmeasured), _tensors(val, device, config.unmeasured)
     optimiser = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     schedule = torch.optim.lr_scheduler.ReduceLROnPlateau(optimiser, factor=0.5, patience=config.lr_patience)
     generator = torch.Generator().manual_seed(config.seed)
@@ -216,38 +226,41 @@ def fit(train: Arrays, val: Arrays, constants: TyreConstants, config: TrainConfi
 
 def calibrate(net: FusionNet, constants: TyreConstants, val: Arrays) -> np.ndarray:
     """The (6, 2) `calibration.std` of the trained ensemble, fitted on the validation arrays: the
-    served (numpy, float64) members' spread and fused residual, so the calibration is of what serves."""
+    served (numpy, float64) members' spread and fused residual, so the calibration is of what serves.
+    An unmeasured channel's residual is unknown (NaN): it gets no spread scale and a 1 N floor."""
     from tyre_node.fusion.checkpoint import Checkpoint
     from tyre_node.fusion.inference import LearnedFusion
-    from tyre_node.fusion.uncertainty import fit_calibration
+    from tyre_node.fusion.uncertainty import LEARNED_COMPONENTS, fit_calibration
 
     placeholder = np.tile([0.0, 1.0], (6, 1))
     draft = LearnedFusion(Checkpoint(None, {k: np.asarray(v, float) for k, v in
                                             checkpoint_tensors(net, constants, placeholder).items()},
-                                     net.hidden, ""))
+                                     net.hidden, "", unmeasured=net.unmeasured))
     corrections = draft.correction(val.features)
     fused, _ = draft.combine(val.pacejka, val.S, corrections)
-    variance = _member_variance(draft, val, corrections)
+    variance = np.zeros((len(val), 6))
+    variance[:, list(LEARNED_COMPONENTS)] = draft.member_forces(val.pacejka, val.S, corrections).var(axis=1)
     if val.wrench is None or val.mf_passthrough is None:  # only (Fx, Fy, Mz) known: NaN (ignored) for the rest
         unknown = np.full((len(val), 3), np.nan)
         wrench = np.column_stack([val.reference[:, :2], unknown, val.reference[:, 2]])
         passthrough = unknown
     else:
         wrench, passthrough = val.wrench, val.mf_passthrough
-    served = np.column_stack([fused[:, :2], passthrough, fused[:, 2]])
-    return fit_calibration(variance, wrench - served)
+    residual = wrench - np.column_stack([fused[:, :2], passthrough, fused[:, 2]])
+    residual[:, list(LEARNED_COMPONENTS)] = blank_unmeasured(residual[:, list(LEARNED_COMPONENTS)], net.unmeasured)
+    return fit_calibration(variance, residual)
 
 
-def _member_variance(fusion: Any, val: Arrays, corrections: np.ndarray) -> np.ndarray:
-    """(N, 6) variance of the members' forces per wrench component (0 where the MF passes through)."""
-    from tyre_node.fusion.inference import GAIN_LIMIT
-
-    gain = 1.0 + GAIN_LIMIT * np.tanh(corrections[..., 3:] / GAIN_LIMIT)
-    unit = val.S[:, None] * np.array([1.0, 1.0, fusion.constants.R0])
-    forces = val.pacejka[:, None, :] * gain + unit[:, None, :] * corrections[..., :3]
-    variance = np.zeros((len(val), 6))
-    variance[:, [0, 1, 5]] = forces.var(axis=1)
-    return variance
+def _channel_weights(reference: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """1 / mean square of each channel's measured reference (0 for a channel with none): each measured
+    channel counts equally in the loss. `channels.plan_channels` has refused all-zero channels, so the
+    mean square of a measured channel is > 0."""
+    count = mask.sum(axis=0)
+    measured = np.where(mask, reference, 0.0)
+    mean_square = (measured * measured).sum(axis=0) / np.maximum(count, 1)
+    if np.any((count > 0) & (mean_square <= 0)):
+        raise ValueError("a measured reference channel is zero in every training sample (see fusion/channels.py)")
+    return np.where(count > 0, 1.0 / np.where(mean_square > 0, mean_square, 1.0), 0.0)
 
 
 def checkpoint_tensors(net: FusionNet, constants: TyreConstants, calibration: np.ndarray) -> dict[str, np.ndarray]:
@@ -267,12 +280,12 @@ def checkpoint_tensors(net: FusionNet, constants: TyreConstants, calibration: np
 
 
 def net_from_tensors(tensors: dict[str, np.ndarray], hidden: tuple[int, ...],
-                     dtype: torch.dtype = torch.float32) -> FusionNet:
+                     dtype: torch.dtype = torch.float32, unmeasured: tuple[str, ...] = ()) -> FusionNet:
     """A FusionNet holding checkpoint tensors (for tests and further training)."""
     r0 = float(tensors["tyre.constants"][1])
     fb, mb = (float(v) for v in tensors["guard.bounds"])
     members = int(np.shape(tensors["mlp.0.weight"])[0])
-    net = FusionNet(tensors["norm.center"], tensors["norm.scale"], r0, fb, mb, hidden, members)
+    net = FusionNet(tensors["norm.center"], tensors["norm.scale"], r0, fb, mb, hidden, members, unmeasured)
     with torch.no_grad():
         for i, (w, b) in enumerate(zip(net.weights, net.biases)):
             w.copy_(torch.as_tensor(np.asarray(tensors[f"mlp.{2 * i}.weight"])))
@@ -324,6 +337,7 @@ class TrainJob:
     block_s: float = 1.0
     report: bool = True
     profile: str = ""
+    unmeasured: tuple[str, ...] = ()  # reference channels declared unmeasured (`tyre train --unmeasured`)
 
 
 @dataclass
@@ -336,6 +350,7 @@ class TrainOutcome:
     result: TrainResult
     replay: dict[str, Any]
     report: Path | None = None
+    channels: ChannelPlan = field(default_factory=lambda: ChannelPlan((), {}))
 
 
 def baseline_predictions(samples: SampleSet, fusion: Any) -> dict[str, np.ndarray]:
@@ -349,13 +364,15 @@ def baseline_predictions(samples: SampleSet, fusion: Any) -> dict[str, np.ndarra
 
 def held_out_coverage(samples: SampleSet, fusion: Any) -> dict[str, Any]:
     """The fused standard deviation checked on `samples`: per wrench component the share of samples
-    whose reference lies within +-2 sigma (95.4 % for a calibrated Gaussian), the RMS sigma and
-    the RMS residual, and the calibration (a, b) it came from."""
+    whose reference lies within +-2 sigma (95.4 % for a calibrated Gaussian; NaN references are left
+    out), the RMS sigma and the RMS residual, and the calibration (a, b) it came from."""
     from tyre_node.fusion.uncertainty import COVERAGE_SIGMAS, WRENCH, coverage
 
     fused, std = fusion.predict_batch(samples.op, samples.pacejka, samples.brush, samples.relaxed)
     served = np.column_stack([fused[:, :2], np.asarray(samples.pacejka, float)[:, 2:5], fused[:, 2]])
     residual = np.asarray(samples.reference, float) - served
+    for ch in fusion.unmeasured:
+        residual[:, WRENCH.index(ch)] = np.nan
     inside = coverage(residual, std)
     return {"sigmas": COVERAGE_SIGMAS, "members": fusion.members,
             "method": "ensemble spread, variance-scaled, plus a floor: sigma^2 = a^2 var + b^2, (a, b) fitted "
@@ -363,7 +380,7 @@ def held_out_coverage(samples: SampleSet, fusion: Any) -> dict[str, Any]:
             "channels": {ch: {"coverage": float(inside[i]), "rms_std": float(np.sqrt(np.nanmean(std[:, i] ** 2))),
                               "rms_residual": float(np.sqrt(np.nanmean(residual[:, i] ** 2))),
                               "a": float(fusion.calibration[i, 0]), "b": float(fusion.calibration[i, 1])}
-                         for i, ch in enumerate(WRENCH)}}
+                         for i, ch in enumerate(WRENCH) if ch not in fusion.unmeasured}}
 
 
 def _versions() -> dict[str, str]:
@@ -390,7 +407,7 @@ def portable_path(path: str) -> str:
 
 def run_training(job: TrainJob) -> TrainOutcome:
     """Replay, split, fit, evaluate every model on held-out data, write checkpoint (+ report)."""
-    from tyre_node.fusion.checkpoint import Checkpoint, save_checkpoint
+    from tyre_node.fusion.checkpoint import Checkpoint, encode_checkpoint, write_checkpoint
     from tyre_node.fusion.dataset import load_bags
     from tyre_node.fusion.inference import LearnedFusion
     from tyre_node.fusion.metrics import as_json, compare_models
@@ -399,9 +416,14 @@ def run_training(job: TrainJob) -> TrainOutcome:
     show = job.config.progress and my_rank == 0
     constants = TyreConstants.from_tir(job.tyre)
     samples, train_stats, train_hashes = load_bags(job.train_bags, job.model, job.rules, progress=show)
+    plan = plan_channels(fxfymz(samples.reference), job.unmeasured)  # before the fit: say what is left out
+    if my_rank == 0:
+        for line in plan.messages():
+            print(f"tyre train: note: {line}", file=sys.stderr)
+    config = replace(job.config, unmeasured=plan.unmeasured)
     fit_idx, val_idx = split_blocks(samples, job.val_fraction, job.block_s, job.config.seed)
     result = fit(prepare(samples.subset(fit_idx), constants), prepare(samples.subset(val_idx), constants),
-                 constants, job.config)
+                 constants, config)
     if job.eval_bags:
         held_out, eval_stats, eval_hashes = load_bags(job.eval_bags, job.model, job.rules, progress=show)
         label = "held-out bags: " + ", ".join(p.name for p in job.eval_bags)
@@ -409,14 +431,15 @@ def run_training(job: TrainJob) -> TrainOutcome:
         held_out, eval_stats, eval_hashes = samples.subset(val_idx), None, []
         label = "the early-stopping blocks of the training bags (no --val bags given)"
     draft = LearnedFusion(Checkpoint(job.output, {k: np.asarray(v, float) for k, v in result.tensors.items()},
-                                     result.hidden, ""))
+                                     result.hidden, "", unmeasured=plan.unmeasured))
     predictions = baseline_predictions(held_out, draft)
-    metrics = as_json(compare_models(predictions, fxfymz(held_out.reference)))
+    metrics = as_json(compare_models(predictions, blank_unmeasured(fxfymz(held_out.reference), plan.unmeasured)))
     uncertainty = held_out_coverage(held_out, draft)
     replay = {"train": train_stats.as_dict(), "eval": eval_stats.as_dict() if eval_stats else None}
     info = {
-        "architecture_note": "fused = MF * (1 + bounded gain) + S * correction, mirror-averaged MLP, friction-circle guard "
-                             "(see tyre_node/fusion/network.py)",
+        "architecture_note": "fused = guarded mean over the ensemble of MF * (1 + bounded gain) + S * correction, "
+                             "correction = mirror-averaged MLP + asymmetric head under a prior; friction-circle guard "
+                             "(see tyre_node/fusion/network.py, docs/FUSION.md)",
         "tyre": {"name": job.tyre.name, "sha256": job.tyre.sha256}, "profile": portable_path(job.profile),
         "training": {"seed": job.config.seed, "bags": train_hashes, "eval_bags": eval_hashes,
                      "samples_fit": int(len(fit_idx)), "samples_early_stopping": int(len(val_idx)),
@@ -428,16 +451,19 @@ def run_training(job: TrainJob) -> TrainOutcome:
                           "scale": result.tensors["norm.scale"].tolist()},
         "guard": {"force_bound": float(result.tensors["guard.bounds"][0]),
                   "moment_bound": float(result.tensors["guard.bounds"][1])},
+        "reference_channels": {"unmeasured": list(plan.unmeasured), "reasons": plan.reasons},
         "metrics": {"data": label, "samples": len(held_out), "models": metrics},
         "uncertainty": uncertainty,
         "versions": _versions(),
     }
-    outcome = TrainOutcome(job.output, metrics, predictions, held_out, label, result, replay)
+    outcome = TrainOutcome(job.output, metrics, predictions, held_out, label, result, replay, channels=plan)
     if my_rank == 0:
-        saved = save_checkpoint(job.output, result.tensors, result.hidden, info)
-        served = LearnedFusion(saved).fuse_batch(held_out.op, held_out.pacejka, held_out.brush, held_out.relaxed)
+        # validated and checked in memory first: a checkpoint the node would refuse is never written
+        checkpoint, blob, sidecar = encode_checkpoint(job.output, result.tensors, result.hidden, info, plan.unmeasured)
+        served = LearnedFusion(checkpoint).fuse_batch(held_out.op, held_out.pacejka, held_out.brush, held_out.relaxed)
         if not np.allclose(served, predictions["fused"], rtol=1e-9, atol=1e-6):
-            raise RuntimeError("the saved checkpoint does not reproduce the evaluated predictions")
+            raise RuntimeError("the encoded checkpoint does not reproduce the evaluated predictions; nothing written")
+        write_checkpoint(job.output, blob, sidecar)
         if job.report:
             from tyre_node.fusion.report import write_report
 
