@@ -181,7 +181,8 @@ def show(label: str, results: list[RunResult]) -> None:
 
 
 def callback_cost(n: int = 3000) -> tuple[float, float]:
-    """In-process cost of one state (parse, physics, fusion, 3 publishes) vs the echo callback
+    """In-process cost of one state (parse, physics, fusion, 4 publishes: fused, its std, pacejka,
+    brush) vs the echo callback
     (copy the stamp, publish one WrenchStamped): median microseconds over batches of 100."""
     import rclpy
     from geometry_msgs.msg import WrenchStamped
@@ -240,7 +241,7 @@ def callback_cost(n: int = 3000) -> tuple[float, float]:
 def main() -> None:
     node_us, batch_us, echo_us = callback_cost()
     print(f"in-process cost per state: node {node_us:.1f} us alone, {batch_us:.1f} us in a batch of "
-          "4 wheels (parse + MF + brush + learned fusion + 3 publishes) vs echo callback "
+          "4 wheels (parse + MF + brush + learned ensemble fusion + 4 publishes) vs echo callback "
           f"{echo_us:.1f} us (floor, same run)")
     py = sys.executable
     # the default profile (learned fusion); recording off here, on in its own run below

@@ -123,6 +123,8 @@ def test_summary_line_shows_speed_lateral_acceleration_and_every_model() -> None
     assert "pacejka   10/  20" in line and "brush   20/  40" in line and "fused   30/  60" in line
     assert "800 states/s" in line and "\n" not in line
     assert "no diagnostics yet" in summary_line(0.0, "train", {}, None)
+    assert "sigma" not in line
+    assert "| fused sigma Fx/Fy [N]:   41/  38" in summary_line(12.0, "train", {}, diag, (), (41.2, 37.9, 2.0))
 
 
 # ------------------------------------------------------------------------------------------ children

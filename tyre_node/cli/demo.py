@@ -248,7 +248,7 @@ class _LiveTicker:
                 self.checks(latest)
             if now >= self.next_line:
                 print(summary_line(now - self.start, self.phase, self.monitor.vehicle_state(self.start), latest,
-                                   self.labels), flush=True)
+                                   self.labels, self.monitor.latest_fused_std(now - 1.0)), flush=True)
                 self.next_line += 1.0
             time.sleep(0.05)
 

@@ -1,8 +1,9 @@
 """The demo's live view: a small rclpy monitor node in the demo process, and the one-line summary.
 
 `DemoMonitor` (own rclpy context, own executor thread) subscribes to `/diagnostics` (the tyre
-node's per-wheel live RMSE of each model against the reference, its active models and recorder)
-and to the demo driver's `sim/vehicle` record (speed, lateral acceleration); it is also the
+node's per-wheel live RMSE of each model against the reference, its active models and recorder),
+to every wheel's `force/fused_std` (the learned fusion's standard deviation, shown live next to the
+RMSE) and to the demo driver's `sim/vehicle` record (speed, lateral acceleration); it is also the
 parameter client that switches the node at run time (SetParameters / GetParameters services).
 
 Every /diagnostics message is kept as a `DiagSample` for the report's error-over-time plot. The
@@ -110,6 +111,7 @@ class DemoMonitor:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
         from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from geometry_msgs.msg import WrenchStamped
         from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import JointState
 
@@ -126,11 +128,16 @@ class DemoMonitor:
         self.diagnostics: list[DiagSample] = []
         self.vehicle: dict[str, float] = {}
         self.vehicle_wall_s = 0.0
+        self.fused_std: dict[str, tuple[float, float, float]] = {}   # wheel -> latest sigma (Fx, Fy, Mz)
+        self.fused_std_wall_s = 0.0
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self._subs = [
             self.node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, self._on_diagnostics,
                                           reliable),
             self.node.create_subscription(JointState, f"{self.ns}/{VEHICLE_TOPIC}", self._on_vehicle, 10)]
+        self._subs += [self.node.create_subscription(
+            WrenchStamped, contract.force_topic(w, contract.FUSED_STD, self.ns),
+            lambda msg, w=w: self._on_fused_std(w, msg), 10) for w in contract.WHEELS]
         self._set = self.node.create_client(SetParameters, f"{self.target}/set_parameters")
         self._get = self.node.create_client(GetParameters, f"{self.target}/get_parameters")
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -149,6 +156,12 @@ class DemoMonitor:
         if sample is not None:
             with self._lock:
                 self.diagnostics.append(sample)
+
+    def _on_fused_std(self, wheel: str, msg: Any) -> None:
+        w = msg.wrench
+        with self._lock:
+            self.fused_std[wheel] = (w.force.x, w.force.y, w.torque.z)
+            self.fused_std_wall_s = time.monotonic()
 
     def _on_vehicle(self, msg: Any) -> None:
         with self._lock:
@@ -170,6 +183,15 @@ class DemoMonitor:
         """The latest sim/vehicle record, if received after `since_wall_s` (else empty)."""
         with self._lock:
             return dict(self.vehicle) if self.vehicle_wall_s >= since_wall_s else {}
+
+    def latest_fused_std(self, since_wall_s: float = 0.0) -> tuple[float, float, float] | None:
+        """The mean over the wheels of the latest force/fused_std (sigma Fx, Fy, Mz), if one arrived
+        after `since_wall_s` (None: the node serves no learned fusion, or not yet)."""
+        with self._lock:
+            if self.fused_std_wall_s < since_wall_s or not self.fused_std:
+                return None
+            rows = list(self.fused_std.values())
+        return tuple(sum(r[i] for r in rows) / len(rows) for i in range(3))  # type: ignore[return-value]
 
     def node_ready(self) -> bool:
         """The node's parameter services are up (it has finished building its models)."""
@@ -219,8 +241,9 @@ def _fmt(value: float, width: int = 5) -> str:
 
 
 def summary_line(elapsed_s: float, phase: str, vehicle: Mapping[str, float], diag: DiagSample | None,
-                 legs: Sequence[str] = ()) -> str:
-    """`[  12 s] train random/dry t=10.0 s v=23.4 m/s ay=+3.2 | Fx/Fy RMSE N: pacejka 120/340 ...`"""
+                 legs: Sequence[str] = (), fused_std: tuple[float, float, float] | None = None) -> str:
+    """`[  12 s] train random/dry t=10.0 s v=23.4 m/s ay=+3.2 | Fx/Fy RMSE N: pacejka 120/340 ...
+    | fused sigma Fx/Fy [N]: 41/ 38` (the last part with the learned fusion's std only)."""
     parts = [f"[{elapsed_s:5.0f} s] {phase:<8}"]
     if vehicle:
         leg = int(vehicle.get("leg", -1))
@@ -238,4 +261,6 @@ def summary_line(elapsed_s: float, phase: str, vehicle: Mapping[str, float], dia
         drops = sum(w.dropped for w in diag.wheels.values())
         parts.append(f"| live RMSE Fx/Fy [N]: {errors} (fused={diag.fusion_method}) "
                      f"| {rate:4.0f} states/s, {drops} dropped")
+    if fused_std is not None:
+        parts.append(f"| fused sigma Fx/Fy [N]: {_fmt(fused_std[0], 4)}/{_fmt(fused_std[1], 4)}")
     return " ".join(parts)

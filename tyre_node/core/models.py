@@ -107,13 +107,13 @@ def fusion_function(cfg: NodeConfig, learned: "LearnedFusion | None" = None) -> 
         if learned is None:
             raise ModelBuildError("fusion.method=learned needs fusion.checkpoint (a checkpoint "
                                   "written by `tyre train`, e.g. config/fusion/default.safetensors)")
-        return _learned_function(learned)
+        return _learned_function(learned, cfg.publish_std)
     raise ModelBuildError(f"unknown fusion.method {method!r}")
 
 
-def _learned_function(learned: "LearnedFusion") -> FuseFunction:
+def _learned_function(learned: "LearnedFusion", publish_std: bool = True) -> FuseFunction:
     """The learned fusion corrects Fx, Fy and Mz; Fz, Mx and My are the Magic Formula's. Its standard
-    deviation has all six components (`fusion.uncertainty`)."""
+    deviation has all six components (`fusion.uncertainty`); None with `publish_std` off."""
     predict_many = learned.predict_many
 
     def fused(pairs: Sequence[tuple[StateValues, "wheel.WheelOutput"]]
@@ -121,7 +121,7 @@ def _learned_function(learned: "LearnedFusion") -> FuseFunction:
         three, std = predict_many([(v, out.pacejka, out.brush, out.kappa_relaxed, out.alpha_relaxed)
                                    for v, out in pairs])
         return [(fx, fy, out.pacejka[2], out.pacejka[3], out.pacejka[4], mz)
-                for (fx, fy, mz), (_, out) in zip(three, pairs)], std
+                for (fx, fy, mz), (_, out) in zip(three, pairs)], (std if publish_std else None)
     return fused
 
 

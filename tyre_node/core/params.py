@@ -86,6 +86,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("fusion.checkpoint", "fusion/default.safetensors",
               "learned fusion checkpoint (safetensors + JSON metadata; relative: profile folder, "
               "then the package's config/)"),
+    ParamSpec("fusion.publish_std", True,
+              "learned fusion: also publish force/fused_std, the fused force's standard deviation "
+              "(one more message per state; off saves its DDS cost)"),
     ParamSpec("fusion.linear.w", 0.5, "linear blend weight of the Magic Formula force", 0.0, 1.0),
     ParamSpec("fusion.sigmoid.s", 10.0, "sigmoid blend steepness (per newton)", -1.0e6, 1.0e6),
     ParamSpec("fusion.sigmoid.c", 0.5, "sigmoid blend centre (newtons)", -1.0e9, 1.0e9),
@@ -146,6 +149,7 @@ class NodeConfig:
     brush_explicit: tuple[float, float, float, float, float]  # cpx, cpy, a, mu_x, mu_y
     fusion_method: str
     fusion_checkpoint: str
+    publish_std: bool
     linear_w: float
     sigmoid_s: float
     sigmoid_c: float
@@ -206,7 +210,8 @@ def config_from_values(values: Mapping[str, Any]) -> NodeConfig:
         use_mode=int(v["pacejka.use_mode"]), pacejka_transient=bool(v["pacejka.transient"]),
         transient_max_gap=float(v["transient.max_gap"]), brush_mode=v["brush.mode"],
         brush_explicit=tuple(float(b) for b in brush), fusion_method=v["fusion.method"],
-        fusion_checkpoint=v["fusion.checkpoint"], linear_w=float(v["fusion.linear.w"]),
+        fusion_checkpoint=v["fusion.checkpoint"], publish_std=bool(v["fusion.publish_std"]),
+        linear_w=float(v["fusion.linear.w"]),
         sigmoid_s=float(v["fusion.sigmoid.s"]), sigmoid_c=float(v["fusion.sigmoid.c"]),
         defaults_raw=ChannelDefaults(
             inclination_angle=float(v["defaults.inclination_angle"]),
