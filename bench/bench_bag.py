@@ -26,6 +26,7 @@ TOPIC = "/vehicle/wheels/fl/force/pacejka"
 
 def _payload() -> bytes:
     from geometry_msgs.msg import WrenchStamped
+
     from tyre_node.bag.recorder import serialize_exact
     msg = WrenchStamped()
     msg.header.frame_id = "fl"
@@ -48,6 +49,7 @@ def floor_mcap_writer(data: bytes, n: int) -> tuple[float, float]:
 def recorder_run(items, n: int) -> tuple[float, float, float, int]:
     """(end-to-end msgs/s, caller CPU us/msg, writer-process CPU us/msg, dropped)."""
     import resource
+
     from tyre_node.bag.recorder import Recorder, RecorderConfig
     with tempfile.TemporaryDirectory() as tmp:
         rec = Recorder(RecorderConfig(Path(tmp), queue_size=n + 1), {"bench": "1"})
@@ -90,7 +92,7 @@ def main() -> None:
         objs.append(recorder_run(objects, N // 4))
     ser = _median(serialize_rate(N // 4) for _ in range(RUNS))
     floor_rate, floor_cpu = _median(f[0] for f in floors), _median(f[1] for f in floors)
-    ratio = _median(r[0] / f[0] for r, f in zip(raws, floors))
+    ratio = _median(r[0] / f[0] for r, f in zip(raws, floors, strict=True))
     raw_rate, raw_cpu, raw_writer = (_median(r[k] for r in raws) for k in range(3))
     obj_rate, obj_cpu, obj_writer = (_median(r[k] for r in objs) for k in range(3))
     print(f"payload: WrenchStamped, {len(data)} B CDR; zstd chunks; {N:,} messages per run, median of {RUNS}")

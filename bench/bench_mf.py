@@ -72,7 +72,7 @@ def _replay_rates(tp) -> tuple[float, float]:
     for mf in (MagicFormula(tp, 111), _WheelSubsetMF(tp, 111)):
         model = WheelModel(mf)
         replay(model, {k: v[:100] for k, v in inputs.items()}, stamps[:100])
-        rates.append(N_REPLAY / _median_time(lambda: replay(model, inputs, stamps), repeats=3))
+        rates.append(N_REPLAY / _median_time(lambda model=model: replay(model, inputs, stamps), repeats=3))
     return rates[0], rates[1]
 
 
@@ -95,7 +95,8 @@ def main() -> None:
     floor = min(floor, floor_after)
     print(f"MF 6.1 combined slip, {N_BATCH:.0e} points, use_mode 111 ({TYRE.name})")
     print(f"  np.sin floor          : {floor * 1e3:8.3f} ms")
-    print(f"  batch, all outputs    : {batch * 1e3:8.2f} ms = {N_BATCH / batch:11,.0f} /s -> {batch / floor:5.1f}x floor")
+    print(f"  batch, all outputs    : {batch * 1e3:8.2f} ms = {N_BATCH / batch:11,.0f} /s -> "
+          f"{batch / floor:5.1f}x floor")
     print(f"  batch, WHEEL_OUTPUTS  : {subset * 1e3:8.2f} ms = {N_BATCH / subset:11,.0f} /s -> "
           f"{subset / floor:5.1f}x floor (goal <= 30x)")
 
@@ -111,8 +112,10 @@ def main() -> None:
     with_omega = _median_time(lambda: point_fn(5000.0, 0.05, 0.05, 0.02, 0.0, 20.0, tp["INFLPRES"], 60.0),
                               number=200)
     print(f"  python floor          : {py_floor * 1e6:8.3f} us (call + 20 float ops)")
-    print(f"  evaluate_point, all   : {full * 1e6:8.2f} us/call = {full / py_floor:4.0f} floors (random points, camber != 0)")
-    print(f"  evaluate_point, WHEEL : {wheel * 1e6:8.2f} us/call = {wheel / py_floor:4.0f} floors (outputs=WHEEL_OUTPUTS)")
+    print(f"  evaluate_point, all   : {full * 1e6:8.2f} us/call = {full / py_floor:4.0f} floors "
+          "(random points, camber != 0)")
+    print(f"  evaluate_point, WHEEL : {wheel * 1e6:8.2f} us/call = {wheel / py_floor:4.0f} floors "
+          "(outputs=WHEEL_OUTPUTS)")
     print(f"  point_kernel(WHEEL)   : {kernel * 1e6:8.2f} us/call = {kernel / py_floor:4.0f} floors (goal <= 14 us)")
     print(f"    gamma = 0           : {zero_camber * 1e6:8.2f} us/call")
     print(f"    omega given         : {with_omega * 1e6:8.2f} us/call")

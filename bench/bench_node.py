@@ -54,7 +54,9 @@ def echo_main() -> int:
             out.wrench.force.z = msg.position[2] if len(msg.position) > 2 else 0.0
             pub.publish(out)
 
-        def on_state(msg, echo_one=echo_one, slot=len(keep)):
+        slot = len(keep)  # this wheel's index in keep, bound below as a default
+
+        def on_state(msg, echo_one=echo_one, slot=slot):
             # the same batch draining as the tyre node (serving.take_queued), so the floor is fair
             echo_one(msg)
             sub = keep[slot]
@@ -184,9 +186,8 @@ def callback_cost(n: int = 3000) -> tuple[float, float]:
     import rclpy
     from geometry_msgs.msg import WrenchStamped
     from rclpy.context import Context
-    from sensor_msgs.msg import JointState
-
     from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
 
     from tyre_node.ros.node import TyreNode
     context = Context()

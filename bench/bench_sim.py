@@ -44,6 +44,7 @@ def _publish_cost(n: int = 2000) -> float | None:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     try:
         import rclpy
+
         from tyre_node.sim.publisher import SimPublisher
     except ImportError:
         return None
@@ -67,7 +68,7 @@ def _publish_cost(n: int = 2000) -> float | None:
 def main() -> None:
     duration, rate = 4.0, 100.0
     for name in ("slalom", "random"):
-        wall = _median_time(lambda: simulate(name, duration=duration, rate=rate, seed=1), 3)
+        wall = _median_time(lambda name=name: simulate(name, duration=duration, rate=rate, seed=1), 3)
         steps = duration * 1000
         run = simulate(name, duration=duration, rate=rate, seed=1)
         st = {c: run.channel(c).ravel() for c in run.channels}

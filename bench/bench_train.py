@@ -27,7 +27,8 @@ def bench_replay() -> None:
     model = WheelModel.from_tir(default_tir_path())
     rng = np.random.default_rng(0)
     t = np.arange(N_REPLAY) * 0.001
-    inputs = {"Fz": 4000 + 1500 * np.sin(0.7 * t), "kappa": 0.1 * np.sin(1.3 * t) + 0.01 * rng.standard_normal(N_REPLAY),
+    inputs = {"Fz": 4000 + 1500 * np.sin(0.7 * t),
+              "kappa": 0.1 * np.sin(1.3 * t) + 0.01 * rng.standard_normal(N_REPLAY),
               "alpha": 0.1 * np.sin(0.9 * t), "gamma": np.full(N_REPLAY, 0.01), "Vx": np.full(N_REPLAY, 20.0),
               "road_friction": np.ones(N_REPLAY)}
     stamps = (t * 1e9).astype(np.int64)

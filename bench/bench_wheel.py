@@ -54,7 +54,7 @@ def scalar_latency(model: WheelModel, calls: int = 20_000) -> dict[str, float]:
     fz = (4000 + 1500 * rng.standard_normal(calls)).clip(500, 8000).tolist()
     kappa = (0.05 * rng.standard_normal(calls)).tolist()
     alpha = (0.05 * rng.standard_normal(calls)).tolist()
-    samples = [WheelInput(Fz=f, kappa=k, alpha=a, Vx=16.7) for f, k, a in zip(fz, kappa, alpha)]
+    samples = [WheelInput(Fz=f, kappa=k, alpha=a, Vx=16.7) for f, k, a in zip(fz, kappa, alpha, strict=True)]
     mf = model.mf
 
     def run_step(n: int) -> None:

@@ -51,5 +51,5 @@ def random_tensors(seed: int, hidden: tuple[int, ...] = (16, 16), weight_scale: 
     return tensors
 
 
-__all__ = ["CONSTANTS", "FEATURES", "OPERATING_POINT", "random_operating_points", "random_model_outputs", "random_relaxed",
-           "random_tensors"]
+__all__ = ["CONSTANTS", "FEATURES", "OPERATING_POINT", "random_operating_points", "random_model_outputs",
+           "random_relaxed", "random_tensors"]

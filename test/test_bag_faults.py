@@ -2,8 +2,6 @@
 disk (RLIMIT_FSIZE in a child process) and kill -9 of a real recording process."""
 from __future__ import annotations
 
-import json
-import mmap
 import os
 import signal
 import struct
@@ -22,8 +20,8 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 
-from tyre_node.bag.reader import BagReader
 from tyre_node.bag.metadata_yaml import read as metadata_yaml_read
+from tyre_node.bag.reader import BagReader
 from tyre_node.bag.recorder import Recorder, RecorderConfig, serialize_exact
 from tyre_node.bag.repair import repair
 

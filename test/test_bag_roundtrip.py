@@ -1,13 +1,12 @@
 """Recorder -> file -> readers: our reader, mcap_ros2 and rosbags agree on counts and values."""
 from __future__ import annotations
 
-from _paths import SHARED
-
 import collections
 from pathlib import Path
 
 import pytest
 import yaml
+from _paths import SHARED
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from mcap.reader import make_reader
@@ -19,8 +18,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from tyre_node.bag import schema
-from tyre_node.bag.recorder import Recorder, RecorderConfig, serialize_exact
 from tyre_node.bag.reader import BagReader
+from tyre_node.bag.recorder import Recorder, RecorderConfig, serialize_exact
 
 NS = "/vehicle"
 WHEELS = ("fl", "fr", "rl", "rr")
@@ -130,7 +129,7 @@ def test_our_reader_returns_every_message_in_time_order_with_values(recording):
         got[m.topic].append(m.msg)
     assert {t: len(v) for t, v in got.items()} == {t: len(v) for t, v in sent.items()}
     for topic, msgs in sent.items():
-        for original, decoded in zip(msgs, got[topic]):
+        for original, decoded in zip(msgs, got[topic], strict=True):
             assert _compare_rclpy(original, decoded)
     assert {t: s.count for t, s in reader.topics.items()} == {t: len(v) for t, v in sent.items()}
     assert reader.topics[f"{NS}/wheels/fl/state"].type_name == "sensor_msgs/msg/JointState"
@@ -145,7 +144,7 @@ def _compare_rclpy(original, decoded) -> bool:
         elif isinstance(a, (list, tuple)) or hasattr(a, "tolist"):
             a = a.tolist() if hasattr(a, "tolist") else list(a)
             assert len(a) == len(b), name
-            for x, y in zip(a, b):
+            for x, y in zip(a, b, strict=True):
                 assert _compare_rclpy(x, y) if hasattr(x, "get_fields_and_field_types") else x == y, name
         else:
             if isinstance(a, bytes) and len(a) == 1:  # rclpy: byte as bytes; others: as int
@@ -162,7 +161,7 @@ def test_mcap_ros2_reads_identical_counts_and_values(recording):
             got[channel.topic].append(decoded)
     assert {t: len(v) for t, v in got.items()} == {t: len(v) for t, v in sent.items()}
     for topic, msgs in sent.items():
-        for original, decoded in zip(msgs, got[topic]):
+        for original, decoded in zip(msgs, got[topic], strict=True):
             assert _compare_rclpy(original, decoded)
 
 
@@ -177,7 +176,7 @@ def test_rosbags_anyreader_with_jazzy_typestore_reads_identical_counts_and_value
             got[connection.topic].append(reader.deserialize(raw, connection.msgtype))
     for topic, msgs in sent.items():
         assert len(got[topic]) == len(msgs)
-        for original, decoded in zip(msgs, got[topic]):
+        for original, decoded in zip(msgs, got[topic], strict=True):
             assert _compare_rclpy(original, decoded)
 
 

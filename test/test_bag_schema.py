@@ -1,14 +1,13 @@
 """msg_defs/ against the installed interfaces; schema text and RIHS01 hashes against references."""
 from __future__ import annotations
 
-from _paths import SHARED
-
 import importlib
 import json
 import os
 from pathlib import Path
 
 import pytest
+from _paths import SHARED
 from mcap_ros2._dynamic import generate_dynamic
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.msg import get_types_from_msg

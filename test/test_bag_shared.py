@@ -1,14 +1,14 @@
 """Our reader on real rosbag2 bags (../shared/bags): counts and values equal rosbags' reading."""
 from __future__ import annotations
 
-from _paths import SHARED
-
 import collections
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from _paths import SHARED
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
@@ -59,7 +59,7 @@ def test_reads_shared_bag(name, files, messages, clean):
     assert reader.closed_cleanly is clean
     got = list(reader.messages())
     assert len(got) == messages and reader.decode_errors == 0
-    assert all(a.log_time_ns <= b.log_time_ns for a, b in zip(got, got[1:]))
+    assert all(a.log_time_ns <= b.log_time_ns for a, b in pairwise(got))
     assert collections.Counter(m.topic for m in got) == {t: s.count for t, s in reader.topics.items() if s.count}
 
 
@@ -91,7 +91,10 @@ def test_talker_values_equal_mcap_ros2():
 def test_values_equal_rosbags_reader(name):
     theirs = _rosbags_messages([BAGS / name])
     ours = [(m.topic, m.log_time_ns, _plain(m.msg)) for m in BagReader(BAGS / name).messages()]
-    key = lambda item: (item[1], item[0], repr(item[2]))  # noqa: E731 - sort ties identically
+
+    def key(item):  # sort ties identically
+        return item[1], item[0], repr(item[2])
+
     assert sorted(ours, key=key) == sorted(theirs, key=key)
 
 

@@ -1,8 +1,6 @@
 """`tyre mf` end to end: the real console script on real CSV files."""
 from __future__ import annotations
 
-from _paths import SHARED
-
 import csv
 import subprocess
 import sys
@@ -10,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _paths import SHARED
 
 from tyre_node.physics.mf import OUTPUT_COLUMNS
 
@@ -108,4 +107,5 @@ def test_unknown_columns_warned_and_header_only_input(tmp_path):
 def test_help():
     done = _tyre("mf", "--help")
     assert done.returncode == 0
-    assert "--tir FILE" in done.stdout and "--use-mode N" in done.stdout and "Fz,kappa,alpha,gamma,phit,Vx,P" in done.stdout
+    assert "--tir FILE" in done.stdout and "--use-mode N" in done.stdout
+    assert "Fz,kappa,alpha,gamma,phit,Vx,P" in done.stdout

@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -41,7 +42,8 @@ def processes_mentioning(text: str) -> list[tuple[int, str]]:
             continue
         try:
             cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = next((l for l in (entry / "status").read_text().splitlines() if l.startswith("State:")), "")
+            status = (entry / "status").read_text().splitlines()
+            state = next((line for line in status if line.startswith("State:")), "")
         except OSError:
             continue
         if text in cmd and "Z" not in state.split()[1:2]:
@@ -66,7 +68,7 @@ def test_schedule_keeps_stamps_unique_and_gaps_longer_than_the_transient_reset()
     assert [p.samples for p in plan] == [500, 1200, 200]   # step_steer's default is 6 s
     stamps = np.concatenate([p.start_s + np.arange(p.samples) / rate for p in plan])
     assert np.all(np.diff(stamps) > 0)                     # unique and increasing across legs
-    for a, b in zip(plan, plan[1:]):
+    for a, b in pairwise(plan):
         assert b.start_s - a.end_s(rate) == pytest.approx(gap, abs=0.5 / rate)
         assert b.start_s * rate == pytest.approx(round(b.start_s * rate), abs=1e-9)
     total = demo_drive.plan_sim_seconds(legs, rate, gap, 1.5)
@@ -167,7 +169,7 @@ def test_quick_demo_end_to_end_leaves_no_process_behind(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     result = _run_demo(out)
     text = result.stdout + result.stderr
-    summary = "\n".join(l for l in text.splitlines() if "it/s]" not in l and "epoch/s" not in l)[-4000:]
+    summary = "\n".join(line for line in text.splitlines() if "it/s]" not in line and "epoch/s" not in line)[-4000:]
     assert processes_mentioning(str(out)) == [], "a child of the demo is still running"
     assert (out / "README.md").exists()
     # the first stages always run for real: recording complete, a checkpoint trained from it
@@ -198,7 +200,7 @@ def test_sigterm_during_recording_stops_the_demo_and_every_child(tmp_path: Path)
             lines.append(line)
             if "driving 2 leg(s)" in line or time.monotonic() > deadline:
                 break
-        assert any("driving 2 leg(s)" in l for l in lines), "".join(lines)
+        assert any("driving 2 leg(s)" in line for line in lines), "".join(lines)
         time.sleep(1.0)   # node and driver are both running now
         assert len(processes_mentioning(str(out))) >= 2
         proc.send_signal(signal.SIGTERM)

@@ -301,7 +301,9 @@ def scenario():
             os.killpg(child.pid, signal.SIGKILL)
             child.wait(timeout=5)
             t_phase2 = ros_now_ns()
-            jump = lambda w, i: T0 + i * 1_000_000 - (500_000_000 if w == "fr" else 0)  # noqa: E731
+            def jump(w: str, i: int) -> int:  # fr's stamps jump 0.5 s back
+                return T0 + i * 1_000_000 - (500_000_000 if w == "fr" else 0)
+
             # 3 s: on a busy machine the node may still be working off fl's backlog a second after the kill
             n2, _ = publish_paced(client, ("fr", "rr"), seconds=3.0, rate_hz=RATE, start_index=n1, stamp_of=jump)
             t_end = ros_now_ns()

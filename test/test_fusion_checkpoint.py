@@ -1,13 +1,13 @@
 """Checkpoint round trip, and every kind of bad file refused with a CheckpointError naming why."""
 import json
-import pickle
+import pickle  # noqa: TID251 — writes hostile pickles to prove the loader refuses them
 import struct
 
 import numpy as np
 import pytest
 import torch
-
 from _fusion_helpers import random_tensors
+
 from tyre_node.fusion.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, sidecar_path
 from tyre_node.fusion.features import FEATURES
 from tyre_node.fusion.inference import load_fusion

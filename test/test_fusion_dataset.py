@@ -5,15 +5,14 @@ import numpy as np
 import pytest
 
 pytest.importorskip("sensor_msgs.msg")
-from geometry_msgs.msg import WrenchStamped  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
+from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import JointState
 
-from tyre_node.bag.recorder import Recorder, RecorderConfig  # noqa: E402
-from tyre_node.fusion.dataset import StateRules, bag_sha256, load_bag, replay_stream  # noqa: E402
-from tyre_node.physics.state import (DROP_REASONS, ChannelDefaults, InputLimits,  # noqa: E402
-                                     parse_state)
-from tyre_node.physics.wheel import WheelInput, WheelModel, replay  # noqa: E402
-from tyre_node.resources import default_tir_path  # noqa: E402
+from tyre_node.bag.recorder import Recorder, RecorderConfig
+from tyre_node.fusion.dataset import StateRules, bag_sha256, load_bag, replay_stream
+from tyre_node.physics.state import DROP_REASONS, ChannelDefaults, InputLimits, parse_state
+from tyre_node.physics.wheel import WheelInput, WheelModel, replay
+from tyre_node.resources import default_tir_path
 
 NS = "/car"
 T0 = 1_700_000_000_000_000_000

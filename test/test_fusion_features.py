@@ -2,10 +2,20 @@
 import math
 
 import numpy as np
-
 from _fusion_helpers import CONSTANTS, random_model_outputs, random_operating_points, random_relaxed
-from tyre_node.fusion.features import (FEATURE_PARITY, FEATURE_SIGNS, FEATURES, FORCE_SCALE_FLOOR, MU_FLOOR,
-                                       OUTPUT_SIGNS, SLIP_SCALE, Normalisation, build_features, force_scale)
+
+from tyre_node.fusion.features import (
+    FEATURE_PARITY,
+    FEATURE_SIGNS,
+    FEATURES,
+    FORCE_SCALE_FLOOR,
+    MU_FLOOR,
+    OUTPUT_SIGNS,
+    SLIP_SCALE,
+    Normalisation,
+    build_features,
+    force_scale,
+)
 
 
 def one_sample():
@@ -20,7 +30,7 @@ def one_sample():
 
 def test_features_by_hand():
     op, pac, bru, relaxed = one_sample()
-    x = dict(zip(FEATURES, build_features(op, pac, bru, relaxed, CONSTANTS)[0]))
+    x = dict(zip(FEATURES, build_features(op, pac, bru, relaxed, CONSTANTS)[0], strict=True))
     S = 0.7 * 5000.0
     unit = 0.7 * SLIP_SCALE
     assert math.isclose(x["kappa_mu"], math.atan(-0.05 / unit), rel_tol=1e-14)
@@ -47,8 +57,8 @@ def test_force_scale_and_mu_floors_keep_features_finite():
 
 def test_mirror_signs_follow_parities():
     # identity, kappa mirror, lateral mirror, both
-    for row, (k, a) in zip(FEATURE_SIGNS, ((0, 0), (1, 0), (0, 1), (1, 1))):
-        for f, sign in zip(FEATURES, row):
+    for row, (k, a) in zip(FEATURE_SIGNS, ((0, 0), (1, 0), (0, 1), (1, 1)), strict=True):
+        for f, sign in zip(FEATURES, row, strict=True):
             flipped = (FEATURE_PARITY[f] == "k" and k) or (FEATURE_PARITY[f] == "a" and a)
             assert sign == (-1.0 if flipped else 1.0), f
     assert OUTPUT_SIGNS.tolist() == [[1, 1, 1], [-1, 1, 1], [1, -1, -1], [-1, -1, -1]]

@@ -3,10 +3,10 @@ mirror equivariance (fused force odd in slip) and the friction bound, for any in
 import numpy as np
 import pytest
 import torch
+from _fusion_helpers import CONSTANTS, random_tensors
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from _fusion_helpers import CONSTANTS, random_tensors
 from tyre_node.fusion.checkpoint import Checkpoint
 from tyre_node.fusion.features import FORCE_SCALE_FLOOR, build_features, force_scale
 from tyre_node.fusion.inference import GAIN_LIMIT, LearnedFusion

@@ -5,8 +5,8 @@ import sys
 import numpy as np
 import pytest
 import torch
-
 from _fusion_helpers import CONSTANTS, random_model_outputs, random_operating_points, random_relaxed, random_tensors
+
 from tyre_node.fusion.checkpoint import save_checkpoint
 from tyre_node.fusion.features import build_features, force_scale
 from tyre_node.fusion.inference import load_fusion
@@ -87,7 +87,7 @@ def test_fuse_many_equals_fuse_per_sample(saved, data, n):
                for i in rows]
     many = fusion.fuse_many(samples)
     assert len(many) == n
-    for sample, fused in zip(samples, many):
+    for sample, fused in zip(samples, many, strict=True):
         scale = max(sample[0].road_friction * sample[0].Fz, 1.0)
         np.testing.assert_allclose(fused, fusion.fuse(*sample), rtol=0, atol=1e-13 * scale)
     # a row's result does not depend on its neighbours or its place in the batch

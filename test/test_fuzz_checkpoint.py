@@ -15,7 +15,7 @@ import hashlib
 import io
 import json
 import os
-import pickle
+import pickle  # noqa: TID251 — writes hostile pickles to prove the loader refuses them
 import struct
 import subprocess
 import sys
@@ -25,8 +25,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tyre_node.fusion.checkpoint import (ARCHITECTURE, CONSTANT_TENSORS, CheckpointError, load_checkpoint, mlp_shapes,
-                                         save_checkpoint, sidecar_path)
+from tyre_node.fusion.checkpoint import (
+    ARCHITECTURE,
+    CONSTANT_TENSORS,
+    CheckpointError,
+    load_checkpoint,
+    mlp_shapes,
+    save_checkpoint,
+    sidecar_path,
+)
 from tyre_node.fusion.features import FEATURES, OUTPUTS
 from tyre_node.fusion.inference import load_fusion
 
@@ -93,7 +100,7 @@ def assert_refused(path: Path, *, names: str | None = None) -> str:
             loader(path)
         except CheckpointError as exc:
             messages.append(str(exc))
-        except BaseException as exc:  # noqa: BLE001 - the point of the test
+        except BaseException as exc:
             raise AssertionError(f"{path.name}: {loader.__name__} raised {type(exc).__name__}: {exc}") from exc
         else:
             raise AssertionError(f"{path.name}: {loader.__name__} accepted a damaged checkpoint")
@@ -294,7 +301,7 @@ def test_foreign_files_renamed_to_safetensors_are_never_unpickled(good, tmp_path
     assert not UNPICKLED
     # the sentinel does work: a real unpickling would have been noticed
     monkeypatch.undo()
-    pickle.loads(pickles["pickle-protocol-2"])
+    pickle.loads(pickles["pickle-protocol-2"])  # noqa: S301 — our own sentinel payload, built just above
     assert UNPICKLED == ["unpickled!"]
     UNPICKLED.clear()
 

@@ -258,7 +258,7 @@ def long_line_mutations(data: bytes) -> list[Case]:
     return [Case("2MB-comment", b"".join(lines[:i] + [long_comment] + lines[i:]), expect="model", benign=True),
             Case(f"long-number {key}", b"".join(lines[:i] + [_replace_value(lines[i], "1" * 200_000)]
                                                   + lines[i + 1:]), expect="error", line=i + 1),
-            Case(f"long-key", b"".join(lines[:i] + [b"K" * 200_000 + b" = 1\n"] + lines[i:]), expect="model"),
+            Case("long-key", b"".join(lines[:i] + [b"K" * 200_000 + b" = 1\n"] + lines[i:]), expect="model"),
             Case(f"long-string {key}", b"".join(lines[:i] + [b"NOTE = '" + b"x" * 500_000 + b"'\n"] + lines[i:]),
                  expect="model"),
             Case("long-section-name", b"".join(lines + [b"[" + b"S" * 200_000 + b"]\n"]), expect="model",

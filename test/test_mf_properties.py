@@ -3,6 +3,7 @@ turn slip, road friction, broadcasting, and the float fast path == the array pat
 from __future__ import annotations
 
 import math
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -55,7 +56,7 @@ def test_point_path_equals_array_path_everywhere(case):
     point = mf.evaluate_point(*args)
     array = mf.evaluate(*args)
     assert isinstance(point, MFResult) and isinstance(point.Fx, float)
-    for name, p_value, a_value in zip(OUTPUT_COLUMNS, point, array):
+    for name, p_value, a_value in zip(OUTPUT_COLUMNS, point, array, strict=False):  # `limited`: below
         assert _close(p_value, a_value, scale=1e-300), (name, p_value, float(a_value))
     assert bool(point.limited) == bool(array.limited)
 
@@ -207,7 +208,7 @@ def test_turn_slip_reduces_peak_side_force():
     mf = MagicFormula(MF61, 112)
     alpha = np.linspace(0.0, 0.3, 61)
     peaks = [np.abs(mf.evaluate(6000.0, 0.0, alpha, 0.0, phit).Fy).max() for phit in (0.0, 0.2, 0.5, 1.0)]
-    assert all(b < a for a, b in zip(peaks, peaks[1:]))
+    assert all(b < a for a, b in pairwise(peaks))
     assert np.all(np.isfinite(mf.evaluate(6000.0, 0.05, alpha, 0.02, 0.3).Mz))
 
 

@@ -13,13 +13,12 @@ call, not a property of one operating point.
 """
 from __future__ import annotations
 
-from _paths import SHARED
-
 import csv
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _paths import SHARED
 
 from tyre_node.physics.mf import OUTPUT_COLUMNS, MagicFormula
 from tyre_node.physics.mf.radius import fz62

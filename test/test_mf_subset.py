@@ -8,13 +8,12 @@ solver must equal the interpreted `solver.solve` bit for bit (it is what guards 
 """
 from __future__ import annotations
 
-from _paths import SHARED
-
 import csv
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _paths import SHARED
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -64,7 +63,7 @@ def test_subset_equals_full_on_the_oracle_grid(case):
         args = [float(column[row]) for column in inputs]
         fast, slow = point(*args), mf.evaluate_point(*args)
         assert fast == mf.evaluate_point(*args, outputs=WHEEL_OUTPUTS)
-        for field, value in zip(WHEEL_OUTPUTS, fast):
+        for field, value in zip(WHEEL_OUTPUTS, fast, strict=True):
             assert _close(value, getattr(slow, field)), (row, field, value, getattr(slow, field))
 
 
@@ -95,7 +94,7 @@ def test_any_subset_equals_full_everywhere(case):
     full_array, full_point = mf.evaluate(*args), mf.evaluate_point(*args)
     sub_array = mf.evaluate(*args, outputs=outputs)
     sub_point = mf.evaluate_point(*args, outputs=outputs)
-    for name, a_value, p_value in zip(outputs, sub_array, sub_point):
+    for name, a_value, p_value in zip(outputs, sub_array, sub_point, strict=True):
         assert _identical(a_value, full_array[name]), name
         assert _close(float(p_value), float(full_point[name])), (name, p_value, full_point[name])
     if "limited" in outputs:
@@ -119,7 +118,7 @@ def test_compiled_full_array_solver_equals_solve(tyre):
         with np.errstate(all="ignore"):
             expected = solver.solve(p, m, *args, omega, road)
             compiled = kernel.array_solver(p, m)(p, m, *args, omega, road)
-        for name, a, b in zip(OUTPUT_COLUMNS + ["limited"], expected, compiled):
+        for name, a, b in zip(OUTPUT_COLUMNS + ["limited"], expected, compiled, strict=True):
             assert _identical(np.broadcast_to(a, (n,)), np.broadcast_to(b, (n,))), (use_mode, name)
 
 
@@ -151,5 +150,5 @@ def test_point_fallback_gives_numpy_values():
     mf = _MODELS[("MagicFormula61_Paramerters.tir", 212)]
     point = mf.point_kernel(WHEEL_OUTPUTS)(4000.0, 0.05, 0.02, 0.0, 0.0, 20.0, -1.0)
     array = mf.evaluate(4000.0, 0.05, 0.02, 0.0, 0.0, 20.0, -1.0, outputs=WHEEL_OUTPUTS)
-    assert all(_identical(float(a), b) for a, b in zip(array[:-1], point[:-1]))
+    assert all(_identical(float(a), b) for a, b in zip(array[:-1], point[:-1], strict=True))
     assert isinstance(point.limited, bool) and point.limited == bool(array.limited)

@@ -14,8 +14,15 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tyre_node.ros.state_msg import (DROP_REASONS, KNOWN_CHANNELS, OPTIONAL_CHANNELS,
-                                     REQUIRED_CHANNELS, ChannelDefaults, InputLimits, parse_state)
+from tyre_node.ros.state_msg import (
+    DROP_REASONS,
+    KNOWN_CHANNELS,
+    OPTIONAL_CHANNELS,
+    REQUIRED_CHANNELS,
+    ChannelDefaults,
+    InputLimits,
+    parse_state,
+)
 
 LIMITS = InputLimits()
 DEFAULTS = ChannelDefaults()
@@ -90,7 +97,7 @@ def expected_reason(names: list[str], values: list[float]) -> str | None:
         return "length_mismatch"
     if len(set(names)) != len(names):
         return "duplicate_channel"
-    rec = dict(zip(names, values))
+    rec = dict(zip(names, values, strict=True))
     if any(ch not in rec for ch in REQUIRED_CHANNELS):
         return "missing_channel"
     if any(not math.isfinite(v) for k, v in rec.items() if k in KNOWN_CHANNELS):

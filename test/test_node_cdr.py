@@ -8,9 +8,13 @@ import struct
 
 import pytest
 from geometry_msgs.msg import WrenchStamped
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import JointState
 
-from tyre_node.ros.cdr import wrench_stamped_packer
+from tyre_node.ros.cdr import decode_joint_state, wrench_stamped_packer
+from tyre_node.ros.node import read_joint_state
 
 VALUES = [(1.5, -2.25, 4000.0, 0.0, -0.0, 1e-300),
           (math.pi, -math.e, 1e308, -1e308, 5e-324, 123456.789)]
@@ -51,12 +55,6 @@ def test_nul_in_frame_id_is_refused():
 
 
 # ----------------------------------------------------------------------------- JointState in
-from hypothesis import given, settings, strategies as st  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
-
-from tyre_node.ros.cdr import decode_joint_state  # noqa: E402
-from tyre_node.ros.node import read_joint_state  # noqa: E402
-
 ASCII_NAME = st.text(st.characters(min_codepoint=1, max_codepoint=127), max_size=24)
 ANY_NAME = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\0"), max_size=12)
 DOUBLES = st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), max_size=9)
@@ -129,7 +127,7 @@ def test_mutated_bytes_never_make_the_decoders_disagree(data, draw):
 def test_garbage_is_refused_by_both_paths():
     for data in (b"", b"\x00", b"\x00\x01\x00\x00", b"\xff" * 64, b"\x00\x01\x00\x00" + b"\xff" * 60):
         assert decode_joint_state(data) is None
-        with pytest.raises(Exception):
+        with pytest.raises(RuntimeError):  # rclpy's RMWError
             read_joint_state(data)
 
 

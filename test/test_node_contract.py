@@ -66,7 +66,7 @@ def random_states(rng: np.random.Generator, n: int) -> list[dict[str, float]]:
 def expected_outputs(model, states, stamps, w=0.3):
     state = wheel.WheelState()
     out = []
-    for ch, stamp in zip(states, stamps):
+    for ch, stamp in zip(states, stamps, strict=True):
         inp = wheel.WheelInput(
             Fz=ch["vertical_load"], kappa=ch["slip_ratio"], alpha=ch["slip_angle"],
             gamma=ch.get("inclination_angle", 0.0), Vx=ch.get("longitudinal_speed"),

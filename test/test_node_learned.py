@@ -64,7 +64,7 @@ def _expected(states, stamps):
                              pacejka_transient=False, max_gap_s=0.1)
     fusion = load_fusion(CHECKPOINT)
     state, out = wheel.WheelState(), []
-    for ch, stamp in zip(states, stamps):
+    for ch, stamp in zip(states, stamps, strict=True):
         inp = wheel.WheelInput(
             Fz=ch["vertical_load"], kappa=ch["slip_ratio"], alpha=ch["slip_angle"], gamma=0.0,
             Vx=ch.get("longitudinal_speed", model.default_vx),

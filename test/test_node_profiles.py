@@ -113,11 +113,11 @@ def test_default_profile_and_diagnostics_content():
                 ch["slip_ratio"] = 1.8  # beyond KPUMAX = 1.5: clamped by the limit checks, flagged
             stamp = (k + 1) * 10**9
             out = steady(model, ch)
-            ref = tuple(v + d for v, d in zip(out.pacejka, (150.0, -80.0, 0.0, 0.0, 0.0, 4.0)))
+            ref = tuple(v + d for v, d in zip(out.pacejka, (150.0, -80.0, 0.0, 0.0, 0.0, 4.0), strict=True))
             states.append((ch, stamp))
             refs.append((ref, stamp))
             outs.append(out)
-        for i, ((ch, stamp), (ref, _)) in enumerate(zip(states, refs)):
+        for i, ((ch, stamp), (ref, _)) in enumerate(zip(states, refs, strict=True)):
             if i % 2:  # half the references before their state, half after: pairing by stamp
                 client.publish_reference("fl", stamp, ref)
                 client.publish_state("fl", ch, stamp)
@@ -144,10 +144,10 @@ def test_default_profile_and_diagnostics_content():
         assert int(fl["dropped"]) == 4
         assert int(fl["limited"]) == sum(o.limited for o in outs) == 4
         assert int(fl["reference_pairs"]) == 40 and int(fl["references"]) == 41
-        for m_index, m in enumerate(MODELS):
+        for m in MODELS:
             for c_name, c in (("Fx", 0), ("Fy", 1), ("Mz", 5)):
                 errs = []
-                for (ch, _), o, (ref, _) in zip(states, outs, refs):
+                for (ch, _), o, (ref, _) in zip(states, outs, refs, strict=True):
                     p, b = np.asarray(o.pacejka), np.asarray(o.brush)
                     value = {"pacejka": p, "brush": b,
                              "fused": learned_fused(model, fusion, ch, o)}[m][c]
@@ -188,7 +188,7 @@ def test_no_params_file_serves_the_default_checkpoint_from_any_folder(tmp_path):
             client.publish_state("fl", ch, (k + 1) * 10**9)
         client.wait_until(lambda: client.count("fl", "fused") == len(chs), 10, proc, "outputs")
         got = client.snapshot()[("fl", "fused")]
-        for ch, r in zip(chs, got):
+        for ch, r in zip(chs, got, strict=True):
             expected_fused = learned_fused(model, fusion, ch, steady(model, ch))
             np.testing.assert_allclose(r.values, expected_fused, rtol=1e-12, atol=1e-9)
         node = diagnostics_values(client.latest_diagnostics(after_ns=time.time_ns(), timeout=3))[

@@ -194,7 +194,7 @@ def test_switching_under_load(node):
             by_model[m] = got
         j = 0
         seen = set()
-        for i, (stamp, point, lo) in enumerate(published[w]):
+        for i, (_stamp, point, lo) in enumerate(published[w]):
             triple = tuple(by_model[m][i].values for m in MODELS)
             matches = [c for c in range(len(configs)) if expected[c][point] == triple]
             assert matches, f"{w} state {i}: the outputs match no single model configuration"

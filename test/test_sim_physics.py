@@ -275,7 +275,8 @@ def test_default_plant_differs_from_the_node_tyre_and_noise_has_its_statistics()
 
 
 def test_mu_split_braking_yaws_toward_the_high_friction_side():
-    held = simulate("mu_split_braking", duration=2.2, rate=100.0, params={"countersteer_gain": 0.0, "heading_gain": 0.0})
+    held = simulate("mu_split_braking", duration=2.2, rate=100.0,
+                    params={"countersteer_gain": 0.0, "heading_gain": 0.0})
     mu = held.channel("road_friction")
     assert np.all(mu[:, [0, 2]] == 1.0) and np.all(mu[:, [1, 3]] == 0.3)
     kappa = held.channel("slip_ratio")[(held.t > 1.5) & (held.t < 1.8)]

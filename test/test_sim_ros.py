@@ -23,15 +23,15 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"   # DDS never leaves l
 os.environ.setdefault("ROS_DOMAIN_ID", "15")
 os.environ.setdefault("AMENT_PREFIX_PATH", str(Path(sys.executable).parents[1]))
 
-import rclpy  # noqa: E402
-from geometry_msgs.msg import WrenchStamped  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
-from rosgraph_msgs.msg import Clock  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
+import rclpy
+from geometry_msgs.msg import WrenchStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
 
-from tyre_node.sim import MANEUVERS, simulate  # noqa: E402
+from tyre_node.sim import MANEUVERS, simulate
 
 TYRE = [sys.executable, "-m", "tyre_node.cli.main"]
 WHEELS = ("fl", "fr", "rl", "rr")

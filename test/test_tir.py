@@ -1,8 +1,6 @@
 """The .tir reader: every shipped file reads; format features; [UNITS] conversion; clear errors."""
 from __future__ import annotations
 
-from _paths import SHARED
-
 import hashlib
 import math
 import re
@@ -10,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _paths import SHARED
 
 from tyre_node.physics.mf import MagicFormula
 from tyre_node.physics.tir import MFEVAL_DEFAULTS, TirError, TyreProperties, parse_tir, read_tir

@@ -9,11 +9,11 @@ import pytest
 
 pytest.importorskip("sensor_msgs.msg")
 
-from tyre_node.cli.train import node_physics  # noqa: E402
-from tyre_node.fusion.inference import load_fusion  # noqa: E402
-from tyre_node.fusion.report import acceptance_ratios  # noqa: E402
-from tyre_node.fusion.simbags import DEFAULT_EVALUATION, DEFAULT_TRAINING, write_sim_bags  # noqa: E402
-from tyre_node.fusion.train import TrainConfig, TrainJob, run_training  # noqa: E402
+from tyre_node.cli.train import node_physics
+from tyre_node.fusion.inference import load_fusion
+from tyre_node.fusion.report import acceptance_ratios
+from tyre_node.fusion.simbags import DEFAULT_EVALUATION, DEFAULT_TRAINING, write_sim_bags
+from tyre_node.fusion.train import TrainConfig, TrainJob, run_training
 
 pytestmark = pytest.mark.timeout(400)
 

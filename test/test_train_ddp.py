@@ -11,7 +11,7 @@ import pytest
 
 pytest.importorskip("sensor_msgs.msg")
 
-from tyre_node.fusion.simbags import SimBagSpec, write_sim_bags  # noqa: E402
+from tyre_node.fusion.simbags import SimBagSpec, write_sim_bags
 
 pytestmark = pytest.mark.timeout(600)
 

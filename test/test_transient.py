@@ -9,8 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tyre_node.physics.transient import (SlipRelaxation, decay, linear_scan, relax_point,
-                                         relax_sequence)
+from tyre_node.physics.transient import SlipRelaxation, decay, linear_scan, relax_point, relax_sequence
 
 
 def test_step_response_has_time_constant_sigma_over_speed() -> None:

@@ -11,8 +11,7 @@ import pytest
 from tyre_node.physics.brush import BrushParams, brush_forces, brush_params_from_mf
 from tyre_node.physics.mf import MagicFormula
 from tyre_node.physics.tir import read_tir
-from tyre_node.physics.wheel import (WheelInput, WheelModel, WheelState, inputs_as_arrays, replay,
-                                     step)
+from tyre_node.physics.wheel import WheelInput, WheelModel, WheelState, inputs_as_arrays, replay, step
 from tyre_node.resources import default_tir_path, package_share, resolve_resource
 
 MS = 1_000_000
@@ -31,7 +30,7 @@ def random_samples(rng: np.random.Generator, n: int) -> list[WheelInput]:
     return [WheelInput(Fz=float(f), kappa=float(k), alpha=float(a), gamma=float(g), Vx=float(v),
                        P=float(p), road_friction=float(mu))
             for f, k, a, g, v, p, mu in zip(fz, kappa, alpha, rng.uniform(-0.05, 0.05, n), vx,
-                                            rng.uniform(1.8e5, 2.6e5, n), rng.uniform(0.5, 1.1, n))]
+                                            rng.uniform(1.8e5, 2.6e5, n), rng.uniform(0.5, 1.1, n), strict=True)]
 
 
 def random_stamps(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -44,7 +43,7 @@ def random_stamps(rng: np.random.Generator, n: int) -> np.ndarray:
 
 def run_steps(model: WheelModel, samples: list[WheelInput], stamps: np.ndarray) -> dict[str, np.ndarray]:
     state = WheelState()
-    outs = [step(model, state, s, int(t)) for s, t in zip(samples, stamps)]
+    outs = [step(model, state, s, int(t)) for s, t in zip(samples, stamps, strict=True)]
     return {"pacejka": np.array([o.pacejka for o in outs]), "brush": np.array([o.brush for o in outs]),
             "limited": np.array([o.limited for o in outs]), "restarted": np.array([o.restarted for o in outs]),
             "kappa": np.array([o.kappa_relaxed for o in outs]), "alpha": np.array([o.alpha_relaxed for o in outs])}
@@ -191,7 +190,7 @@ def test_step_equals_replay_with_omega_and_turn_slip(mf: MagicFormula) -> None:
     n = 300
     base = random_samples(rng, n)
     samples = [s._replace(omega=(1 + s.kappa) * s.Vx / 0.3 if i % 7 else None, phit=float(p))
-               for i, (s, p) in enumerate(zip(base, rng.uniform(-0.05, 0.05, n)))]
+               for i, (s, p) in enumerate(zip(base, rng.uniform(-0.05, 0.05, n), strict=True))]
     stamps = random_stamps(rng, n)
     model = WheelModel(MagicFormula(mf.tp, use_mode=112), pacejka_transient=True)
     stepped = run_steps(model, samples, stamps)

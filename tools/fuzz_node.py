@@ -173,7 +173,6 @@ def fuzz(n_messages: int, seed: int = 0, raw_share: float = 0.2, progress: bool 
          probe_empty: bool = True) -> FuzzResult:
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import JointState
-
     from soak import diag_counters
 
     from tyre_node.ros.harness import LoadDriver, NodeProcess, wait_for_count
@@ -278,7 +277,8 @@ def _probe_empty_payload(driver, valid_bytes: bytes, proc, diag_counters) -> tup
     for _ in range(EMPTY_PROBE_STATES):
         driver.pubs["fl"].publish(valid_bytes)
         time.sleep(0.002)
-    wait_for_count(lambda: _node_inputs(driver, diag_counters).get("fl", 0) - before, EMPTY_PROBE_STATES + 1, proc.alive)
+    wait_for_count(lambda: _node_inputs(driver, diag_counters).get("fl", 0) - before, EMPTY_PROBE_STATES + 1,
+                   proc.alive)
     return EMPTY_PROBE_STATES, _node_inputs(driver, diag_counters).get("fl", 0) - before
 
 

@@ -101,7 +101,7 @@ def _cpu_shares(before: list[int] | None, after: list[int] | None) -> tuple[floa
     machine's, not the node's."""
     if not before or not after or len(before) < 8 or len(after) < 8:
         return float("nan"), float("nan")
-    delta = [b - a for a, b in zip(before, after)]
+    delta = [b - a for a, b in zip(before, after, strict=True)]
     total = sum(delta[:8]) or 1
     return 100.0 * delta[7] / total, 100.0 * delta[3] / total
 

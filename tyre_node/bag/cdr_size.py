@@ -75,7 +75,7 @@ def _scalar(pos: int, base: int, nested: str, value: Any) -> int:
 
 def _struct(pos: int, type_name: str, msg: Any) -> int:
     for field in _plan(type_name):
-        value = getattr(msg, field.name, 0) if field.name != "structure_needs_at_least_one_member" else 0
+        value: Any = getattr(msg, field.name, 0) if field.name != "structure_needs_at_least_one_member" else 0
         if field.container == 0:
             pos = _scalar(pos, field.base, field.nested, value)
             continue

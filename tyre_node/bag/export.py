@@ -13,7 +13,7 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Any, Callable, Iterator
 
 from tyre_node.bag.reader import BagReader
 from tyre_node.physics.state import FIELD_CHANNELS
@@ -59,7 +59,7 @@ def _fmt(value: float | None) -> str:
     return "" if value is None or not math.isfinite(value) else repr(float(value))
 
 
-def _stamp_ns(msg) -> int:
+def _stamp_ns(msg: Any) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
@@ -91,7 +91,7 @@ def iter_wheel_samples(reader: BagReader) -> Iterator[WheelSample]:
         if model is None:
             names, values = list(message.msg.name), list(message.msg.position)
             sample = WheelSample(key[0], key[1], message.log_time_ns,
-                                 dict(zip(names, map(float, values))) if len(names) == len(values) else {})
+                                 dict(zip(names, map(float, values), strict=True)) if len(names) == len(values) else {})
             sample.forces.update(early_forces.pop(key, {}))
             pending[key] = sample
         else:

@@ -10,6 +10,7 @@ No rclpy here: the values are the rmw enum numbers.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import yaml
 
@@ -52,9 +53,9 @@ def qos_yaml(profiles: list[QosProfile] | None = None) -> str:
     return yaml.safe_dump(items, sort_keys=False, default_flow_style=False).strip() if items else ""
 
 
-def qos_yaml_from_rclpy(profile) -> str:
+def qos_yaml_from_rclpy(profile: Any) -> str:
     """Version-8 text of an rclpy QoSProfile (duck-typed, so this module needs no rclpy)."""
-    def name(policy) -> str:
+    def name(policy: Any) -> str:
         return policy.name.lower()
     return qos_yaml([QosProfile(history=name(profile.history), depth=int(profile.depth),
                                 reliability=name(profile.reliability),

@@ -11,11 +11,11 @@ unpickled, and a message that cannot be decoded is yielded with `msg=None` and c
 from __future__ import annotations
 
 import heapq
-import struct
 import re
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Sequence
+from typing import IO, Any, Iterable, Iterator, Sequence
 
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
@@ -128,7 +128,7 @@ class _FileSource:
             return self._scan_stream(stream, "no footer: file was not closed (truncated)")
 
     @staticmethod
-    def _has_trailing_magic(stream) -> bool:
+    def _has_trailing_magic(stream: IO[bytes]) -> bool:
         stream.seek(0, 2)
         if stream.tell() < 2 * len(_MAGIC):
             return False
@@ -137,7 +137,7 @@ class _FileSource:
         stream.seek(0)
         return found
 
-    def _scan_indexed(self, stream) -> FileReport:
+    def _scan_indexed(self, stream: IO[bytes]) -> FileReport:
         stream.seek(0)
         reader = SeekingReader(stream, record_size_limit=RECORD_SIZE_LIMIT)
         header = reader.get_header()
@@ -155,18 +155,18 @@ class _FileSource:
             _merge_topic(report.topics, topic)
         for record in reader.iter_metadata():
             report.metadata[record.name] = dict(record.metadata)
-        for record in reader.iter_attachments():
-            report.attachments[record.name] = bytes(record.data)
+        for attachment in reader.iter_attachments():
+            report.attachments[attachment.name] = bytes(attachment.data)
         return report
 
-    def _scan_stream(self, stream, reason: str) -> FileReport:
+    def _scan_stream(self, stream: IO[bytes], reason: str) -> FileReport:
         report = FileReport(self.path, False, error=reason)
         for record in self._stream_records(stream, report):
             if isinstance(record, Message):
                 self._count(report, record)
         return report
 
-    def _stream_records(self, stream, report: FileReport) -> Iterator[Any]:
+    def _stream_records(self, stream: IO[bytes], report: FileReport) -> Iterator[Any]:
         """Records up to the first incomplete one; keeps schemas/channels in report state."""
         stream.seek(0)
         schemas: dict[int, Schema] = {}
@@ -221,10 +221,10 @@ class _FileSource:
             for order, record in enumerate(self._stream_records(stream, scratch)):
                 if not isinstance(record, Message):
                     continue
-                channel = self._channels.get(record.channel_id)
-                if channel is None or (topics is not None and channel.topic not in topics):
+                known = self._channels.get(record.channel_id)
+                if known is None or (topics is not None and known.topic not in topics):
                     continue
-                collected.append((record.log_time, order, self._schemas.get(channel.schema_id), channel, record))
+                collected.append((record.log_time, order, self._schemas.get(known.schema_id), known, record))
             collected.sort(key=lambda item: (item[0], item[1]))
             yield from collected
 
@@ -294,7 +294,8 @@ class BagReader:
 
     @property
     def duration_ns(self) -> int:
-        return (self.end_ns - self.start_ns) if self.start_ns is not None else 0
+        start, end = self.start_ns, self.end_ns
+        return end - start if start is not None and end is not None else 0
 
     @property
     def provenance(self) -> dict[str, str]:

@@ -37,7 +37,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from tyre_node.bag import cdr_size, frames, schema
 from tyre_node.bag.qos import qos_yaml as default_qos_yaml
@@ -171,7 +171,7 @@ class Recorder:
         self._frames_fd = -1
         self._feeder: threading.Thread | None = None
         self._status_reader: threading.Thread | None = None
-        self._serialize = None
+        self._serialize: Callable[[Any], bytes] | None = None
 
     # ----------------------------------------------------------------- owner API
     def add_topic(self, topic: str, type_name: str, qos_yaml: str | None = None) -> None:
@@ -260,14 +260,17 @@ class Recorder:
             return self.status()
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         self._closing.set()
-        self._feeder.join(_remaining(deadline))
+        proc, feeder, status_reader = self._proc, self._feeder, self._status_reader
+        if feeder is not None:  # (None only if close() races start())
+            feeder.join(_remaining(deadline))
         try:
-            self._proc.wait(_remaining(deadline))
+            proc.wait(_remaining(deadline))
         except subprocess.TimeoutExpired:
-            self._proc.kill()  # unblocks a feeder stuck on a full pipe (EPIPE)
-            self._proc.wait()
-        self._feeder.join()
-        self._status_reader.join()
+            proc.kill()  # unblocks a feeder stuck on a full pipe (EPIPE)
+            proc.wait()
+        for thread in (feeder, status_reader):
+            if thread is not None:
+                thread.join()
         if self._state == "recording":
             self._state = "stopped"
         return self.status()
@@ -292,7 +295,7 @@ class Recorder:
         env = dict(os.environ)
         env["PYTHONPATH"] = str(_PACKAGE_ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         try:
-            self._proc = subprocess.Popen(
+            self._proc = subprocess.Popen(  # noqa: S603 — our own interpreter and module, no shell
                 [sys.executable, "-m", "tyre_node.bag.writer_process", str(frames_r), str(status_w)],
                 pass_fds=(frames_r, status_w), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, env=env)
         except BaseException:
@@ -326,7 +329,7 @@ class Recorder:
             for line in lines:
                 self._apply_status(line)
         os.close(self._status_fd)
-        code = self._proc.wait()
+        code = self._proc.wait() if self._proc is not None else None  # (started after the process)
         if not self._closing.is_set() or code not in (0, 1):
             self._set_error(f"the writer process exited unexpectedly (exit code {code})")
 
@@ -378,7 +381,7 @@ class Recorder:
             taken, self._control = self._control, []
         return taken
 
-    def _encode(self, item: tuple, out: list[bytes]) -> int:
+    def _encode(self, item: Any, out: list[bytes]) -> int:
         """Append one message's frame to out; its size in bytes (0 if dropped)."""
         if item.__class__ is bytes:  # framed by write()
             if self._control:
@@ -389,6 +392,7 @@ class Recorder:
         topic = self._topics.get(topic_name) or self._topic_for(topic_name, msg)
         if topic is None:
             return 0
+        data: bytes | None
         if msg.__class__ is bytes:
             data = msg
         elif isinstance(msg, (bytearray, memoryview)):

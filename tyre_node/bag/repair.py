@@ -11,6 +11,7 @@ import os
 import struct
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO
 
 from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Footer, Header, Message, Metadata, Schema
@@ -52,7 +53,7 @@ def repair_file(source: Path, output: Path | None = None, keep_backup: bool = Tr
     return RepairResult(source, target, messages, stopped_at)
 
 
-def _copy_complete_records(stream, out) -> tuple[int, str | None]:
+def _copy_complete_records(stream: IO[bytes], out: IO[bytes]) -> tuple[int, str | None]:
     writer: Writer | None = None
     pending_header = Header(profile="", library="")
     schema_ids: dict[int, int] = {}

@@ -26,6 +26,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Callable, Iterator
 
 import mcap
 from mcap.data_stream import RecordBuilder
@@ -106,13 +107,13 @@ class CompactChunkIndexes(list):
         self._records = bytearray()
         self._count = 0
 
-    def append(self, chunk_index) -> None:  # the Writer's only mutation of its list
+    def append(self, chunk_index: Any) -> None:  # the Writer's only mutation of its list
         builder = RecordBuilder()
         chunk_index.write(builder)
         self._records += builder.end()
         self._count += 1
 
-    def __iter__(self):  # the Writer's only read: `for index in ...: index.write(builder)`
+    def __iter__(self) -> Iterator[Any]:  # the Writer's only read: `for index in ...: index.write(builder)`
         return iter([_SerializedRecords(bytes(self._records))] if self._count else [])
 
     def __len__(self) -> int:
@@ -187,10 +188,10 @@ class OpenFile:
         sequence = self.sequences[channel_id] + 1
         self.writer.add_message(channel_id, log_time_ns, data, publish_time_ns, sequence)
         self.sequences[channel_id] = sequence  # after success: the topic's count of messages added
-        stats = self.stats
-        if log_time_ns > stats.end_ns:
+        stats = self.stats  # (the times are None only after final_stats)
+        if stats.end_ns is None or log_time_ns > stats.end_ns:
             stats.end_ns = log_time_ns
-        if log_time_ns < stats.start_ns:
+        if stats.start_ns is None or log_time_ns < stats.start_ns:
             stats.start_ns = log_time_ns
 
     def final_stats(self) -> FileStats:
@@ -233,7 +234,7 @@ class Session:
     """The recording: files in one folder, rotation, the error state and its automatic retry."""
 
     def __init__(self, cfg: WriterConfig, provenance: dict[str, str], attachments: dict[str, bytes],
-                 report) -> None:
+                 report: Callable[[dict[str, Any]], None]) -> None:
         self.cfg = cfg
         self.provenance = provenance
         self.attachments = attachments
@@ -248,6 +249,13 @@ class Session:
         self.error: str | None = None
         self.warnings: list[str] = []
         self.max_duration_ns = int(cfg.max_duration_s * 1e9)
+
+    @property
+    def _open(self) -> OpenFile:
+        """The open file: there is one while the state is "recording" (and right after opening)."""
+        if self.file is None:
+            raise RuntimeError("no recording file is open")
+        return self.file
 
     # --------------------------------------------------------------- input
     def declare(self, topic_id: int, topic: Topic) -> None:
@@ -265,15 +273,16 @@ class Session:
             self.warnings.append(f"dropped a message of undeclared topic id {topic_id}")
             return
         try:
-            if log_time_ns - self.file.stats.start_ns >= self.max_duration_ns:
+            started = self._open.stats.start_ns
+            if started is not None and log_time_ns - started >= self.max_duration_ns:
                 self._rotate()
-            self.file.add(topic, data, log_time_ns, publish_time_ns)
+            self._open.add(topic, data, log_time_ns, publish_time_ns)
         except Exception as exc:  # noqa: BLE001 - an I/O error pauses the recording, says why
             self.lost += 1  # this message; the file's others are counted by what it really holds
             self._fail(exc)
             return
         self.messages += 1
-        if not self.messages % _SIZE_CHECK_EVERY and self.file.size() >= self.cfg.max_bytes:
+        if not self.messages % _SIZE_CHECK_EVERY and self._open.size() >= self.cfg.max_bytes:
             self._guarded(self._rotate)  # the size counts finished chunks; the open chunk is below chunk_size
 
     # --------------------------------------------------------------- periodic
@@ -320,7 +329,7 @@ class Session:
 
     # --------------------------------------------------------------- files
     def _flush_and_maybe_rotate(self) -> None:
-        current = self.file
+        current = self._open
         for topic in self.topics.values():  # topics declared but silent still appear in the file
             current.ensure_channel(topic)
         current.flush()
@@ -353,7 +362,7 @@ class Session:
         self.bytes_done += current.stats.path.stat().st_size
 
     # --------------------------------------------------------------- errors
-    def _guarded(self, fn, *args) -> None:
+    def _guarded(self, fn: Callable[..., Any], *args: Any) -> None:
         try:
             fn(*args)
         except Exception as exc:  # noqa: BLE001 - keep the process alive and say why
@@ -399,7 +408,7 @@ class Session:
             self._open_next_file()
         except Exception:  # noqa: BLE001 - still no space: try again next period
             return
-        self.warnings.append(f"recording resumed in {self.file.stats.path.name} "
+        self.warnings.append(f"recording resumed in {self._open.stats.path.name} "
                              f"({self.lost} messages lost so far)")
         self.state, self.error = "recording", None
 

@@ -110,7 +110,7 @@ def _settings(args: argparse.Namespace) -> Settings:
 def ros_environment() -> dict[str, str]:
     """The environment of this process and its children: DDS on loopback, a domain of its own."""
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"   # DDS traffic never leaves the machine
-    os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(1, 100)))
+    os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(1, 100)))  # noqa: S311 — not a secret
     os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     os.environ.setdefault("MPLBACKEND", "Agg")
     os.environ["PYTHONUNBUFFERED"] = "1"
@@ -352,7 +352,7 @@ def stage_deploy(children, monitor, s: Settings, env, checkpoint: Path, report):
           "SetParameters "
           + ", ".join(f"{k} = {v}" for k, v in changes), flush=True)
     results = monitor.set_parameters(changes)
-    for (name, value), result in zip(changes, results):
+    for (name, value), result in zip(changes, results, strict=True):
         if not result.successful:
             raise DemoError(f"the node refused {name} = {value!r} at run time: {result.reason}")
     after = monitor.get_parameters(["fusion.method", "fusion.checkpoint"])
@@ -371,10 +371,17 @@ def stage_deploy(children, monitor, s: Settings, env, checkpoint: Path, report):
 
 
 def stage_evaluate(children, monitor, s: Settings, env, node, checkpoint: Path, sha: str, report) -> bool:
-    from tyre_node.cli.demo_report import (comparison_markdown, comparison_rows, comparison_text, headline,
-                                           max_live_offline_diff, offline_evaluation, per_wheel_markdown,
-                                           plot_live_error)
     from tyre_node.bag.reader import BagReader
+    from tyre_node.cli.demo_report import (
+        comparison_markdown,
+        comparison_rows,
+        comparison_text,
+        headline,
+        max_live_offline_diff,
+        offline_evaluation,
+        per_wheel_markdown,
+        plot_live_error,
+    )
     record_dir = s.out / "bags" / "held_out"
     since = time.monotonic()
     confirmed: dict[str, str] = {}

@@ -195,7 +195,6 @@ def drive(node, legs: Sequence[Leg], rate: float, realtime_factor: float, gap_s:
     """Publish the whole plan on `node` (rclpy initialised), call `on_plan_done(results, wall seconds
     from the first sample)`, then tick
     /clock for `tail_s` simulated seconds (or until shutdown); returns what each leg published."""
-    import rclpy
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
@@ -212,7 +211,7 @@ def drive(node, legs: Sequence[Leg], rate: float, realtime_factor: float, gap_s:
         raise RuntimeError(f"the node did not subscribe to every wheel's state and reference topics "
                            f"within {wait_s:.0f} s (is it up?)")
     pacer, results, last_vehicle = _Pacer(realtime_factor), [], 0.0
-    for i, (item, sim) in enumerate(zip(plan, sims)):
+    for i, (item, sim) in enumerate(zip(plan, sims, strict=True)):
         result = LegResult(item.leg.label, item.start_s, item.samples, 0, 0)
         results.append(result)
         node.get_logger().info(f"leg {i + 1}/{len(plan)}: {item.leg.label} seed {item.leg.seed}, "
@@ -322,9 +321,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             tmp.replace(args.summary)
         print(json.dumps(done), flush=True)
 
-    results: list[LegResult] = []
     try:
-        results = drive(node, args.leg, args.rate, args.realtime_factor, args.gap, args.tail, args.wait,
+        drive(node, args.leg, args.rate, args.realtime_factor, args.gap, args.tail, args.wait,
                         args.internal_rate, on_plan_done=plan_done, backpressure=backpressure)
     except KeyboardInterrupt:  # SIGINT: the end of the tail, or an interrupted plan
         pass
@@ -344,7 +342,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _spin(executor) -> None:
     try:
         executor.spin()
-    except Exception:  # noqa: BLE001 - shut down while spinning
+    except Exception:  # noqa: BLE001, S110 — the context was shut down while spinning
         pass
 
 

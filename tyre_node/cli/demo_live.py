@@ -139,7 +139,7 @@ class DemoMonitor:
     def _spin(self) -> None:
         try:
             self.executor.spin()
-        except Exception:  # noqa: BLE001 - the context was shut down while spinning
+        except Exception:  # noqa: BLE001, S110 — the context was shut down while spinning
             pass
 
     def _on_diagnostics(self, msg: Any) -> None:
@@ -150,7 +150,8 @@ class DemoMonitor:
 
     def _on_vehicle(self, msg: Any) -> None:
         with self._lock:
-            self.vehicle = dict(zip(msg.name, msg.position))
+            # a short message gives fewer channels, not a crash of the monitor
+            self.vehicle = dict(zip(msg.name, msg.position, strict=False))
             self.vehicle_wall_s = time.monotonic()
 
     # ------------------------------------------------------------------ queries
@@ -185,7 +186,7 @@ class DemoMonitor:
         from rcl_interfaces.srv import GetParameters
         from rclpy.parameter import parameter_value_to_python
         response = self._call(self._get, GetParameters.Request(names=list(names)), timeout)
-        return {n: parameter_value_to_python(v) for n, v in zip(names, response.values)}
+        return {n: parameter_value_to_python(v) for n, v in zip(names, response.values, strict=True)}
 
     def _call(self, client: Any, request: Any, timeout: float) -> Any:
         if not client.wait_for_service(timeout_sec=timeout):

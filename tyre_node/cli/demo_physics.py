@@ -118,7 +118,7 @@ def _slip_plots(mf: Any, tp: Any, loads: list[float], out: Path) -> list[Path]:
     fx_fig, fx_ax = _figure(f"Longitudinal force, pure slip — {name}", "slip ratio κ [-]", "Fx [N]")
     fy_fig, fy_ax = _figure(f"Lateral force, pure slip — {name}", "slip angle α [deg]", "Fy [N]")
     mz_fig, mz_ax = _figure(f"Self-aligning moment, pure slip — {name}", "slip angle α [deg]", "Mz [N m]")
-    for fz, colour in zip(loads, COLOURS):
+    for fz, colour in zip(loads, COLOURS, strict=True):
         label = f"Fz = {fz:.0f} N"
         rx, bx = _sweep(mf, tp, fz, kappa, np.zeros(1))
         fx_ax.plot(kappa, rx.Fx, color=colour, lw=2.0, label=label)
@@ -163,7 +163,8 @@ def _step_plot(mf: Any, tp: Any, out: Path) -> tuple[Path, str]:
     ax.set_title(f"Step steer 0 → 3° at Vx = {tp['LONGVL']:.1f} m/s, Fz = {tp['FNOMIN']:.0f} N — {tp.name}")
     ax.grid(True, alpha=0.35)
     ax.axvline(50.0 + 1e3 * tau, color="0.5", lw=0.9, ls=":")
-    ax.annotate(f"τ = σα/Vx = {1e3 * tau:.1f} ms (σα = {1e3 * sigma_alpha:.0f} mm)", xy=(50.0 + 1e3 * tau, 0.5 * s["Fy_mf"][-1]),
+    ax.annotate(f"τ = σα/Vx = {1e3 * tau:.1f} ms (σα = {1e3 * sigma_alpha:.0f} mm)",
+                xy=(50.0 + 1e3 * tau, 0.5 * s["Fy_mf"][-1]),
                 xytext=(8, 0), textcoords="offset points", fontsize=9, va="center")
     ax.legend(fontsize=9, loc="upper right" if s["Fy_mf"][-1] < 0 else "lower right")  # the empty side
     ax_a.plot(ms, np.degrees(s["alpha"]), color="k", lw=1.6, label="input α")

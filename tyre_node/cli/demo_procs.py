@@ -36,7 +36,8 @@ class ChildProcess:
         if self.log_path is not None:
             self.log_path.parent.mkdir(parents=True, exist_ok=True)
             self._log = open(self.log_path, "ab")
-        self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=self._log,
+        # an argv list (no shell) that the demo builds from sys.executable and its own options
+        self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=self._log,  # noqa: S603
                                      stderr=subprocess.STDOUT if self._log else None, env=self.env,
                                      cwd=self.cwd, start_new_session=True)
         return self
@@ -56,7 +57,8 @@ class ChildProcess:
 
     def wait(self, timeout: float) -> int:
         """Wait for the child to exit by itself; ChildFailed if it is still running after timeout."""
-        assert self.proc is not None
+        if self.proc is None:
+            raise ChildFailed(f"{self.name} was never started")
         try:
             return self.proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:

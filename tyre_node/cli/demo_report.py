@@ -170,7 +170,7 @@ def plot_live_error(path: Path, history: Sequence[DiagSample], title: str,
     import matplotlib.pyplot as plt
     t = np.array([d.stamp_s for d in points])
     fig, axes = plt.subplots(len(CHANNELS), 1, figsize=(9.0, 7.5), sharex=True)
-    for ax, channel in zip(axes, CHANNELS):
+    for ax, channel in zip(axes, CHANNELS, strict=True):
         for m in LIVE_MODELS:
             label = f"fused ({points[-1].fusion_method})" if m == "fused" else m
             ax.plot(t, [d.combined_rmse(m, channel) for d in points], marker=".", ms=3, lw=1.2,
@@ -218,7 +218,7 @@ class ReportData:
 
 
 def write_markdown(data: ReportData) -> Path:
-    lines = [f"# tyre_node demo report", "", f"Run started {data.started}; " +
+    lines = ["# tyre_node demo report", "", f"Run started {data.started}; " +
              ("**FAILED: " + data.failed + "**" if data.failed else "all stages passed") + ".", ""]
     if data.headline:
         lines += [data.headline, ""]

@@ -25,8 +25,8 @@ Topics (inside the namespace), per wheel w:
 Required state channels: slip_ratio, slip_angle [rad], vertical_load [N]. Optional:
 inclination_angle, longitudinal_speed, pressure, turn_slip, road_friction, angular_speed
 (defaults: the defaults.* parameters). Relative paths in a params file resolve against that
-file's folder, then the package's config/ folder (never the working directory). Exit status: 0 after SIGINT/SIGTERM, 2 on a bad
-configuration (the reason is printed).
+file's folder, then the package's config/ folder (never the working directory). Exit status: 0 after
+SIGINT/SIGTERM, 2 on a bad configuration (the reason is printed).
 """
 
 

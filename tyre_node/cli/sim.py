@@ -152,6 +152,7 @@ def run(args) -> int:
         return 0
 
     import rclpy
+
     from tyre_node.sim import publisher
     rclpy.init(args=[publisher.NODE_NAME, *args.ros_args])
     node = rclpy.create_node(publisher.NODE_NAME)

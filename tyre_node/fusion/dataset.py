@@ -84,8 +84,8 @@ class SampleSet:
 
     def subset(self, index: np.ndarray) -> "SampleSet":
         return SampleSet({k: v[index] for k, v in self.op.items()}, self.pacejka[index], self.brush[index],
-                         self.relaxed[index], self.reference[index], self.stamp_ns[index], self.stream[index], self.streams,
-                         self.bag[index])
+                         self.relaxed[index], self.reference[index], self.stamp_ns[index], self.stream[index],
+                         self.streams, self.bag[index])
 
     @staticmethod
     def concat(sets: Sequence["SampleSet"]) -> "SampleSet":
@@ -98,7 +98,8 @@ class SampleSet:
             streams += s.streams
         return SampleSet({k: np.concatenate([s.op[k] for s in sets]) for k in OPERATING_POINT},
                          np.concatenate([s.pacejka for s in sets]), np.concatenate([s.brush for s in sets]),
-                         np.concatenate([s.relaxed for s in sets]), np.concatenate([s.reference for s in sets]), np.concatenate([s.stamp_ns for s in sets]),
+                         np.concatenate([s.relaxed for s in sets]), np.concatenate([s.reference for s in sets]),
+                         np.concatenate([s.stamp_ns for s in sets]),
                          np.concatenate(stream_parts), streams, np.concatenate([s.bag for s in sets]))
 
 
@@ -154,7 +155,10 @@ def _read_streams(path: Path, rules: StateRules, stats: ReplayStats) -> dict[str
         elif m.msg is None:
             stats.undecodable += 1
         else:
-            stream = streams.setdefault(REFERENCE_TOPIC.match(m.topic)["stream"], _Stream())
+            reference = REFERENCE_TOPIC.match(m.topic)
+            if reference is None:  # (wanted holds only state and reference topics)
+                continue
+            stream = streams.setdefault(reference["stream"], _Stream())
             w = m.msg.wrench
             stamp = _stamp_ns(m.msg.header)
             if stamp in stream.references:
@@ -164,7 +168,7 @@ def _read_streams(path: Path, rules: StateRules, stats: ReplayStats) -> dict[str
 
 
 _N_RESOLVED = WheelInput._fields.index("omega")
-assert _N_RESOLVED == len(WheelInput._fields) - 1
+assert _N_RESOLVED == len(WheelInput._fields) - 1  # noqa: S101 — an import-time invariant
 
 
 def replay_stream(model: Any, states: list[tuple[int, WheelInput]]) -> tuple[np.ndarray, dict, Any]:

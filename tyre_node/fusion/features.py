@@ -31,7 +31,7 @@ mirrors; even features are centred and scaled.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -40,7 +40,8 @@ OPERATING_POINT: tuple[str, ...] = ("Fz", "kappa", "alpha", "gamma", "Vx", "P", 
 
 # The network's input features, in this order, with their mirror parity.
 FEATURES: tuple[str, ...] = (
-    "kappa_mu", "tan_alpha_mu", "kappa_relaxed_mu", "tan_alpha_relaxed_mu", "gamma", "phit", "Fz_rel", "P_rel", "pacejka_Fx_n", "pacejka_Fy_n", "pacejka_Mz_n", "brush_Fx_n", "brush_Fy_n", "brush_Mz_n",
+    "kappa_mu", "tan_alpha_mu", "kappa_relaxed_mu", "tan_alpha_relaxed_mu", "gamma", "phit", "Fz_rel", "P_rel",
+    "pacejka_Fx_n", "pacejka_Fy_n", "pacejka_Mz_n", "brush_Fx_n", "brush_Fy_n", "brush_Mz_n",
 )
 FEATURE_PARITY: dict[str, str] = {
     "kappa_mu": "k", "tan_alpha_mu": "a", "kappa_relaxed_mu": "k", "tan_alpha_relaxed_mu": "a",
@@ -71,7 +72,7 @@ class TyreConstants:
     NOMPRES: float  # nominal pressure (Pa)
 
     @classmethod
-    def from_tir(cls, tp) -> "TyreConstants":
+    def from_tir(cls, tp: Any) -> "TyreConstants":
         """From a `TyreProperties` (INFLPRES when NOMPRES is absent, as the MF does)."""
         nompres = float(tp.get("NOMPRES", 0.0)) or float(tp.get("INFLPRES", 0.0)) or 2.2e5
         return cls(float(tp["FNOMIN"]), float(tp["UNLOADED_RADIUS"]), nompres)

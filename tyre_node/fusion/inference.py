@@ -24,9 +24,17 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from tyre_node.fusion.checkpoint import Checkpoint, CheckpointError, load_checkpoint
-from tyre_node.fusion.features import (FEATURE_SIGNS, FEATURES, FORCE_SCALE_FLOOR, MU_FLOOR, NET_OUTPUT_SIGNS,
-                                       SLIP_SCALE,
-                                       TyreConstants, build_features, force_scale)
+from tyre_node.fusion.features import (
+    FEATURE_SIGNS,
+    FEATURES,
+    FORCE_SCALE_FLOOR,
+    MU_FLOOR,
+    NET_OUTPUT_SIGNS,
+    SLIP_SCALE,
+    TyreConstants,
+    build_features,
+    force_scale,
+)
 
 __all__ = ["CheckpointError", "LearnedFusion", "load_fusion"]
 
@@ -79,7 +87,7 @@ class LearnedFusion:
         z = (features - self._center) * self._inv_scale
         h = z[None, :, :] * self._feature_signs                      # (4, N, F)
         last = len(self._weights) - 1
-        for i, (w, b) in enumerate(zip(self._weights, self._biases)):
+        for i, (w, b) in enumerate(zip(self._weights, self._biases, strict=True)):
             h = h @ w + b
             if i < last:
                 h = np.tanh(h)
@@ -122,7 +130,8 @@ class LearnedFusion:
         wake-up; the network's numpy calls then cost the same for 1 sample or 30)."""
         rows = [self._features(*sample) for sample in samples]
         corrections = self._folded.correction(np.array([features for features, _ in rows], dtype=float))
-        return [self._guarded_one(scales, correction) for (_, scales), correction in zip(rows, corrections)]
+        return [self._guarded_one(scales, correction)
+                for (_, scales), correction in zip(rows, corrections, strict=True)]
 
     def _features(self, inp: Any, pacejka: Sequence[float], brush: Sequence[float], kappa_relaxed: float,
                   alpha_relaxed: float) -> tuple[list[float], tuple[float, float, float, float, float]]:
@@ -199,7 +208,7 @@ class _FoldedMirrorMLP:
         self.first = np.hstack([_affine(msd[:, None] * w_first, b_first - (msd * center) @ w_first, True)
                                 for msd in FEATURE_SIGNS * inv_scale])           # msd = diagonal of M_s D
         self.n_mirrors = len(FEATURE_SIGNS)
-        self.hidden = [_affine(w, b, True) for w, b in zip(weights[1:-1], biases[1:-1])]
+        self.hidden = [_affine(w, b, True) for w, b in zip(weights[1:-1], biases[1:-1], strict=True)]
         last = _affine(weights[-1], biases[-1], False)
         self.last = np.ascontiguousarray(np.vstack([last * (t / self.n_mirrors) for t in NET_OUTPUT_SIGNS]))
 

@@ -54,12 +54,21 @@ GAIN_LIMIT = 0.5
 class FusionNet(nn.Module):
     """MLP correction g with the mirror-equivariant average and the friction guard (module docstring)."""
 
+    # buffers (register_buffer below), declared for the type checker
+    center: torch.Tensor
+    scale: torch.Tensor
+    feature_signs: torch.Tensor
+    output_signs: torch.Tensor
+    R0: torch.Tensor
+    force_bound: torch.Tensor
+    moment_bound: torch.Tensor
+
     def __init__(self, center: np.ndarray, scale: np.ndarray, R0: float, force_bound: float,
                  moment_bound: float, hidden: tuple[int, ...] = DEFAULT_HIDDEN) -> None:
         super().__init__()
         sizes = (len(FEATURES), *hidden)
         layers: list[nn.Module] = []
-        for n_in, n_out in zip(sizes[:-1], sizes[1:]):
+        for n_in, n_out in zip(sizes[:-1], sizes[1:], strict=True):
             layers += [nn.Linear(n_in, n_out), nn.Tanh()]
         last = nn.Linear(sizes[-1], len(NET_OUTPUTS))
         # Start at the Magic Formula: a zero correction until the data says otherwise.

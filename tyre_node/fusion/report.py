@@ -58,6 +58,8 @@ def _transient_stream(samples: Any) -> np.ndarray:
         var = float(np.var(ref[rows, 1]))
         if var > best_var:
             best, best_var = rows, var
+    if best is None:
+        raise ValueError("no held-out samples to plot")
     return best[np.argsort(samples.stamp_ns[best], kind="stable")]
 
 
@@ -68,7 +70,7 @@ def _plot_transient(path: Path, samples: Any, predictions: dict[str, np.ndarray]
     t = (samples.stamp_ns[rows] - samples.stamp_ns[rows][0]) * 1e-9
     ref = fxfymz(samples.reference)[rows]
     fig, axes = plt.subplots(3, 1, figsize=(10, 9), sharex=True)
-    for i, (ax, ch) in enumerate(zip(axes, CHANNELS)):
+    for i, (ax, ch) in enumerate(zip(axes, CHANNELS, strict=True)):
         ax.plot(t, ref[:, i], color="0.55", lw=2.5, label="reference (plant, with sensor noise)")
         for name, pred in predictions.items():
             c, lw, ls = MODEL_STYLE[name]
@@ -89,7 +91,7 @@ def _plot_histograms(path: Path, samples: Any, predictions: dict[str, np.ndarray
 
     ref = fxfymz(samples.reference)
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-    for i, (ax, ch) in enumerate(zip(axes, CHANNELS)):
+    for i, (ax, ch) in enumerate(zip(axes, CHANNELS, strict=True)):
         errors = {n: p[:, i] - ref[:, i] for n, p in predictions.items()}
         lim = max(np.quantile(np.abs(e), 0.995) for e in errors.values())
         bins = np.linspace(-lim, lim, 81)
@@ -115,7 +117,7 @@ def _plot_scatter(path: Path, samples: Any, predictions: dict[str, np.ndarray]) 
     pick = rng.choice(len(samples), size=min(SCATTER_POINTS, len(samples)), replace=False)
     slips = (("kappa", "slip ratio κ (-)", 1.0, 0), ("alpha", "slip angle α (deg)", 180 / np.pi, 1))
     fig, axes = plt.subplots(1, 2, figsize=(13, 5))
-    for ax, (key, label, factor, col) in zip(axes, slips):
+    for ax, (key, label, factor, col) in zip(axes, slips, strict=True):
         x = samples.op[key][pick] * factor
         ax.scatter(x, ref[pick, col], s=4, color="0.5", label="reference", alpha=0.5)
         for name in ("pacejka", "brush", "fused"):

@@ -115,7 +115,8 @@ def _tensors(a: Arrays, device: torch.device) -> tuple[torch.Tensor, ...]:
                  for x in (a.features, a.pacejka, a.S, a.reference))
 
 
-def _loss(net: torch.nn.Module, x, pac, S, ref, weights) -> torch.Tensor:
+def _loss(net: torch.nn.Module, x: torch.Tensor, pac: torch.Tensor, S: torch.Tensor, ref: torch.Tensor,
+          weights: torch.Tensor) -> torch.Tensor:
     err = net(x, pac, S) - ref
     return (err * err * weights).mean(dim=0).sum()
 
@@ -169,7 +170,8 @@ def fit(train: Arrays, val: Arrays, constants: TyreConstants, config: TrainConfi
         for s in range(steps):
             idx = order[s * batch:(s + 1) * batch][my_rank::world]
             optimiser.zero_grad(set_to_none=True)
-            loss = _loss(model, *(t[idx] for t in train_t), weights)
+            x, pac, S, ref = (t[idx] for t in train_t)
+            loss = _loss(model, x, pac, S, ref, weights)
             loss.backward()
             optimiser.step()
             running += float(loss.detach())
@@ -325,8 +327,8 @@ def run_training(job: TrainJob) -> TrainOutcome:
     metrics = as_json(compare_models(predictions, fxfymz(held_out.reference)))
     replay = {"train": train_stats.as_dict(), "eval": eval_stats.as_dict() if eval_stats else None}
     info = {
-        "architecture_note": "fused = MF * (1 + bounded gain) + S * correction, mirror-averaged MLP, friction-circle guard "
-                             "(see tyre_node/fusion/network.py)",
+        "architecture_note": "fused = MF * (1 + bounded gain) + S * correction, mirror-averaged MLP, "
+                             "friction-circle guard (see tyre_node/fusion/network.py)",
         "tyre": {"name": job.tyre.name, "sha256": job.tyre.sha256}, "profile": portable_path(job.profile),
         "training": {"seed": job.config.seed, "bags": train_hashes, "eval_bags": eval_hashes,
                      "samples_fit": int(len(fit_idx)), "samples_early_stopping": int(len(val_idx)),

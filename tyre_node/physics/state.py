@@ -39,7 +39,8 @@ FIELD_CHANNELS: dict[str, str] = {f: c for c, f in CHANNEL_FIELDS.items()}
 REQUIRED_CHANNELS: tuple[str, ...] = ("slip_ratio", "slip_angle", "vertical_load")
 OPTIONAL_CHANNELS: tuple[str, ...] = tuple(c for c in CHANNEL_FIELDS if c not in REQUIRED_CHANNELS)
 KNOWN_CHANNELS = frozenset(CHANNEL_FIELDS)
-assert set(FIELD_CHANNELS) == set(WheelInput._fields), "every WheelInput field is fed by one channel"
+assert set(FIELD_CHANNELS) == set(WheelInput._fields), \
+    "every WheelInput field is fed by one channel"  # noqa: S101 — an import-time invariant of these tables
 
 # Order matters: it is the order of the checks (see module docstring).
 DROP_REASONS: tuple[str, ...] = (
@@ -114,7 +115,7 @@ class _Layout:
 _LAYOUTS: dict[tuple[str, ...], _Layout] = {}
 _LAYOUTS_MAX = 64
 # parse_state unpacks _Layout.index in this order
-assert tuple(CHANNEL_FIELDS.values()) == ("kappa", "alpha", "Fz", "gamma", "Vx", "P", "phit",
+assert tuple(CHANNEL_FIELDS.values()) == ("kappa", "alpha", "Fz", "gamma", "Vx", "P", "phit",  # noqa: S101 — import-time
                                           "road_friction", "omega")
 
 

@@ -431,7 +431,7 @@ def _conversion(key: str, factors: tuple[float, ...]) -> float:
     if dims is None:
         return 1.0
     scale = 1.0
-    for factor, exponent in zip(factors, dims):
+    for factor, exponent in zip(factors, dims, strict=True):
         if exponent:
             scale *= factor ** exponent
     return scale
@@ -468,8 +468,9 @@ def _validate(path: str, params: Mapping[str, float], key_lines: Mapping[str, in
         if not low <= params[key] <= high:
             raise TirError(path, line(key), f"{key} = {params[key]:g} {unit} (SI, after [UNITS] conversion) is "
                                             f"outside the physically sane range [{low:g}, {high:g}] {unit}")
-    for low, high in _RANGES:
-        if params[low] > params[high]:
-            raise TirError(path, line(low), f"{low} ({params[low]:g}) is above {high} ({params[high]:g})")
+    for low_key, high_key in _RANGES:
+        if params[low_key] > params[high_key]:
+            raise TirError(path, line(low_key),
+                           f"{low_key} ({params[low_key]:g}) is above {high_key} ({params[high_key]:g})")
     if params["LFZO"] <= 0.0:
         raise TirError(path, line("LFZO"), f"LFZO must be positive, got {params['LFZO']:g}")

@@ -166,7 +166,8 @@ def relax_sequence(kappa: ArrayLike, alpha: ArrayLike, Vx: ArrayLike, dt: ArrayL
     dt = np.broadcast_to(np.asarray(dt, dtype=float), n).copy()
     dt[0] = 0.0
     _check_dt(dt)
-    restart_mask = np.zeros(n, dtype=bool) if restart is None else np.broadcast_to(np.asarray(restart, dtype=bool), n).copy()
+    restart_mask = (np.zeros(n, dtype=bool) if restart is None
+                    else np.broadcast_to(np.asarray(restart, dtype=bool), n).copy())
     restart_mask[0] = True
     e_k, r_k = decay(Vx, dt, sigma_kappa)
     e_a, r_a = decay(Vx, dt, sigma_alpha)

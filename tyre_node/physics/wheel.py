@@ -33,8 +33,8 @@ from typing import Any, Literal, Mapping, NamedTuple
 
 import numpy as np
 
-from .mf import WHEEL_OUTPUTS
 from .brush import BrushParams, brush_forces, brush_params_from_mf, brush_point, twin_point
+from .mf import WHEEL_OUTPUTS
 from .transient import relax_point, relax_sequence
 
 Wrench = tuple[float, float, float, float, float, float]
@@ -82,7 +82,8 @@ class WheelModel:
         if self.relaxation_lengths is not None:
             lengths = tuple(float(v) for v in self.relaxation_lengths)
             if len(lengths) != 2 or not all(math.isfinite(v) and v >= 0.0 for v in lengths):
-                raise ValueError(f"relaxation_lengths must be two finite lengths >= 0 m, got {self.relaxation_lengths!r}")
+                raise ValueError("relaxation_lengths must be two finite lengths >= 0 m, "
+                                 f"got {self.relaxation_lengths!r}")
             object.__setattr__(self, "relaxation_lengths", lengths)
         if not (math.isfinite(self.max_gap_s) and self.max_gap_s > 0.0):
             raise ValueError(f"max_gap_s must be > 0, got {self.max_gap_s!r}")
@@ -168,7 +169,7 @@ def step(model: WheelModel, state: WheelState, inp: WheelInput, stamp_ns: int) -
     last = state.last_stamp_ns
     # restart steady: first sample, stamp backwards, or a gap longer than max_gap_s
     restarted = last is None or stamp_ns < last or (stamp_ns - last) > model._max_gap_ns
-    if restarted:
+    if restarted or last is None:  # (restarted covers it; said again so the else knows `last` is set)
         kappa_t, tan_t = inp.kappa, tan_alpha
     else:
         dt = (stamp_ns - last) * 1e-9
@@ -262,7 +263,7 @@ def replay(model: WheelModel, inputs: Mapping[str, Any], stamps_ns: Any) -> Repl
         sigma_kappa, sigma_alpha = model.relaxation_lengths
     kappa_t, alpha_t = relax_sequence(kappa, alpha, vx, dt, sigma_kappa, sigma_alpha, restart=restarted)
 
-    params = brush_params_from_mf(r, model.static_ratio) if model._brush_point_params is None else model.brush
+    params = model.brush if isinstance(model.brush, BrushParams) else brush_params_from_mf(r, model.static_ratio)
     load = np.maximum(Fz, 0.0)
     b = brush_forces(params, load, kappa_t, alpha_t)
     limited = np.asarray(r.limited, dtype=bool)

@@ -70,13 +70,14 @@ class NodeProcess:
 
     def start(self) -> "NodeProcess":
         cmd = [sys.executable, "-m", "tyre_node", "node", "--ros-args", *self.ros_args]
-        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, env=self.env,
+        self.proc = subprocess.Popen(cmd, stdout=self._log,  # noqa: S603 — sys.executable -m tyre_node, no shell stderr=subprocess.STDOUT, env=self.env,
                                      cwd=self.cwd, start_new_session=True)
         return self
 
     @property
     def pid(self) -> int:
-        assert self.proc is not None
+        if self.proc is None:
+            raise RuntimeError("the node process was never started")
         return self.proc.pid
 
     def alive(self) -> bool:
@@ -357,7 +358,7 @@ class ForceClient:
     def _spin(self) -> None:
         try:
             self.executor.spin()
-        except Exception:  # context shut down while waiting
+        except Exception:  # noqa: BLE001, S110 — the context was shut down while spinning
             pass
 
     def _on_wrench(self, wheel: str, model: str, msg: WrenchStamped) -> None:
@@ -463,7 +464,7 @@ class ForceClient:
         req = GetParameters.Request(names=list(names))
         res = self._call(self._get_client, req, timeout)
         from rclpy.parameter import parameter_value_to_python
-        return {n: parameter_value_to_python(v) for n, v in zip(names, res.values)}
+        return {n: parameter_value_to_python(v) for n, v in zip(names, res.values, strict=True)}
 
     def _call(self, client, request, timeout: float):
         if not client.wait_for_service(timeout_sec=timeout):

@@ -75,8 +75,8 @@ class ModelBundle:
 
 def fusion_function(cfg: NodeConfig, learned: "LearnedFusion | None" = None) -> FuseFunction:
     """The `fusion.method` as a function of a batch of (input, wheel output) pairs (see
-    FuseFunction): one fused wrench per pair. The blends work component by component on python floats (the same IEEE operations as
-    `physics.blends.linear_blend`, without the numpy round trip)."""
+    FuseFunction): one fused wrench per pair. The blends work component by component on python floats (the
+    same IEEE operations as `physics.blends.linear_blend`, without the numpy round trip)."""
     method = cfg.fusion_method
     if method == "pacejka":
         return lambda pairs: [out.pacejka for _, out in pairs]
@@ -111,7 +111,7 @@ def _learned_function(learned: "LearnedFusion") -> FuseFunction:
         three = fuse_many([(v, out.pacejka, out.brush, out.kappa_relaxed, out.alpha_relaxed)
                            for v, out in pairs])
         return [(fx, fy, out.pacejka[2], out.pacejka[3], out.pacejka[4], mz)
-                for (fx, fy, mz), (_, out) in zip(three, pairs)]
+                for (fx, fy, mz), (_, out) in zip(three, pairs, strict=True)]
     return fused
 
 

@@ -33,8 +33,13 @@ import rclpy
 import rclpy.exceptions
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, \
-    ParameterEvent, SetParametersResult
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterEvent,
+    SetParametersResult,
+)
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -47,8 +52,14 @@ from tyre_node import __version__
 from tyre_node.ros import diagnostics as diag
 from tyre_node.ros.cdr import decode_joint_state, wrench_stamped_packer
 from tyre_node.ros.models import ModelBuildError, ModelBundle, build_bundle
-from tyre_node.ros.params import PARAMETERS, ConfigError, NodeConfig, ParamSpec, \
-    config_from_values, params_files_from_ros_args
+from tyre_node.ros.params import (
+    PARAMETERS,
+    ConfigError,
+    NodeConfig,
+    ParamSpec,
+    config_from_values,
+    params_files_from_ros_args,
+)
 from tyre_node.ros.serving import Batch, HandOverGroup, ServingLoop, take_queued
 from tyre_node.ros.state_msg import DROP_REASONS, parse_state
 
@@ -213,7 +224,7 @@ class TyreNode(Node):
                 e.ctx.state_model = None
                 self._drop(e.ctx, "non_finite_output", f"fusion failed: {exc}", bundle)
             return
-        for e, wrench in zip(evaluated, fused):
+        for e, wrench in zip(evaluated, fused, strict=True):
             self._publish(e, wrench, bundle, recorder)
 
     def _evaluate(self, ctx: WheelContext, data: bytes, bundle: ModelBundle,
@@ -513,7 +524,7 @@ def run_node(ros_args: Sequence[str]) -> int:
     stop.install()  # before rclpy: its own handlers would shut the context mid-callback
     try:
         rclpy.init(args=[NODE_NAME, *ros_args], signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # rclpy raises its own RCLError types for bad --ros-args
+    except Exception as exc:  # noqa: BLE001 — rclpy raises its own RCLError types for bad --ros-args
         print(f"tyre node: invalid ROS arguments: {exc}", file=sys.stderr)
         return 2
     node = None

@@ -6,5 +6,5 @@ reads it from; this module re-exports it so the node's imports stay `tyre_node.r
 """
 from __future__ import annotations
 
-from tyre_node.physics.state import *  # noqa: F401,F403 - the re-export is the point
+from tyre_node.physics.state import *  # noqa: F403 - the re-export is the point
 from tyre_node.physics.state import __all__  # noqa: F401

@@ -23,9 +23,20 @@ import numpy as np
 from tyre_node.physics.state import CHANNEL_FIELDS, FIELD_CHANNELS
 from tyre_node.sim.maneuvers import Maneuver, Observation, make_maneuver
 from tyre_node.sim.plant import ROADS, WRENCH_CHANNELS, FrictionMap, PlantConfig, TyrePlant, road
-from tyre_node.sim.vehicle import (WHEELS, BodyState, VehicleParams, aero_drag, inclination_angles,
-                                   kinematic_slips, roll_angle, spin_update, split_torques,
-                                   wheel_center_velocity, wheel_loads, wheel_to_body)
+from tyre_node.sim.vehicle import (
+    WHEELS,
+    BodyState,
+    VehicleParams,
+    aero_drag,
+    inclination_angles,
+    kinematic_slips,
+    roll_angle,
+    spin_update,
+    split_torques,
+    wheel_center_velocity,
+    wheel_loads,
+    wheel_to_body,
+)
 
 # the state channels the sim publishes (no turn slip), in this order (the bags' layout)
 ALL_CHANNELS: tuple[str, ...] = tuple(FIELD_CHANNELS[f] for f in ("kappa", "alpha", "Fz", "gamma", "Vx",
@@ -114,7 +125,7 @@ class Simulator:
         fz = p.static_loads()
         gamma = inclination_angles(p, 0.0)
         vx = np.full(4, u0)
-        mu = [self.friction.mu_at(x, y, 0.0) for x, y in zip(*self._wheel_xy())]
+        mu = [self.friction.mu_at(x, y, 0.0) for x, y in zip(*self._wheel_xy(), strict=True)]
         self.re = [0.3] * 4
         for _ in range(3):  # free rolling: omega = Vx/Re, Re depends (weakly) on omega
             self.state.omega = [u0 / re for re in self.re]
@@ -130,8 +141,8 @@ class Simulator:
         """Road-frame wheel-centre positions."""
         s = self.state
         c, sn = math.cos(s.psi), math.sin(s.psi)
-        return ([s.x + c * x - sn * y for x, y in zip(self.wx, self.wy)],
-                [s.y + sn * x + c * y for x, y in zip(self.wx, self.wy)])
+        return ([s.x + c * x - sn * y for x, y in zip(self.wx, self.wy, strict=True)],
+                [s.y + sn * x + c * y for x, y in zip(self.wx, self.wy, strict=True)])
 
     def _observe(self, t: float) -> Observation:
         s = self.state
@@ -221,7 +232,8 @@ class Simulator:
         sample = self._step(record=True)
         for _ in range(self.substeps - 1):
             self._step(record=False)
-        assert sample is not None
+        if sample is None:
+            raise RuntimeError("the recording step returned no sample")
         return sample
 
     def meta(self) -> dict:

@@ -57,7 +57,8 @@ class SimPublisher:
         self.node = node
         self.wheels = tuple(wheels)
         self.channels = list(channels)
-        self.clock = node.create_publisher(Clock, "/clock", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        clock_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.clock = node.create_publisher(Clock, "/clock", clock_qos)
         self.states = [node.create_publisher(JointState, state_topic(w), qos) for w in self.wheels]
         self.references = [node.create_publisher(WrenchStamped, reference_topic(w), qos) for w in self.wheels]
         self._pack_state = [joint_state_packer(self.channels, f"wheel_{w}") for w in self.wheels]
@@ -132,7 +133,8 @@ def run(sim: Simulator, n_samples: int, realtime_factor: float = 1.0, node: Node
         raise ValueError("realtime_factor must be finite and >= 0 (0 = as fast as possible)")
     pub = SimPublisher(node, sim.channels)
     if wait_subscribers > 0 and not wait_for_subscribers(node, pub, wait_subscribers):
-        node.get_logger().warning(f"no subscriber on every state topic after {wait_subscribers:.1f} s; publishing anyway")
+        node.get_logger().warning(f"no subscriber on every state topic after {wait_subscribers:.1f} s; "
+                                  "publishing anyway")
     late, published, interrupted = 0, 0, False
     t_first = None
     wall0 = time.monotonic()

@@ -27,11 +27,12 @@ from __future__ import annotations
 import math
 from collections import namedtuple
 from functools import lru_cache
-from typing import Any, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 
-from ..tir import TyreProperties
+from tyre_node.physics.tir import TyreProperties
+
 from .inputs import EPSILON
 from .kernel import array_solver, scalar_solver
 from .modes import Modes, parse_use_mode
@@ -48,7 +49,7 @@ _INDEX = {**{c: i for i, c in enumerate(OUTPUT_COLUMNS)}, **{a: i for i, a in en
 _CHUNK = 8192  # batch points per pass: keeps the temporaries in cache
 
 
-class MFResult(namedtuple("_MFResultFields", _ATTRIBUTES + ["limited"])):
+class MFResult(namedtuple("_MFResultFields", _ATTRIBUTES + ["limited"])):  # type: ignore[misc]  # fields from OUTPUT_COLUMNS
     """One attribute per output (``a2``/``b2`` for "2a"/"2b"); ``r["2a"]`` works too."""
 
     __slots__ = ()
@@ -80,7 +81,7 @@ def _subset(outputs: tuple[str, ...]) -> tuple[tuple[int, ...], type]:
     if len(set(names)) != len(names):
         raise ValueError(f"outputs named twice in {list(outputs)}")
     keep = tuple(_INDEX[n] for n in names)
-    base = namedtuple("_MFSubsetFields", names)
+    base = namedtuple("_MFSubsetFields", names)  # type: ignore[misc]  # the caller's subset
     result = type("MFSubset", (base,), {"__slots__": (), "__getitem__": _get_by_name,
                                         "__doc__": f"Magic Formula outputs {', '.join(names)}."})
     return keep, result
@@ -99,6 +100,9 @@ def result_type(outputs: Sequence[str]) -> type:
 
 class _Params:
     """The .tir parameters as attributes, plus the parameter-only quantities the equations need."""
+
+    if TYPE_CHECKING:  # the .tir coefficients (PCX1, FNOMIN, ...) are set by name from the file
+        def __getattr__(self, name: str) -> float: ...
 
     def __init__(self, tp: TyreProperties) -> None:
         for key, value in tp.params.items():
@@ -140,13 +144,14 @@ class MagicFormula:
             # read_tir's SANE_RANGES exclude this; a hand-built TyreProperties may not
             raise ValueError(f"{tp.name}: parameter magnitudes overflow the model's derived constants "
                              "(FNOMIN, UNLOADED_RADIUS, VERTICAL_STIFFNESS: see tir.SANE_RANGES)") from None
-        self._scalar = None  # compiled on first evaluate_point (see kernel.py); batch users never pay for it
+        # compiled on first evaluate_point (see kernel.py); batch users never pay for it
+        self._scalar: Callable[..., Any] | None = None
         self._points: dict[tuple[str, ...], Callable[..., Any]] = {}
         self._last_outputs: Any = None  # identity cache of the last `outputs` argument
         self._last_point: Any = None
 
     @property
-    def _scalar_solve(self):
+    def _scalar_solve(self) -> Callable[..., Any]:
         if self._scalar is None:
             self._scalar = scalar_solver(self._p, self.modes)
         return self._scalar
@@ -173,6 +178,7 @@ class MagicFormula:
         outputs: None -> an MFResult of everything; a subset of names -> a `result_type(outputs)`.
         """
         p = self._p
+        result: type
         if outputs is None:
             keep, result, solver_fn = None, MFResult, solve
         else:
@@ -196,7 +202,7 @@ class MagicFormula:
                 omega_part = part[8] if omega is not None else None
                 values = solver_fn(p, self.modes, part[0], part[1], part[2], part[3], part[4], part[5],
                                    part[6], omega_part, part[7])
-                for out, value in zip(outs, values):
+                for out, value in zip(outs, values, strict=True):
                     out[start:start + _CHUNK] = value
         return tuple.__new__(result, [o.reshape(shape) for o in outs])
 

@@ -129,7 +129,8 @@ class _Specialise(_Bind):
         if (isinstance(node.op, ast.Pow) and isinstance(node.right, ast.Constant) and node.right.value == 2
                 and isinstance(node.left, ast.Name)):
             # x*x is the correctly rounded square, as numpy's x**2; float.__pow__ is slower
-            return ast.copy_location(ast.BinOp(left=node.left, op=ast.Mult(), right=ast.Name(node.left.id, ast.Load())), node)
+            square = ast.BinOp(left=node.left, op=ast.Mult(), right=ast.Name(node.left.id, ast.Load()))
+            return ast.copy_location(square, node)
         return self.fold_binop(node)
 
 
@@ -189,7 +190,7 @@ class _Inliner:
         self.count += 1
         assigned = _assigned_names(callee)
         # an argument passed under its own name and never re-assigned (p, m) is used as is
-        shared = {a.arg for a, value in zip(callee.args.args, call.args)
+        shared = {a.arg for a, value in zip(callee.args.args, call.args, strict=True)
                   if isinstance(value, ast.Name) and value.id == a.arg and a.arg not in assigned}
         local = (assigned | {a.arg for a in callee.args.args}) - shared
         mapping = {n: f"{n}__{callee.name}{self.count}" for n in local}
@@ -197,9 +198,10 @@ class _Inliner:
         renamer = _Rename(mapping)
         pasted = [renamer.visit(s) for s in pasted]
         binds = [ast.Assign(targets=[ast.Name(mapping[a.arg], ast.Store())], value=value)
-                 for a, value in zip(callee.args.args, call.args) if a.arg not in shared]
+                 for a, value in zip(callee.args.args, call.args, strict=True) if a.arg not in shared]
         final = pasted.pop()
-        assert isinstance(final, ast.Return)
+        if not isinstance(final, ast.Return) or final.value is None:  # _inlinable: only `return expr` ends
+            raise TypeError(f"cannot inline {callee.name}: it does not end in a return")
         return [*binds, *pasted, ast.Assign(targets=stmt.targets, value=final.value)]
 
 

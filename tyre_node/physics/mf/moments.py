@@ -73,7 +73,8 @@ def mx(p, Fz, gamma, dpi, Fy):
     return (p.UNLOADED_RADIUS * Fz * p.LMX
             * (p.QSX1 * p.LVMX - p.QSX2 * gamma * (1.0 + p.PPMX1 * dpi) - p.QSX12 * gamma * abs(gamma)
                + p.QSX3 * Fy / Fz0
-               + p.QSX4 * cos(p.QSX5 * atan((p.QSX6 * Fz / Fz0) ** 2)) * sin(p.QSX7 * gamma + p.QSX8 * atan(p.QSX9 * Fy / Fz0))
+               + p.QSX4 * cos(p.QSX5 * atan((p.QSX6 * Fz / Fz0) ** 2))
+               * sin(p.QSX7 * gamma + p.QSX8 * atan(p.QSX9 * Fy / Fz0))
                + p.QSX10 * atan(p.QSX11 * Fz / Fz0) * gamma)
             + p.UNLOADED_RADIUS * Fy * p.LMX * (p.QSX13 + p.QSX14 * abs(gamma)))  # (49)
 

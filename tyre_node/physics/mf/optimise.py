@@ -22,6 +22,7 @@ from __future__ import annotations
 import ast
 import math
 import operator
+from typing import Any
 
 _COMPARE = {ast.Eq: operator.eq, ast.NotEq: operator.ne, ast.Lt: operator.lt, ast.LtE: operator.le,
             ast.Gt: operator.gt, ast.GtE: operator.ge, ast.Is: operator.is_, ast.IsNot: operator.is_not}
@@ -58,7 +59,7 @@ def keep_outputs(func: ast.FunctionDef, keep: tuple[int, ...]) -> None:
 
 # -- fold -------------------------------------------------------------------------------------
 
-def _constant(node: ast.AST) -> tuple[bool, object]:
+def _constant(node: ast.AST) -> tuple[bool, Any]:
     if isinstance(node, ast.Constant):
         return True, node.value
     return False, None
@@ -216,13 +217,13 @@ def _split_one(stmt: ast.stmt) -> list[ast.stmt]:
     if not (isinstance(target, ast.Tuple) and isinstance(value, ast.Tuple)
             and len(target.elts) == len(value.elts) and all(isinstance(t, ast.Name) for t in target.elts)):
         return [stmt]
-    names = [t.id for t in target.elts]
+    names = [t.id for t in target.elts if isinstance(t, ast.Name)]  # all are (checked above)
     if len(set(names)) != len(names):
         return [stmt]
     for i, element in enumerate(value.elts):
         if _loads(element) & set(names[:i]):
             return [stmt]
-    return [ast.Assign(targets=[ast.Name(n, ast.Store())], value=v) for n, v in zip(names, value.elts)]
+    return [ast.Assign(targets=[ast.Name(n, ast.Store())], value=v) for n, v in zip(names, value.elts, strict=True)]
 
 
 # -- propagate --------------------------------------------------------------------------------
@@ -232,20 +233,20 @@ def propagate(func: ast.FunctionDef) -> bool:
     Returns whether anything changed."""
     counts: dict[str, int] = {}
     in_loops: set[str] = set()
-    assigns: list[ast.Assign] = []
+    assigns: list[tuple[str, ast.expr]] = []  # (name, value) of each `name = value`
     for node in ast.walk(func):
         if isinstance(node, ast.Name):
             if isinstance(node.ctx, ast.Store):
                 counts[node.id] = counts.get(node.id, 0) + 1
         elif isinstance(node, ast.Assign):
-            if len(node.targets) == 1 and isinstance(node.targets[0], ast.Name):
-                assigns.append(node)
+            target = node.targets[0]
+            if len(node.targets) == 1 and isinstance(target, ast.Name):
+                assigns.append((target.id, node.value))
         elif isinstance(node, _LOOPS):
             in_loops |= _stores(node)
     arguments = {a.arg for a in func.args.args}
-    mapping: dict[str, ast.expr] = {}
-    for node in assigns:
-        name, value = node.targets[0].id, node.value
+    mapping: dict[str, ast.Constant | ast.Name] = {}
+    for name, value in assigns:
         if counts.get(name) != 1 or name in in_loops or name in arguments:
             continue
         if isinstance(value, ast.Constant):
@@ -265,7 +266,7 @@ def propagate(func: ast.FunctionDef) -> bool:
     return True
 
 
-def _replace_loads(tree: ast.AST, mapping: dict[str, ast.expr]) -> None:
+def _replace_loads(tree: ast.AST, mapping: dict[str, ast.Constant | ast.Name]) -> None:
     """Every loaded Name in `mapping` -> (a fresh copy of) its value, in place."""
     def substitute(child: object) -> object:
         if isinstance(child, ast.Name) and child.id in mapping and isinstance(child.ctx, ast.Load):
@@ -296,7 +297,7 @@ def version(func: ast.FunctionDef) -> None:
             nested |= {n.target.id for n in ast.walk(stmt.value) if isinstance(n, ast.NamedExpr)}
         else:
             nested |= _stores(stmt)
-    current: dict[str, ast.expr] = {}
+    current: dict[str, ast.Constant | ast.Name] = {}
     counter: dict[str, int] = {}
     arguments = {a.arg for a in func.args.args}
     for stmt in func.body:
@@ -381,7 +382,8 @@ def eliminate(body: list[ast.stmt], live_out: set[str]) -> list[ast.stmt]:
             stored = set().union(*(_stores(t) for t in targets))
             if not (stored & live):
                 continue
-            walrus = {n.target.id for n in ast.walk(stmt.value) if isinstance(n, ast.NamedExpr)}
+            value = stmt.value if stmt.value is not None else ast.Constant(None)  # `x: T` has no value
+            walrus = {n.target.id for n in ast.walk(value) if isinstance(n, ast.NamedExpr)}
             live = (live - stored) | (_loads(stmt) - walrus)
             if isinstance(stmt, ast.AugAssign):
                 live |= stored

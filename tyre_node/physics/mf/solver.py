@@ -5,6 +5,7 @@ floats for the one-wheel hot path.
 """
 from __future__ import annotations
 
+from ._xp import all_, where
 from .contact import contact_patch
 from .forces import fx0, fy0, gxa, gyk, svyk
 from .inputs import basic_quantities, default_pressure, limit_inputs, non_negative_load, zero_speed_alpha
@@ -12,7 +13,6 @@ from .moments import mx, my, mz, mz_coefficients
 from .radius import effective_radius, loaded_radius_61, loaded_radius_62
 from .relaxation import relaxation
 from .turnslip import mz_zetas, spin, zeta1, zeta2_zeta3
-from ._xp import all_, where
 
 
 def solve(p, m, Fz, kappa, alpha, gamma, phit, Vx, P, omega_given, road_friction):
