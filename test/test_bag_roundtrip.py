@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from _paths import SHARED
+from _paths import BAGS
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from mcap.reader import make_reader
@@ -261,7 +261,7 @@ def test_reader_needs_no_rclpy():
     import subprocess
     import sys
     code = ("import sys; from tyre_node.bag.reader import BagReader; "
-            f"r = BagReader({str(SHARED / 'bags' / 'talker')!r}); n = sum(1 for _ in r.messages()); "
+            f"r = BagReader({str(BAGS / 'talker')!r}); n = sum(1 for _ in r.messages()); "
             "assert n == 20 and 'rclpy' not in sys.modules, sorted(m for m in sys.modules if 'rcl' in m)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr

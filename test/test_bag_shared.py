@@ -1,4 +1,4 @@
-"""Our reader on real rosbag2 bags (../shared/bags): counts and values equal rosbags' reading."""
+"""Our reader on real rosbag2 bags (test/data/bags): counts and values equal rosbags' reading."""
 from __future__ import annotations
 
 import collections
@@ -8,15 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from _paths import SHARED
+from _paths import BAGS
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from tyre_node.bag.reader import BagReader
-
-BAGS = SHARED / "bags"
 
 
 def _plain(value):
@@ -51,7 +49,7 @@ def _rosbags_messages(paths: list[Path]):
 @pytest.mark.parametrize("name, files, messages, clean", [
     ("talker", 1, 20, True), ("cdr_test", 1, 7, True), ("wbag", 5, 6074, True),
     ("multiple_files", 3, 3177, False)])  # no metadata.yaml: what a crashed rosbag2 leaves
-def test_reads_shared_bag(name, files, messages, clean):
+def test_reads_rosbag2_bag(name, files, messages, clean):
     reader = BagReader(BAGS / name)
     assert len(reader.files) == files
     assert reader.message_count == messages
@@ -91,10 +89,7 @@ def test_talker_values_equal_mcap_ros2():
 def test_values_equal_rosbags_reader(name):
     theirs = _rosbags_messages([BAGS / name])
     ours = [(m.topic, m.log_time_ns, _plain(m.msg)) for m in BagReader(BAGS / name).messages()]
-
-    def key(item):  # sort ties identically
-        return item[1], item[0], repr(item[2])
-
+    key = lambda item: (item[1], item[0], repr(item[2]))  # noqa: E731 - sort ties identically
     assert sorted(ours, key=key) == sorted(theirs, key=key)
 
 

@@ -8,13 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _paths import SHARED
+from _paths import MFEVAL, REPO, TYRES
 
 from tyre_node.physics.mf import OUTPUT_COLUMNS
 
-ROOT = Path(__file__).resolve().parents[1]
-TYRE = ROOT / "config" / "tyres" / "MagicFormula61_Paramerters.tir"
-REFERENCE = SHARED / "reference" / "mfeval" / "MagicFormula61_Paramerters__grid__um211.csv"
+ROOT = REPO
+TYRE = TYRES / "MagicFormula61_Paramerters.tir"
+REFERENCE = MFEVAL / "MagicFormula61_Paramerters__grid__um211.csv"
 TYRE_BIN = Path(sys.executable).with_name("tyre")
 INPUT_HEADER = "Fz,kappa,alpha,gamma,phit,Vx,P"
 

@@ -27,7 +27,8 @@ import pytest
 import yaml
 
 from tyre_node.bag import metadata_yaml, qos
-from tyre_node.cli.train import UserError, read_profile
+from tyre_node.core.params import ConfigError
+from tyre_node.core.profiles import read_profile
 
 REPO = Path(__file__).resolve().parent.parent
 PACKAGE_DIR = REPO / "tyre_node"
@@ -249,10 +250,10 @@ def test_qos_profile_text_refuses_hostile_yaml(tmp_path: Path) -> None:
     assert not marker.exists()
 
 
-def test_training_profile_reader_refuses_hostile_yaml(tmp_path: Path) -> None:
+def test_parameter_profile_reader_refuses_hostile_yaml(tmp_path: Path) -> None:
     marker = tmp_path / "ran"
     profile = tmp_path / "profile.yaml"
     profile.write_text("/**:\n  ros__parameters:\n    tir: " + _hostile_yaml(marker))
-    with pytest.raises(UserError, match="not valid YAML"):
+    with pytest.raises(ConfigError, match="not valid YAML"):
         read_profile(profile)
     assert not marker.exists()

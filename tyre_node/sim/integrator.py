@@ -20,11 +20,11 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from tyre_node.contract import WHEELS, WRENCH_CHANNELS
 from tyre_node.physics.state import CHANNEL_FIELDS, FIELD_CHANNELS
 from tyre_node.sim.maneuvers import Maneuver, Observation, make_maneuver
-from tyre_node.sim.plant import ROADS, WRENCH_CHANNELS, FrictionMap, PlantConfig, TyrePlant, road
+from tyre_node.sim.plant import ROADS, FrictionMap, PlantConfig, TyrePlant, road
 from tyre_node.sim.vehicle import (
-    WHEELS,
     BodyState,
     VehicleParams,
     aero_drag,
