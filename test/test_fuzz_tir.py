@@ -19,6 +19,8 @@ their own regression tests below.
 """
 from __future__ import annotations
 
+from _paths import data_files
+
 import json
 import math
 import os
@@ -36,7 +38,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 TYRES = REPO / "config" / "tyres"
-SHIPPED = sorted(TYRES.glob("*.tir"))
+SHIPPED = data_files(TYRES, "*.tir", 8)  # an empty set would fail collection, not skip
 CASE_SECONDS = 5.0  # a correct reader needs milliseconds; this bounds a hang
 # Errors that concern the whole file, so no single line can be named.
 WHOLE_FILE_ERRORS = ("required parameter", "binary data", "not a .tir file", "cannot read file", "no FITTYP")

@@ -2,6 +2,8 @@
 turn slip, road friction, broadcasting, and the float fast path == the array path (hypothesis)."""
 from __future__ import annotations
 
+from _paths import data_files
+
 import math
 from pathlib import Path
 
@@ -14,7 +16,7 @@ from tyre_node.physics.mf import OUTPUT_COLUMNS, MagicFormula, MFResult
 from tyre_node.physics.tir import read_tir
 
 TYRES = Path(__file__).resolve().parents[1] / "config" / "tyres"
-FILES = sorted(TYRES.glob("*.tir"))
+FILES = data_files(TYRES, "*.tir", 8)  # an empty set would fail collection, not skip
 BOOK = read_tir(TYRES / "PacejkaBook_Defaults.tir")  # symmetric: no shifts, E = 0
 MF61 = read_tir(TYRES / "MagicFormula61_Paramerters.tir")
 MODES = (111, 211, 121, 112, 212)
