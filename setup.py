@@ -13,7 +13,8 @@ import xml.etree.ElementTree as ET
 from setuptools import find_packages, setup
 
 PACKAGE = "tyre_node"
-VERSION = ET.parse(os.path.join(os.path.dirname(os.path.abspath(__file__)), "package.xml")).findtext("version")
+_PACKAGE_XML = os.path.join(os.path.dirname(os.path.abspath(__file__)), "package.xml")
+VERSION = ET.parse(_PACKAGE_XML).findtext("version")  # noqa: S314 — the package's own manifest, not input
 
 INSTALL_REQUIRES = [
     # ROS 2 Jazzy client library and the message packages the code imports
@@ -46,6 +47,12 @@ TESTS_REQUIRE = [
     "psutil>=7.2,<8",
     "rosbags>=0.11.9,<0.12",  # the bag oracle; 0.x minor releases change its API
 ]
+LINT_REQUIRE = [  # `make lint`; a new ruff minor release adds rules, so it is held to 0.17
+    "ruff>=0.17.5,<0.18",
+    "mypy>=2.4.1,<2.5",
+    "types-PyYAML>=6.0.12,<7",
+    "types-tqdm>=4.70,<5",
+]
 
 
 def share_tree(folder: str) -> list[tuple[str, list[str]]]:
@@ -69,7 +76,7 @@ setup(
         *share_tree("msg_defs"),
     ],
     install_requires=INSTALL_REQUIRES,
-    extras_require={"test": TESTS_REQUIRE},
+    extras_require={"test": TESTS_REQUIRE, "lint": LINT_REQUIRE},
     zip_safe=True,
     maintainer="tyre_node developers",
     description="Magic Formula, brush and learned-fusion tyre forces over ROS 2 topics",

@@ -6,7 +6,6 @@ from pathlib import Path
 
 import pytest
 import yaml
-from _paths import BAGS
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from mcap.reader import make_reader
@@ -20,6 +19,8 @@ from sensor_msgs.msg import JointState
 from tyre_node.bag import schema
 from tyre_node.bag.reader import BagReader
 from tyre_node.bag.recorder import Recorder, RecorderConfig, serialize_exact
+
+from _paths import BAGS
 
 NS = "/vehicle"
 WHEELS = ("fl", "fr", "rl", "rr")

@@ -7,12 +7,13 @@ import os
 from pathlib import Path
 
 import pytest
-from _paths import BAGS
 from mcap_ros2._dynamic import generate_dynamic
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.msg import get_types_from_msg
 
 from tyre_node.bag import cdr_size, schema
+
+from _paths import BAGS
 
 SHARE = Path(os.environ.get("AMENT_PREFIX_PATH", str(Path(__file__).parents[1] / ".venv"))).joinpath("share")
 RECORDED = ["sensor_msgs/msg/JointState", "geometry_msgs/msg/WrenchStamped",

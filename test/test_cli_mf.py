@@ -8,9 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _paths import MFEVAL, REPO, TYRES
 
 from tyre_node.physics.mf import OUTPUT_COLUMNS
+
+from _paths import MFEVAL, REPO, TYRES
 
 ROOT = REPO
 TYRE = TYRES / "MagicFormula61_Paramerters.tir"

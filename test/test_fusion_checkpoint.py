@@ -6,11 +6,12 @@ import struct
 import numpy as np
 import pytest
 import torch
-from _fusion_helpers import random_tensors
 
 from tyre_node.fusion.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, sidecar_path
 from tyre_node.fusion.features import FEATURES
 from tyre_node.fusion.inference import load_fusion
+
+from _fusion_helpers import random_tensors
 
 HIDDEN = (16, 8)
 

@@ -2,7 +2,6 @@
 import math
 
 import numpy as np
-from _fusion_helpers import CONSTANTS, random_model_outputs, random_operating_points, random_relaxed
 
 from tyre_node.fusion.features import (
     FEATURE_PARITY,
@@ -16,6 +15,8 @@ from tyre_node.fusion.features import (
     build_features,
     force_scale,
 )
+
+from _fusion_helpers import CONSTANTS, random_model_outputs, random_operating_points, random_relaxed
 
 
 def one_sample():

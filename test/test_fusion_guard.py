@@ -3,7 +3,6 @@ mirror equivariance (fused force odd in slip) and the friction bound, for any in
 import numpy as np
 import pytest
 import torch
-from _fusion_helpers import CONSTANTS, random_tensors
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -11,6 +10,8 @@ from tyre_node.fusion.checkpoint import Checkpoint
 from tyre_node.fusion.features import FORCE_SCALE_FLOOR, build_features, force_scale
 from tyre_node.fusion.inference import GAIN_LIMIT, LearnedFusion
 from tyre_node.fusion.train import net_from_tensors
+
+from _fusion_helpers import CONSTANTS, random_tensors
 
 HIDDEN = (16, 16)
 

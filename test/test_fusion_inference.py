@@ -5,12 +5,13 @@ import sys
 import numpy as np
 import pytest
 import torch
-from _fusion_helpers import CONSTANTS, random_model_outputs, random_operating_points, random_relaxed, random_tensors
 
 from tyre_node.fusion.checkpoint import save_checkpoint
 from tyre_node.fusion.features import build_features, force_scale
 from tyre_node.fusion.inference import load_fusion
 from tyre_node.fusion.train import net_from_tensors
+
+from _fusion_helpers import CONSTANTS, random_model_outputs, random_operating_points, random_relaxed, random_tensors
 
 HIDDEN = (32, 32)
 

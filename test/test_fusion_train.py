@@ -1,9 +1,10 @@
 """Training on synthetic arrays: deterministic with a seed, and it learns a known mismatch."""
 import numpy as np
-from _fusion_helpers import CONSTANTS, random_model_outputs, random_operating_points, random_relaxed
 
 from tyre_node.fusion.features import build_features, force_scale
 from tyre_node.fusion.train import Arrays, TrainConfig, fit
+
+from _fusion_helpers import CONSTANTS, random_model_outputs, random_operating_points, random_relaxed
 
 
 def arrays(seed: int, n: int) -> Arrays:

@@ -15,13 +15,14 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # DDS must never leav
 import numpy as np
 import pytest
 import torch
-from _fusion_helpers import CONSTANTS, random_model_outputs, random_operating_points, random_relaxed, random_tensors
 
 from tyre_node.fusion.channels import check_names, measured_mask, plan_channels
 from tyre_node.fusion.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from tyre_node.fusion.features import build_features, force_scale
 from tyre_node.fusion.inference import LearnedFusion, load_fusion
 from tyre_node.fusion.train import Arrays, TrainConfig, fit
+
+from _fusion_helpers import CONSTANTS, random_model_outputs, random_operating_points, random_relaxed, random_tensors
 
 torch.set_num_threads(1)
 HIDDEN = (16, 16)

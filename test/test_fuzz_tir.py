@@ -19,8 +19,6 @@ their own regression tests below.
 """
 from __future__ import annotations
 
-from _paths import data_files
-
 import json
 import math
 import os
@@ -35,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from _paths import data_files
 
 REPO = Path(__file__).resolve().parents[1]
 TYRES = REPO / "config" / "tyres"

@@ -2,8 +2,6 @@
 turn slip, road friction, broadcasting, and the float fast path == the array path (hypothesis)."""
 from __future__ import annotations
 
-from _paths import data_files
-
 import math
 from itertools import pairwise
 from pathlib import Path
@@ -15,6 +13,8 @@ from hypothesis import strategies as st
 
 from tyre_node.physics.mf import OUTPUT_COLUMNS, MagicFormula, MFResult
 from tyre_node.physics.tir import read_tir
+
+from _paths import data_files
 
 TYRES = Path(__file__).resolve().parents[1] / "config" / "tyres"
 FILES = data_files(TYRES, "*.tir", 8)  # an empty set would fail collection, not skip

@@ -18,11 +18,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _paths import MFEVAL, TYRES, data_files
 
 from tyre_node.physics.mf import OUTPUT_COLUMNS, MagicFormula
 from tyre_node.physics.mf.radius import fz62
 from tyre_node.physics.tir import read_tir
+
+from _paths import MFEVAL, TYRES, data_files
 
 CASES = data_files(MFEVAL, "*__grid__um*.csv", 10)  # a missing oracle fails collection, never skips
 INPUTS = ("in_Fz", "in_kappa", "in_alpha", "in_gamma", "in_phit", "in_Vx", "in_P")

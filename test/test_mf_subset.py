@@ -13,12 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _paths import MFEVAL, TYRES, data_files
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tyre_node.physics.mf import OUTPUT_COLUMNS, WHEEL_OUTPUTS, MagicFormula, kernel, result_type, solver
 from tyre_node.physics.tir import read_tir
+
+from _paths import MFEVAL, TYRES, data_files
 
 FILES = data_files(TYRES, "*.tir", 8)
 CASES = data_files(MFEVAL, "*__grid__um*.csv", 10)

@@ -16,8 +16,6 @@
 """
 from __future__ import annotations
 
-from _paths import BAGS, DATA, MFEVAL, REPO
-
 import ast
 import csv
 import importlib.metadata
@@ -38,6 +36,8 @@ from packaging.utils import canonicalize_name
 
 import tyre_node
 
+from _paths import BAGS, DATA, MFEVAL, REPO
+
 ROSDEP = yaml.safe_load((DATA / "rosdep" / "python.yaml").read_text())
 JAZZY = yaml.safe_load((DATA / "rosdep" / "jazzy_distribution.yaml").read_text())
 JAZZY_UBUNTU = "noble"
@@ -54,7 +54,7 @@ SOURCES = ("setup.py", "setup.cfg", "package.xml", "resource", "tyre_node", "con
 
 
 def _package_xml() -> ET.Element:
-    return ET.parse(REPO / "package.xml").getroot()
+    return ET.parse(REPO / "package.xml").getroot()  # noqa: S314 — the repository's own manifest
 
 
 def _depends(*tags: str) -> list[str]:
@@ -145,7 +145,7 @@ def test_setup_requirements_and_package_xml_declare_the_same_dependencies(listin
     assert declared == expected, f"package.xml {sorted(declared)} != setup.py {sorted(expected)}"
 
 
-@pytest.mark.parametrize("listing", ["INSTALL_REQUIRES", "TESTS_REQUIRE"])
+@pytest.mark.parametrize("listing", ["INSTALL_REQUIRES", "TESTS_REQUIRE", "LINT_REQUIRE"])
 def test_requirements_are_compatible_ranges_holding_the_pins(listing):
     pins = _pins()
     for line in _setup_list(listing):
@@ -275,7 +275,7 @@ def test_installed_tyre_mf_matches_mfeval_with_the_default_tyre(installed, tmp_p
     points = ",".join(columns) + "\n" + "".join(",".join(r[f"in_{c}"] for c in columns) + "\n" for r in rows)
     out = list(csv.DictReader(_tyre(installed, "mf", "-", "-o", "-", stdin=points, cwd=tmp_path).splitlines()))
     assert len(out) == len(rows)
-    for ours, ref in zip(out, rows):
+    for ours, ref in zip(out, rows, strict=True):
         for channel in ("Fx", "Fy", "Mz", "My", "Mx"):
             assert float(ours[channel]) == pytest.approx(float(ref[channel]), rel=1e-9, abs=1e-9), channel
 

@@ -7,10 +7,11 @@ import re
 
 import numpy as np
 import pytest
-from _paths import TYRES, data_files
 
 from tyre_node.physics.mf import MagicFormula
 from tyre_node.physics.tir import MFEVAL_DEFAULTS, TirError, TyreProperties, parse_tir, read_tir
+
+from _paths import TYRES, data_files
 
 CONFIG = TYRES
 ALL_FILES = data_files(CONFIG, "*.tir", 8)  # 5 MFeval examples + 3 Chrono files (config/tyres/SOURCES.md)
