@@ -296,7 +296,7 @@ def evaluate_file(path: str, scalar: bool = True) -> dict:
         mf = MagicFormula(tp)
     except ValueError as exc:
         return {**result, "outcome": "model_error", "message": str(exc)}
-    except BaseException as exc:  # noqa: BLE001
+    except BaseException as exc:  # noqa: BLE001 — the point of the test
         return {"outcome": "crash", "stage": "MagicFormula", "type": type(exc).__name__,
                 "traceback": traceback.format_exc()[-3000:]}
     stage = "evaluate"
@@ -318,7 +318,7 @@ def evaluate_file(path: str, scalar: bool = True) -> dict:
             state = wheel.WheelState()
             steps = [wheel.step(model, state, wheel.WheelInput(Fz=fnomin, kappa=0.05 * j, alpha=0.02),
                                 j * 1_000_000) for j in range(3)]
-    except BaseException as exc:  # noqa: BLE001
+    except BaseException as exc:  # noqa: BLE001 — the point of the test
         return {"outcome": "crash", "stage": stage, "type": type(exc).__name__,
                 "traceback": traceback.format_exc()[-3000:]}
     nominal = tuple(float(np.asarray(x)) for x in (nominal.Fx, nominal.Fy, nominal.Mz))

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
 import time
 
 import pytest
@@ -42,7 +43,7 @@ def test_a_signal_stops_the_node_cleanly_with_a_whole_bag(tmp_path, how):
         _send(proc, how)
         try:
             proc.proc.wait(timeout=15)
-        except Exception:  # noqa: BLE001
+        except subprocess.TimeoutExpired:
             pytest.fail(f"the node did not stop within 15 s of {how}:\n{proc.log_text()[-3000:]}")
         assert proc.proc.returncode == 0, (how, proc.proc.returncode, proc.log_text()[-3000:])
     [folder] = [p for p in bags.iterdir() if p.is_dir()]

@@ -45,6 +45,8 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # DDS must never leave loopback
 
 REPO = Path(__file__).resolve().parents[1]
@@ -52,11 +54,10 @@ for p in (str(REPO), str(REPO / "tools")):
     if p not in sys.path:
         sys.path.insert(0, p)
 
-import numpy as np  # noqa: E402
-
-from tyre_node import contract  # noqa: E402
-from tyre_node.contract import MODELS, WHEELS  # noqa: E402
-from tyre_node.contract import REQUIRED_CHANNELS as REQUIRED  # noqa: E402
+# after the sys.path set-up above: run as a script, the checkout's tyre_node comes first
+from tyre_node import contract  # noqa: E402 — after the sys.path set-up
+from tyre_node.contract import MODELS, WHEELS  # noqa: E402 — after the sys.path set-up
+from tyre_node.contract import REQUIRED_CHANNELS as REQUIRED  # noqa: E402 — after the sys.path set-up
 
 OPTIONAL = tuple(c for c in contract.CHANNEL_FIELDS if c not in REQUIRED)
 MAX_LAG = 600  # states per wheel the node may be behind (its subscription depth is 1000)

@@ -293,7 +293,7 @@ class Session:
         try:
             self.cfg.folder.mkdir(parents=True, exist_ok=True)
             self._open_next_file()
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:  # noqa: BLE001 — an unwritable folder pauses the recording, says why
             self._fail(exc, self.cfg.folder)
         self.send_status()
 

@@ -36,10 +36,9 @@ class ChildProcess:
         if self.log_path is not None:
             self.log_path.parent.mkdir(parents=True, exist_ok=True)
             self._log = open(self.log_path, "ab")
-        # an argv list (no shell) that the demo builds from sys.executable and its own options
-        self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=self._log,  # noqa: S603
-                                     stderr=subprocess.STDOUT if self._log else None, env=self.env,
-                                     cwd=self.cwd, start_new_session=True)
+        self.proc = subprocess.Popen(  # noqa: S603 — an argv list (no shell) the demo builds from sys.executable
+            self.argv, stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT if self._log else None,
+            env=self.env, cwd=self.cwd, start_new_session=True)
         return self
 
     @property

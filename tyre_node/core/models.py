@@ -208,7 +208,7 @@ def _smoke_test_fusion(physics: Physics, fuse: FuseFunction, defaults: ChannelDe
     try:
         out = wheel.step(physics.wheel_model, wheel.WheelState(), probe, 0)
         (fused,) = fuse([(probe, out)])
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:  # noqa: BLE001 — whatever the fusion raises is one ModelBuildError
         raise ModelBuildError(f"fusion: evaluation at FNOMIN fails: {exc}") from None
     if not all(math.isfinite(x) for x in fused):
         raise ModelBuildError("fusion: evaluation at FNOMIN gives non-finite forces")
