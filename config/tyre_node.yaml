@@ -51,6 +51,9 @@
     bad_input.max_abs_speed: 150.0          # m/s
     bad_input.max_abs_angular_speed: 2000.0 # rad/s
     bad_input.min_road_friction: 0.001      # below it the MF degenerates (NaN Mz): dropped
+    bad_input.max_channels: 64              # a state has ~10; more are refused before the names are read
+    bad_input.max_state_bytes: 8192         # CDR bytes; a larger state is refused unread (not recorded)
+    bad_input.max_abs_reference: 1000000.0  # N, N·m: a larger reference is refused (live RMSE)
 
     record.enabled: true              # record inputs, outputs, /diagnostics and parameter events
     record.dir: "bags"                # relative to the working directory

@@ -3,16 +3,18 @@
 Two kinds of input, mixed at random over the 4 wheels (numpy RNG, seeded, so a run repeats):
 - named records (sensor_msgs/JointState): valid states, and every documented fault -- missing or
   duplicate channels, names/values of different lengths, NaN / inf, negative or absurd loads,
-  absurd slips, speeds and values, unknown / empty / long / non-ASCII channel names, empty
-  messages, hundreds of channels;
+  absurd slips, speeds and values, unknown / empty / long / non-ASCII channel names, ever new
+  unknown names, empty messages, hundreds of channels (above `bad_input.max_channels`) and
+  thousands (above `bad_input.max_state_bytes`);
 - raw CDR published as bytes on the state topics: random bytes, truncated and bit-flipped
-  serializations of valid states, and impossible sequence lengths.
+  serializations of valid states, impossible sequence lengths, and required channel names with
+  an embedded NUL and more bytes after it (`slip_ratio\\0junk`).
 
 The node subscribes raw, so every message published reaches its callback and is counted as an
-input. The prediction for every message comes from the node's documented rules: bytes that are
-not a JointState are `malformed_cdr` (decided here with the same typesupport,
-rclpy.serialization, on the payload zero-padded to a multiple of 4 bytes, as DDS delivers it);
-the rest go through `tyre_node.ros.state_msg.parse_state` with the node's default limits. The node
+input. The prediction for every message comes from the node's documented rules (`predict`): too
+big (bytes, channel count), then not a JointState (`malformed_cdr`, on the payload zero-padded to
+a multiple of 4 bytes, as DDS delivers it), then `tyre_node.ros.state_msg.parse_state` with the
+node's default limits. The node
 runs in its own process. The run fails unless: the node is alive at the end, it counted exactly
 the messages sent, its drop counters per reason equal the prediction exactly (only
 `non_finite_output`, decided by the physics, is not predicted), it published exactly one fused /
@@ -108,7 +110,11 @@ def random_record(rng: np.random.Generator) -> tuple[list[str], list[float]]:
     elif kind < 0.24:
         names = []                                                                 # empty message
     elif kind < 0.25:
-        names += [f"extra_{k}" for k in range(int(rng.integers(100, 400)))]      # very many channels
+        names += [f"extra_{k}" for k in range(int(rng.integers(100, 400)))]      # too many channels
+    elif kind < 0.255:
+        names += [f"x{k}" for k in range(int(rng.integers(2000, 20000)))]        # oversized state
+    elif kind < 0.285:                                                             # ever new unknown names
+        names += [f"u{int(rng.integers(1 << 62)):x}" for _ in range(int(rng.integers(10, 50)))]
     order = rng.permutation(len(names))
     names = [str(names[k]) for k in order]
     values = [_value(rng, n) for n in names]
@@ -117,19 +123,44 @@ def random_record(rng: np.random.Generator) -> tuple[list[str], list[float]]:
     return names, values
 
 
-def _as_delivered(data: bytes, deserialize_message, msg_type):
-    """What the node's callback will decode from `data`, or None when it is not a message of
-    `msg_type` (the node counts it as malformed_cdr). DDS zero-pads every serialized payload to a
-    multiple of 4 bytes, so some truncated messages arrive whole enough to deserialize."""
+def predict(data: bytes, defaults, limits) -> str:
+    """The drop reason (or "accepted") of the state bytes `data` by the node's documented rules:
+    size and channel count first, unread (`screen_joint_state`), then not a JointState
+    (`malformed_cdr`: the node's reader, which test_node_cdr holds to rclpy's typesupport and whose
+    names are the bytes received), then `parse_state`. DDS zero-pads every payload to a multiple
+    of 4 bytes, so the prediction reads the padded bytes, as the node does."""
+    from tyre_node.ros.cdr import screen_joint_state
+    from tyre_node.ros.node import read_joint_state
+    from tyre_node.ros.state_msg import parse_state
+
     padded = data + b"\0" * (-len(data) % 4)
+    screened = screen_joint_state(padded, limits.max_state_bytes, limits.max_channels)
+    if screened is not None:
+        return screened[0]
     try:
-        return deserialize_message(padded, msg_type)
+        _, _, names, values = read_joint_state(padded)
     except Exception:  # noqa: BLE001 - any exception: the node catches them all the same way
-        return None
+        return "malformed_cdr"
+    return parse_state(names, values, defaults, limits).reason or "accepted"
+
+
+def _nul_named(rng: np.random.Generator) -> bytes:
+    """A state whose required channel name has a NUL and more bytes after it (`slip_ratio\\0junk`):
+    rclpy reads it as the channel, the node must not."""
+    from tyre_node.ros.cdr import joint_state_packer
+
+    names = list(REQUIRED)
+    which = int(rng.integers(len(names)))
+    tail = ["junk", "", "x" * 40, "slip_ratio"][int(rng.integers(4))]
+    names[which] += "\x01" + tail
+    data = joint_state_packer(names)(1, 2, [0.05, 0.01, 4000.0])
+    return data.replace(names[which].encode(), names[which].replace("\x01", "\x00", 1).encode(), 1)
 
 
 def _raw_garbage(rng: np.random.Generator, valid: bytes) -> bytes:
-    kind = int(rng.integers(5))
+    kind = int(rng.integers(6))
+    if kind == 5:
+        return _nul_named(rng)
     if kind == 0:
         return rng.integers(0, 256, int(rng.integers(0, 300)), dtype=np.uint8).tobytes()
     if kind == 1:
@@ -171,14 +202,14 @@ class _Outputs:
 
 def fuzz(n_messages: int, seed: int = 0, raw_share: float = 0.2, progress: bool = True,
          probe_empty: bool = True) -> FuzzResult:
-    from rclpy.serialization import deserialize_message, serialize_message
+    from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
     from soak import diag_counters
 
     from tyre_node.ros.harness import LoadDriver, NodeProcess, wait_for_count
     from tyre_node.ros.node import reliable_qos
-    from tyre_node.ros.state_msg import DROP_REASONS, ChannelDefaults, InputLimits, parse_state
+    from tyre_node.ros.state_msg import DROP_REASONS, ChannelDefaults, InputLimits
 
     rng = np.random.default_rng(seed)
     limits = InputLimits()
@@ -207,24 +238,17 @@ def fuzz(n_messages: int, seed: int = 0, raw_share: float = 0.2, progress: bool 
                         data = b"\0"
                         result.empty_replaced += 1
                     result.raw_sent += 1
-                    driver.pubs[wheel].publish(data)
-                    decoded = _as_delivered(data, deserialize_message, JointState)
-                    if decoded is None:
-                        result.malformed_cdr += 1
-                        result.sent += 1
-                        delivered[wheel] += 1
-                        result.predicted["malformed_cdr"] += 1
-                        continue
-                    names, values = list(decoded.name), list(decoded.position)
                 else:
-                    names, values = random_record(rng)
-                    msg.name, msg.position = names, values
+                    msg.name, msg.position = random_record(rng)
                     msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
-                    driver.pubs[wheel].publish(msg)
+                    data = serialize_message(msg)
+                driver.pubs[wheel].publish(data)
                 result.sent += 1
                 delivered[wheel] += 1
-                parsed = parse_state(names, values, defaults, limits)
-                result.predicted[parsed.reason or "accepted"] += 1
+                reason = predict(data, defaults, limits)
+                result.predicted[reason] += 1
+                if reason == "malformed_cdr":
+                    result.malformed_cdr += 1
                 if i % 500 == 499:
                     _throttle(driver, delivered, proc, diag_counters)
                     if progress and i % 10000 == 9999:

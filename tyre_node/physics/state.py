@@ -43,6 +43,8 @@ assert set(FIELD_CHANNELS) == set(WheelInput._fields), "every WheelInput field i
 
 # Order matters: it is the order of the checks (see module docstring).
 DROP_REASONS: tuple[str, ...] = (
+    "oversized_state",    # the message is larger than limits.max_state_bytes (checked by the node, unread)
+    "too_many_channels",  # it names more than limits.max_channels (checked by the node before the names)
     "malformed_cdr",      # the bytes received are not a JointState (checked by the node)
     "length_mismatch",    # len(name) != len(position)
     "duplicate_channel",  # one channel named twice: ambiguous
@@ -73,6 +75,11 @@ class InputLimits:
     max_abs_turn_slip: float = 10.0         # 1/m
     min_road_friction: float = 1.0e-3       # - (a friction of ~0 makes the MF's Mz NaN)
     max_road_friction: float = 5.0          # -
+    # A state has about 10 channels (a few hundred bytes): far larger ones are garbage, and are
+    # refused before their names are decoded, so that they cost no other wheel a state.
+    max_channels: int = 64
+    max_state_bytes: int = 8192             # CDR bytes of one state message
+    max_abs_reference: float = 1.0e6        # N, N·m: a larger reference force or moment is refused
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,6 +151,8 @@ def _new_layout(names: tuple[str, ...]) -> _Layout:
 def parse_state(names: Sequence[str], positions: Sequence[float], defaults: ChannelDefaults,
                 limits: InputLimits) -> ParseResult:
     """Turn a JointState's `name`/`position` into `StateValues`, or say why it cannot be used."""
+    if len(names) > limits.max_channels:
+        return _rejected("too_many_channels", f"{len(names)} channels > {limits.max_channels}")
     if len(names) != len(positions):
         return _rejected("length_mismatch", f"{len(names)} names but {len(positions)} positions")
     layout = _layout(names)

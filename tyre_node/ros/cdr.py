@@ -136,6 +136,27 @@ def _string_at(data: bytes, off: int, end: int) -> tuple[str, int] | None:
     return raw.decode("ascii"), stop
 
 
+def screen_joint_state(data: bytes, max_bytes: int, max_channels: int) -> tuple[str, str] | None:
+    """(drop reason, detail) when JointState bytes are too big to be a state, judged without
+    decoding them: their size, then the count of `name` (read from its place after the
+    frame_id). None when they pass (or the count cannot be read: the decoder judges those)."""
+    size = len(data)
+    if size > max_bytes:
+        return "oversized_state", f"{size} bytes > {max_bytes}"
+    if size < 20 or data[0] != 0:
+        return None
+    u32 = _U32 if data[1] & 1 else _U32_BE
+    (frame_length,) = u32.unpack_from(data, 12)
+    off = 16 + frame_length
+    off += -(off - 4) % 4
+    if off + 4 > size:
+        return None
+    (count,) = u32.unpack_from(data, off)
+    if count > max_channels:
+        return "too_many_channels", f"{count} channels > {max_channels}"
+    return None
+
+
 def joint_state_names(data: bytes) -> tuple[str, ...] | None:
     """The `name` strings of JointState CDR bytes (little or big endian) exactly as received, or
     None if they cannot be read. rclpy ends a string at its first NUL, so `slip_ratio\\0junk`

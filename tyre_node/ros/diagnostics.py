@@ -75,15 +75,74 @@ class ReferenceTracker:
         return len(self._errors)
 
 
+class StampGaps:
+    """Gaps in a wheel's stamp sequence: states that never reached the node (lost before it, e.g.
+    overwritten in a DDS history during a burst), seen as a stamp step far longer than the usual
+    one. The usual step is a running average of the steps that are not gaps."""
+    GAP_FACTOR = 2.5     # a step this many times the usual one is a gap
+    PAUSE_S = 1.0        # a longer gap is a pause of the sender: counted, no states estimated missing, step relearnt
+    __slots__ = ("step_ns", "count", "missing", "largest_ns")
+
+    def __init__(self) -> None:
+        self.step_ns = 0.0
+        self.count = 0
+        self.missing = 0     # states estimated missing in the gaps up to PAUSE_S
+        self.largest_ns = 0
+
+    def add(self, dt_ns: int) -> None:
+        """One step between consecutive stamps (> 0)."""
+        step = self.step_ns
+        if step > 0.0 and dt_ns > self.GAP_FACTOR * step:
+            self.count += 1
+            if dt_ns > self.largest_ns:
+                self.largest_ns = dt_ns
+            if dt_ns <= self.PAUSE_S * 1e9:
+                self.missing += round(dt_ns / step) - 1
+            else:
+                self.step_ns = 0.0  # after a pause the sender may run at another rate: learn it again
+        else:
+            self.step_ns = dt_ns if step == 0.0 else step + 0.05 * (dt_ns - step)
+
+
+class LogThrottle:
+    """Which warnings get a log line: one per key (a wheel and a reason) per period, and at most
+    `total` lines in all per period, so a flood on every wheel at once stays a few lines too. The
+    others are counted, and the next line of their key says how many there were."""
+
+    def __init__(self, total: int = 20) -> None:
+        self.total = total
+        self._last: dict[tuple[str, str], float] = {}
+        self._suppressed: Counter = Counter()
+        self._window_start = -1e18
+        self._in_window = 0
+
+    def admit(self, key: tuple[str, str], now_s: float, period_s: float) -> int | None:
+        """None: stay quiet (counted); otherwise the count of lines left out for `key` since its last."""
+        if now_s - self._last.get(key, -1e18) < period_s:
+            self._suppressed[key] += 1
+            return None
+        if now_s - self._window_start >= period_s:
+            self._window_start, self._in_window = now_s, 0
+        if self._in_window >= self.total:
+            self._suppressed[key] += 1
+            return None
+        self._in_window += 1
+        self._last[key] = now_s
+        return self._suppressed.pop(key, 0)
+
+
 @dataclass
 class WheelStats:
     """Counters of one wheel since the node started (plus the count at the last report, for rates)."""
     inputs: int = 0
     outputs: int = 0
     limited: int = 0
-    references_rejected: int = 0  # NaN/inf or undeserializable references (not in the RMSE)
+    references_rejected: int = 0  # NaN/inf, absurd or undeserializable references (not in the RMSE)
+    references_absurd: int = 0    # of those: a value beyond bad_input.max_abs_reference
     stamp_backwards: int = 0      # accepted states stamped earlier than the one before
     transient_restarts: int = 0   # the transient slip state restarted (stamp back or gap)
+    unknown_channel_states: int = 0  # accepted or not, states that named a channel the node does not know
+    stamp_gaps: StampGaps = field(default_factory=StampGaps)
     drops: Counter = field(default_factory=Counter)
     last_report_inputs: int = 0
     last_report_drops: int = 0
@@ -140,6 +199,11 @@ def wheel_status(node_name: str, wheel: str, frame_id: str, stats: WheelStats,
         _kv("brush_mode", model.brush_mode), _kv("pacejka_transient", model.pacejka_transient),
         _kv("references", tracker.references), _kv("reference_pairs", tracker.pairs),
         _kv("references_rejected", stats.references_rejected),
+        _kv("references_absurd", stats.references_absurd),
+        _kv("unknown_channel_states", stats.unknown_channel_states),
+        _kv("stamp_gaps", stats.stamp_gaps.count),
+        _kv("stamp_gaps.missing_estimate", stats.stamp_gaps.missing),
+        _kv("stamp_gaps.largest_s", stats.stamp_gaps.largest_ns / 1e9),
         _kv("rmse_window", tracker.window_count),
         *_rmse_values(tracker.rmse()),
     ]

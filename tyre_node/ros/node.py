@@ -45,7 +45,7 @@ from sensor_msgs.msg import JointState
 
 from tyre_node import __version__
 from tyre_node.ros import diagnostics as diag
-from tyre_node.ros.cdr import decode_joint_state, joint_state_names, wrench_stamped_packer
+from tyre_node.ros.cdr import decode_joint_state, joint_state_names, screen_joint_state, wrench_stamped_packer
 from tyre_node.ros.models import ModelBuildError, ModelBundle, build_bundle
 from tyre_node.ros.params import PARAMETERS, ConfigError, NodeConfig, ParamSpec, \
     config_from_values, params_files_from_ros_args
@@ -53,6 +53,10 @@ from tyre_node.ros.serving import Batch, HandOverGroup, ServingLoop, take_queued
 from tyre_node.ros.state_msg import DROP_REASONS, parse_state
 
 NODE_NAME = "tyre_node"
+# Unknown channel names remembered per wheel (each is warned about once while there is room; beyond
+# it, the warning is only throttled): a sender of ever new names must not grow the node's memory.
+MAX_REMEMBERED_UNKNOWN = 256
+MAX_LOGGED_NAMES = 8  # unknown names quoted in one warning line, each cut to 64 characters
 OUTPUT_MODELS: tuple[str, ...] = ("fused", "pacejka", "brush")  # publish order: fused first
 
 
@@ -82,9 +86,7 @@ class WheelContext:
     tracker: diag.ReferenceTracker = field(default_factory=lambda: diag.ReferenceTracker(1000))
     wheel_state: Any = None
     state_model: Any = None  # the WheelModel `wheel_state` belongs to
-    warned_unknown: set[str] = field(default_factory=set)
-    last_log: dict[str, float] = field(default_factory=dict)
-    suppressed: dict[str, int] = field(default_factory=dict)
+    warned_unknown: set[str] = field(default_factory=set)  # at most MAX_REMEMBERED_UNKNOWN names
 
 
 class _Evaluated(NamedTuple):
@@ -125,6 +127,7 @@ class TyreNode(Node):
         self._recorder = None
         self._serve_lock = threading.Lock()
         self._serving_group = HandOverGroup()  # the wheels' subscriptions, see serving_loop()
+        self._log_throttle = diag.LogThrottle()
         self._qos = reliable_qos(cfg.qos_depth)
         self._wheels = [self._make_wheel(i, w, cfg) for i, w in enumerate(cfg.wheels)]
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", self._qos)
@@ -221,23 +224,33 @@ class TyreNode(Node):
         """Record, decode, check and evaluate one state's physics; None if it is dropped."""
         stats = ctx.stats
         stats.inputs += 1
-        if recorder is not None:
+        limits = bundle.config.limits
+        # far too big to be a state: refused unread (and an oversized one unrecorded: the recorder's
+        # queue is bounded in messages, not bytes), so that it costs no other wheel a state
+        screened = screen_joint_state(data, limits.max_state_bytes, limits.max_channels)
+        if recorder is not None and (screened is None or screened[0] != "oversized_state"):
             recorder.write(ctx.state_topic, data, time.time_ns())
+        if screened is not None:
+            self._drop(ctx, screened[0], screened[1], bundle)
+            return None
         try:
             sec, nanosec, names, positions = read_joint_state(data)
         except Exception as exc:  # noqa: BLE001 - any byte string may arrive on a raw subscription
             self._drop(ctx, "malformed_cdr", f"not a JointState: {exc}", bundle)
             return None
-        parsed = parse_state(names, positions, bundle.defaults, bundle.config.limits)
+        parsed = parse_state(names, positions, bundle.defaults, limits)
         if parsed.unknown:
-            self._warn_unknown(ctx, parsed.unknown)
+            self._warn_unknown(ctx, parsed.unknown, bundle)
         if parsed.values is None:
             self._drop(ctx, parsed.reason, parsed.detail, bundle)
             return None
         stamp_ns = sec * 1_000_000_000 + nanosec
         last = stats.last_stamp_ns
-        if last is not None and stamp_ns < last:
-            stats.stamp_backwards += 1
+        if last is not None:
+            if stamp_ns < last:
+                stats.stamp_backwards += 1
+            elif stamp_ns > last:
+                stats.stamp_gaps.add(stamp_ns - last)
         stats.last_stamp_ns = stamp_ns
         if ctx.state_model is not bundle.physics.wheel_model:
             ctx.wheel_state, ctx.state_model = bundle.new_state(), bundle.physics.wheel_model
@@ -301,24 +314,38 @@ class TyreNode(Node):
         if not diag.finite6(values):
             ctx.stats.references_rejected += 1
             return
+        if max(map(abs, values)) > self._bundle.config.limits.max_abs_reference:
+            ctx.stats.references_rejected += 1  # 1e300 would make the live RMSE inf for a whole window
+            ctx.stats.references_absurd += 1
+            return
         ctx.tracker.add_reference(stamp_to_ns(msg.header.stamp), values)
 
     def _drop(self, ctx: WheelContext, reason: str, detail: str, bundle: ModelBundle) -> None:
         ctx.stats.drops[reason] += 1
-        now = time.monotonic()
-        if now - ctx.last_log.get(reason, -1e18) < bundle.config.log_throttle:
-            ctx.suppressed[reason] = ctx.suppressed.get(reason, 0) + 1
-            return
-        more = ctx.suppressed.pop(reason, 0)
-        ctx.last_log[reason] = now
-        suffix = f" ({more} more since the last such line)" if more else ""
-        self.get_logger().warning(f"wheel {ctx.name}: dropped a state ({reason}: {detail}){suffix}")
+        self._warn(ctx, reason, f"dropped a state ({reason}: {detail})", bundle)
 
-    def _warn_unknown(self, ctx: WheelContext, names: tuple[str, ...]) -> None:
-        new = [n for n in names if n not in ctx.warned_unknown]
-        if new:
-            ctx.warned_unknown.update(new)
-            self.get_logger().warning(f"wheel {ctx.name}: ignoring unknown state channel(s) {new}")
+    def _warn_unknown(self, ctx: WheelContext, names: tuple[str, ...], bundle: ModelBundle) -> None:
+        """Warn about unknown channel names once each, within a bounded memory of names."""
+        ctx.stats.unknown_channel_states += 1
+        remembered = ctx.warned_unknown
+        new = [n for n in names if n not in remembered]
+        if not new:
+            return
+        shown = [n if len(n) <= 64 else n[:64] + "..." for n in new[:MAX_LOGGED_NAMES]]
+        more = f" and {len(new) - len(shown)} more" if len(new) > len(shown) else ""
+        if self._warn(ctx, "unknown_channel", f"ignoring unknown state channel(s) {shown}{more}", bundle):
+            room = MAX_REMEMBERED_UNKNOWN - len(remembered)
+            if room > 0:  # names not remembered (no room, or not logged yet) are warned about again, throttled
+                remembered.update(new[:min(room, len(shown))])
+
+    def _warn(self, ctx: WheelContext, key: str, text: str, bundle: ModelBundle) -> bool:
+        """A warning about one wheel's input, throttled per wheel and reason and in total; True if logged."""
+        left_out = self._log_throttle.admit((ctx.name, key), time.monotonic(), bundle.config.log_throttle)
+        if left_out is None:
+            return False
+        suffix = f" ({left_out} more since the last such line)" if left_out else ""
+        self.get_logger().warning(f"wheel {ctx.name}: {text}{suffix}")
+        return True
 
     # ------------------------------------------------------------------ diagnostics
     def publish_diagnostics(self) -> DiagnosticArray:

@@ -1,0 +1,191 @@
+"""Floods from one wheel against a real node over real DDS (issue 14, defects 5, 6, 7 and "Also").
+
+- Oversized states (1e5 channels, ~2 MB) and states naming hundreds of channels on `fl` cost the
+  other wheels nothing: every state of fr, rl and rr is answered, without a long gap, and the node
+  counts fl's garbage as `oversized_state` / `too_many_channels` (refused before its names are
+  decoded).
+- Ever new unknown channel names do not grow the node's memory or its log: the remembered names
+  are bounded and the warning throttled.
+- A finite but absurd reference (1e300) is refused and counted (`references_absurd`); the live
+  RMSE stays finite.
+- A gap in a wheel's stamp sequence (states that never reached the node) shows in /diagnostics.
+"""
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tyre_node.ros.harness import ForceClient, NodeProcess, diagnostics_values, run_paced
+
+WHEELS = ("fl", "fr", "rl", "rr")
+GOOD = {"slip_ratio": 0.03, "slip_angle": 0.02, "vertical_load": 4000.0}
+REQUIRED = list(GOOD)
+
+
+# fl's garbage from a process of its own (so that its 2 MB messages cost this process nothing):
+# 10 states of 1e5 channels at once, then 290 of 200 channels, during the 3 s paced run of the other wheels
+FLOOD = """
+import time, rclpy
+from sensor_msgs.msg import JointState
+from tyre_node.ros.cdr import joint_state_packer
+from tyre_node.ros.node import reliable_qos
+required = ["slip_ratio", "slip_angle", "vertical_load"]
+huge = joint_state_packer(required + [f"x{k}" for k in range(100_000)])(1, 0, [0.03, 0.02, 4000.0] + [0.0] * 100_000)
+many = joint_state_packer(required + [f"e{k}" for k in range(200)])(1, 0, [0.03, 0.02, 4000.0] + [0.0] * 200)
+assert len(huge) > 1_000_000 and len(many) < 8192
+rclpy.init()
+node = rclpy.create_node("flood")
+pub = node.create_publisher(JointState, "/wheels/fl/state", reliable_qos(2000))
+deadline = time.monotonic() + 20
+while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+    time.sleep(0.05)
+print("ready", flush=True)
+time.sleep(0.3)
+for _ in range(10):   # the issue's probe: ten states of 1e5 channels at once
+    pub.publish(huge)
+for _ in range(290):
+    pub.publish(many)
+    time.sleep(0.008)
+time.sleep(1.0)
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+
+@pytest.fixture(scope="module")
+def node():
+    with NodeProcess(["-p", "diagnostics.period:=0.25",  # the default qos.depth (100): a stall loses states
+                      "-p", "record.enabled:=false"]) as proc:
+        client = ForceClient(WHEELS, depth=2000)
+        try:
+            client.wait_for_node(proc=proc)
+            yield proc, client
+        finally:
+            client.close()
+
+
+def _wheel(client: ForceClient, wheel: str) -> dict[str, str]:
+    diag = diagnostics_values(client.latest_diagnostics(after_ns=time.time_ns(), timeout=5.0))
+    return diag[f"/tyre_node: wheel {wheel}"]
+
+
+def _rss_kib(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    raise AssertionError("no VmRSS")
+
+
+def _largest_gap_s(client: ForceClient, wheel: str) -> float:
+    got = sorted((r.recv_ns, r.stamp_ns) for r in client.snapshot()[(wheel, "fused")])
+    gaps = sorted(((b[0] - a[0]) / 1e9, i, (a[1] - got[0][1]) / 1e9) for i, (a, b) in enumerate(zip(got, got[1:])))
+    print(wheel, gaps[-3:])
+    return gaps[-1][0] if gaps else 0.0
+
+
+@pytest.mark.timeout(120)
+def test_one_wheels_oversized_states_cost_the_other_wheels_nothing(node):
+    proc, client = node
+    client.clear()
+    before = {k: int(v) for k, v in _wheel(client, "fl").items() if k.startswith("dropped.")}
+    flooder = subprocess.Popen([sys.executable, "-c", FLOOD], stdout=subprocess.PIPE, text=True)
+    assert flooder.stdout.readline().strip() == "ready"
+    others = WHEELS[1:]
+    ticks = run_paced(lambda i: [client.publish_state(w, GOOD, stamp_ns=10**12 + i * 5_000_000) for w in others],
+                      3.0, 200.0)
+    assert flooder.wait(timeout=60) == 0
+    client.wait_until(lambda: all(client.count(w, "fused") >= ticks for w in others), 30, proc,
+                      "every state of the other wheels answered")
+    gaps = {w: _largest_gap_s(client, w) for w in others}
+    fl = _wheel(client, "fl")
+    oversized = int(fl["dropped.oversized_state"]) - before.get("dropped.oversized_state", 0)
+    too_many = int(fl["dropped.too_many_channels"]) - before.get("dropped.too_many_channels", 0)
+    print(f"{ticks} ticks on {others}: all answered; largest output gap {gaps}; fl: {oversized} oversized, "
+          f"{too_many} with too many channels")
+    assert oversized == 10 and too_many == 290, fl
+    assert all(client.count(w, "fused") == ticks for w in others)
+    assert max(gaps.values()) < 0.5, gaps  # main: gaps up to 1.1 s while the names were decoded
+
+
+@pytest.mark.timeout(120)
+def test_ever_new_unknown_names_grow_neither_memory_nor_log(node):
+    proc, client = node
+    client.clear()
+    rss0 = _rss_kib(proc.pid)
+    lines0 = proc.log_text().count("unknown state channel")
+    n, per_state = 1500, 60  # 90 000 names never seen before, within bad_input.max_channels
+    for i in range(n):
+        names = REQUIRED + [f"u{i}_{k}_{'y' * 40}" for k in range(per_state)]
+        client.publish_state("fl", names=names, positions=[0.03, 0.02, 4000.0] + [0.0] * per_state,
+                             stamp_ns=2 * 10**12 + i * 10**6)
+        if i % 50 == 49:  # at most ~50 in flight: the node's qos.depth is 100
+            client.wait_until(lambda: client.count("fl", "fused") >= i - 49, 30, proc, "answers")
+    client.wait_until(lambda: client.count("fl", "fused") >= n, 60, proc, "every state answered")
+    time.sleep(0.3)
+    rss = _rss_kib(proc.pid) - rss0
+    lines = proc.log_text().count("unknown state channel") - lines0
+    fl = _wheel(client, "fl")
+    print(f"{n} states x {per_state} new unknown names: RSS {rss:+d} KiB, {lines} warning lines; "
+          f"unknown_channel_states {fl['unknown_channel_states']}")
+    assert lines <= 4, lines          # throttled: one line per diagnostics.log_throttle (5 s)
+    assert rss < 8 * 1024, rss        # main: every name remembered (+ log lines of 60 names each)
+    assert int(fl["unknown_channel_states"]) >= n
+
+
+@pytest.mark.timeout(60)
+def test_an_absurd_reference_is_refused_and_counted(node):
+    proc, client = node
+    before = int(_wheel(client, "fr")["references_absurd"])
+    for i, value in enumerate((1e300, -1e7, 2000.0)):
+        stamp = 3 * 10**12 + i * 10**9
+        client.publish_state("fr", GOOD, stamp_ns=stamp)
+        client.publish_reference("fr", stamp, (value, 0.0, 4000.0, 0.0, 0.0, 0.0))
+    client.wait_until(lambda: int(_wheel(client, "fr")["reference_pairs"]) >= 1
+                      and int(_wheel(client, "fr")["references_absurd"]) >= before + 2, 10, proc, "the pair")
+    fr = _wheel(client, "fr")
+    assert int(fr["references_absurd"]) == before + 2, fr
+    assert math.isfinite(float(fr["rmse.fused.Fx"])), fr
+
+
+@pytest.mark.timeout(60)
+def test_a_gap_in_the_stamp_sequence_shows_in_diagnostics(node):
+    proc, client = node
+    client.clear()
+    stamps = [4 * 10**12 + i * 1_000_000 for i in range(200) if not 100 <= i < 120]  # 20 states never sent
+    client.publish_state("rr", GOOD, stamp_ns=stamps[0])  # after the earlier tests' stamps: a pause
+    client.wait_until(lambda: client.count("rr", "fused") == 1, 20, proc, "the first answer")
+    before = _wheel(client, "rr")
+    for i, s in enumerate(stamps[1:]):
+        client.publish_state("rr", GOOD, stamp_ns=s)
+        if i % 20 == 19:
+            time.sleep(0.01)
+    client.wait_until(lambda: client.count("rr", "fused") >= len(stamps), 20, proc, "answers")
+    rr = _wheel(client, "rr")
+    assert int(rr["stamp_gaps"]) - int(before["stamp_gaps"]) == 1, rr
+    missing = int(rr["stamp_gaps.missing_estimate"]) - int(before["stamp_gaps.missing_estimate"])
+    assert missing == 20, rr
+
+
+def test_log_throttle_bounds_lines_per_wheel_and_in_total():
+    from tyre_node.ros.diagnostics import LogThrottle
+
+    throttle = LogThrottle(total=20)
+    admitted = [(str(w), r) for t in range(100) for w in range(50) for r in ("a", "b")
+                if throttle.admit((str(w), r), t * 0.01, 5.0) is not None]
+    assert len(admitted) == 20  # 100 wheel/reason keys flooding for 1 s: one period, 20 lines in all
+    assert len(set(admitted)) == 20  # and each key at most once per period
+    assert throttle.admit(admitted[0], 5.0, 5.0) == 99  # its next line says how many were left out
+
+
+def test_stamp_gaps_estimate_the_states_missing():
+    from tyre_node.ros.diagnostics import StampGaps
+
+    gaps = StampGaps()
+    for dt in [1_000_000] * 50 + [6_000_000] + [1_000_000] * 50 + [2 * 10**9] + [4_000_000] * 10 + [12_000_000]:
+        gaps.add(dt)
+    assert (gaps.count, gaps.missing, gaps.largest_ns) == (3, 5 + 2, 2 * 10**9)
