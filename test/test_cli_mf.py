@@ -1,8 +1,6 @@
 """`tyre mf` end to end: the real console script on real CSV files."""
 from __future__ import annotations
 
-from _paths import MFEVAL, REPO, TYRES
-
 import csv
 import subprocess
 import sys
@@ -12,6 +10,8 @@ import numpy as np
 import pytest
 
 from tyre_node.physics.mf import OUTPUT_COLUMNS
+
+from _paths import MFEVAL, REPO, TYRES
 
 ROOT = REPO
 TYRE = TYRES / "MagicFormula61_Paramerters.tir"
@@ -108,4 +108,5 @@ def test_unknown_columns_warned_and_header_only_input(tmp_path):
 def test_help():
     done = _tyre("mf", "--help")
     assert done.returncode == 0
-    assert "--tir FILE" in done.stdout and "--use-mode N" in done.stdout and "Fz,kappa,alpha,gamma,phit,Vx,P" in done.stdout
+    assert "--tir FILE" in done.stdout and "--use-mode N" in done.stdout
+    assert "Fz,kappa,alpha,gamma,phit,Vx,P" in done.stdout

@@ -12,6 +12,7 @@
 """
 from __future__ import annotations
 
+import itertools
 import math
 import subprocess
 import sys
@@ -82,10 +83,8 @@ def _rss_kib(pid: int) -> int:
 
 
 def _largest_gap_s(client: ForceClient, wheel: str) -> float:
-    got = sorted((r.recv_ns, r.stamp_ns) for r in client.snapshot()[(wheel, "fused")])
-    gaps = sorted(((b[0] - a[0]) / 1e9, i, (a[1] - got[0][1]) / 1e9) for i, (a, b) in enumerate(zip(got, got[1:])))
-    print(wheel, gaps[-3:])
-    return gaps[-1][0] if gaps else 0.0
+    arrivals = sorted(r.recv_ns for r in client.snapshot()[(wheel, "fused")])
+    return max((b - a for a, b in itertools.pairwise(arrivals)), default=0) / 1e9
 
 
 @pytest.mark.timeout(120)
@@ -124,7 +123,7 @@ def test_ever_new_unknown_names_grow_neither_memory_nor_log(node):
         client.publish_state("fl", names=names, positions=[0.03, 0.02, 4000.0] + [0.0] * per_state,
                              stamp_ns=2 * 10**12 + i * 10**6)
         if i % 50 == 49:  # at most ~50 in flight: the node's qos.depth is 100
-            client.wait_until(lambda: client.count("fl", "fused") >= i - 49, 30, proc, "answers")
+            client.wait_until(lambda i=i: client.count("fl", "fused") >= i - 49, 30, proc, "answers")
     client.wait_until(lambda: client.count("fl", "fused") >= n, 60, proc, "every state answered")
     time.sleep(0.3)
     rss = _rss_kib(proc.pid) - rss0

@@ -13,7 +13,7 @@ Two kinds of input, mixed at random over the 4 wheels (numpy RNG, seeded, so a r
 The node subscribes raw, so every message published reaches its callback and is counted as an
 input. The prediction for every message comes from the node's documented rules (`predict`): too
 big (bytes, channel count), then not a JointState (`malformed_cdr`, on the payload zero-padded to
-a multiple of 4 bytes, as DDS delivers it), then `tyre_node.ros.state_msg.parse_state` with the
+a multiple of 4 bytes, as DDS delivers it), then `tyre_node.physics.state.parse_state` with the
 node's default limits. The node
 runs in its own process. The run fails unless: the node is alive at the end, it counted exactly
 the messages sent, its drop counters per reason equal the prediction exactly (only
@@ -56,10 +56,11 @@ for p in (str(REPO), str(REPO / "tools")):
 
 import numpy as np  # noqa: E402
 
-WHEELS = ("fl", "fr", "rl", "rr")
-MODELS = ("fused", "pacejka", "brush")
-REQUIRED = ("slip_ratio", "slip_angle", "vertical_load")
-OPTIONAL = ("inclination_angle", "longitudinal_speed", "pressure", "turn_slip", "road_friction", "angular_speed")
+from tyre_node import contract  # noqa: E402
+from tyre_node.contract import MODELS, WHEELS  # noqa: E402
+from tyre_node.contract import REQUIRED_CHANNELS as REQUIRED  # noqa: E402
+
+OPTIONAL = tuple(c for c in contract.CHANNEL_FIELDS if c not in REQUIRED)
 MAX_LAG = 600  # states per wheel the node may be behind (its subscription depth is 1000)
 _SPECIAL = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, 1e308, -1e308, 5e-324, 1e6, -1e6, 1e-12])
 
@@ -129,9 +130,9 @@ def predict(data: bytes, defaults, limits) -> str:
     (`malformed_cdr`: the node's reader, which test_node_cdr holds to rclpy's typesupport and whose
     names are the bytes received), then `parse_state`. DDS zero-pads every payload to a multiple
     of 4 bytes, so the prediction reads the padded bytes, as the node does."""
+    from tyre_node.physics.state import parse_state
     from tyre_node.ros.cdr import screen_joint_state
     from tyre_node.ros.node import read_joint_state
-    from tyre_node.ros.state_msg import parse_state
 
     padded = data + b"\0" * (-len(data) % 4)
     screened = screen_joint_state(padded, limits.max_state_bytes, limits.max_channels)
@@ -185,7 +186,8 @@ class _Outputs:
         self.non_finite = 0
         for w in WHEELS:
             for m in MODELS:
-                driver.subscribe(WrenchStamped, f"/wheels/{w}/force/{m}", lambda msg, k=(w, m): self._on(k, msg), qos)
+                driver.subscribe(WrenchStamped, contract.force_topic(w, m, namespace=""),
+                                 lambda msg, k=(w, m): self._on(k, msg), qos)
 
     def per_model(self) -> Counter:
         with self.lock:
@@ -204,12 +206,11 @@ def fuzz(n_messages: int, seed: int = 0, raw_share: float = 0.2, progress: bool 
          probe_empty: bool = True) -> FuzzResult:
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
-
     from soak import diag_counters
 
+    from tyre_node.physics.state import DROP_REASONS, ChannelDefaults, InputLimits
     from tyre_node.ros.harness import LoadDriver, NodeProcess, wait_for_count
     from tyre_node.ros.node import reliable_qos
-    from tyre_node.ros.state_msg import DROP_REASONS, ChannelDefaults, InputLimits
 
     rng = np.random.default_rng(seed)
     limits = InputLimits()
@@ -302,7 +303,8 @@ def _probe_empty_payload(driver, valid_bytes: bytes, proc, diag_counters) -> tup
     for _ in range(EMPTY_PROBE_STATES):
         driver.pubs["fl"].publish(valid_bytes)
         time.sleep(0.002)
-    wait_for_count(lambda: _node_inputs(driver, diag_counters).get("fl", 0) - before, EMPTY_PROBE_STATES + 1, proc.alive)
+    wait_for_count(lambda: _node_inputs(driver, diag_counters).get("fl", 0) - before, EMPTY_PROBE_STATES + 1,
+                   proc.alive)
     return EMPTY_PROBE_STATES, _node_inputs(driver, diag_counters).get("fl", 0) - before
 
 

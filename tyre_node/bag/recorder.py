@@ -38,7 +38,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from tyre_node.bag import cdr_size, frames, schema
 from tyre_node.bag.qos import qos_yaml as default_qos_yaml
@@ -96,16 +96,6 @@ class RecorderStatus:
     state: str  # "recording" | "stopped" | "error"
 
 
-@dataclass
-class _Topic:
-    topic_id: int
-    name: str
-    type_name: str
-    qos_yaml: str
-    definition: str
-    type_hash: str
-
-
 def serialize_exact(msg: Any) -> bytes:
     """CDR bytes of an rclpy message, cut to their exact length (see cdr_size). Use these to
     publish (`publisher.publish(data)`) and record the same payload without serializing twice."""
@@ -155,7 +145,7 @@ class Recorder:
         for name, data in self.attachments.items():
             if not isinstance(data, (bytes, bytearray)):
                 raise TypeError(f"attachment {name!r} must be bytes")
-        self._topics: dict[str, _Topic] = {}
+        self._topics: dict[str, frames.Topic] = {}
         self._topics_lock = threading.Lock()
         self._control: list[bytes] = []  # topic frames not yet sent, in declaration order
         self._queue: collections.deque = collections.deque()
@@ -172,7 +162,7 @@ class Recorder:
         self._frames_fd = -1
         self._feeder: threading.Thread | None = None
         self._status_reader: threading.Thread | None = None
-        self._serialize = None
+        self._serialize: Callable[[Any], bytes] | None = None
 
     # ----------------------------------------------------------------- owner API
     def add_topic(self, topic: str, type_name: str, qos_yaml: str | None = None) -> None:
@@ -188,11 +178,9 @@ class Recorder:
                 return
             if len(self._topics) >= frames.MAX_TOPICS:
                 raise ValueError(f"at most {frames.MAX_TOPICS} topics per recording")
-            entry = _Topic(len(self._topics), topic, full, default_qos_yaml() if qos_yaml is None else qos_yaml,
-                           definition, type_hash)
-            self._control.append(frames.encode_json(frames.TOPIC, {
-                "name": entry.name, "type": entry.type_name, "qos": entry.qos_yaml,
-                "definition": entry.definition, "hash": entry.type_hash}, entry.topic_id))
+            entry = frames.Topic(len(self._topics), topic, full,
+                                 default_qos_yaml() if qos_yaml is None else qos_yaml, definition, type_hash)
+            self._control.append(frames.encode_topic(entry))
             self._topics[topic] = entry
 
     def start(self) -> None:
@@ -261,14 +249,17 @@ class Recorder:
             return self.status()
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         self._closing.set()
-        self._feeder.join(_remaining(deadline))
+        proc, feeder, status_reader = self._proc, self._feeder, self._status_reader
+        if feeder is not None:  # (None only if close() races start())
+            feeder.join(_remaining(deadline))
         try:
-            self._proc.wait(_remaining(deadline))
+            proc.wait(_remaining(deadline))
         except subprocess.TimeoutExpired:
-            self._proc.kill()  # unblocks a feeder stuck on a full pipe (EPIPE)
-            self._proc.wait()
-        self._feeder.join()
-        self._status_reader.join()
+            proc.kill()  # unblocks a feeder stuck on a full pipe (EPIPE)
+            proc.wait()
+        for thread in (feeder, status_reader):
+            if thread is not None:
+                thread.join()
         if self._state == "recording":
             self._state = "stopped"
         return self.status()
@@ -293,7 +284,7 @@ class Recorder:
         env = dict(os.environ)
         env["PYTHONPATH"] = str(_PACKAGE_ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         try:
-            self._proc = subprocess.Popen(
+            self._proc = subprocess.Popen(  # noqa: S603 — our own interpreter and module, no shell
                 [sys.executable, "-m", "tyre_node.bag.writer_process", str(frames_r), str(status_w)],
                 pass_fds=(frames_r, status_w), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, env=env)
         except BaseException:
@@ -327,7 +318,7 @@ class Recorder:
             for line in lines:
                 self._apply_status(line)
         os.close(self._status_fd)
-        code = self._proc.wait()
+        code = self._proc.wait() if self._proc is not None else None  # (started after the process)
         if not self._closing.is_set() or code not in (0, 1):
             self._set_error(f"the writer process exited unexpectedly (exit code {code})")
 
@@ -379,7 +370,7 @@ class Recorder:
             taken, self._control = self._control, []
         return taken
 
-    def _encode(self, item: tuple, out: list[bytes]) -> int:
+    def _encode(self, item: Any, out: list[bytes]) -> int:
         """Append one message's frame to out; its size in bytes (0 if dropped)."""
         if item.__class__ is bytes:  # framed by write()
             if self._control:
@@ -390,6 +381,7 @@ class Recorder:
         topic = self._topics.get(topic_name) or self._topic_for(topic_name, msg)
         if topic is None:
             return 0
+        data: bytes | None
         if msg.__class__ is bytes:
             data = msg
         elif isinstance(msg, (bytearray, memoryview)):
@@ -413,7 +405,7 @@ class Recorder:
         out.append(data)
         return len(data) + len(header)
 
-    def _serialized(self, topic: _Topic, msg: Any) -> bytes | None:
+    def _serialized(self, topic: frames.Topic, msg: Any) -> bytes | None:
         if _cached_type_name(msg.__class__) != topic.type_name:
             self._count_drop()
             self._warnings.append(f"dropped {msg.__class__.__name__} on {topic.name}: "
@@ -452,7 +444,7 @@ class Recorder:
         with self._drop_lock:
             self._dropped += dropped
 
-    def _topic_for(self, topic_name: str, msg: Any) -> _Topic | None:
+    def _topic_for(self, topic_name: str, msg: Any) -> frames.Topic | None:
         type_name = _type_name_of(msg)
         try:
             if type_name is None:

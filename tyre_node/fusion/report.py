@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from tyre_node import contract
 from tyre_node.fusion.channels import blank_unmeasured
 from tyre_node.fusion.dataset import fxfymz
 from tyre_node.fusion.metrics import CHANNELS, DISSERTATION_LABEL
@@ -66,6 +67,8 @@ def _transient_stream(samples: Any) -> np.ndarray:
         var = float(np.var(fy[rows]))
         if var > best_var:
             best, best_var = rows, var
+    if best is None:
+        raise ValueError("no held-out samples to plot")
     return best[np.argsort(samples.stamp_ns[best], kind="stable")]
 
 
@@ -76,7 +79,7 @@ def _plot_transient(path: Path, samples: Any, reference: np.ndarray, predictions
     t = (samples.stamp_ns[rows] - samples.stamp_ns[rows][0]) * 1e-9
     ref = reference[rows]
     fig, axes = plt.subplots(3, 1, figsize=(10, 9), sharex=True)
-    for i, (ax, ch) in enumerate(zip(axes, CHANNELS)):
+    for i, (ax, ch) in enumerate(zip(axes, CHANNELS, strict=True)):
         ax.plot(t, ref[:, i], color="0.55", lw=2.5, label="reference (plant, with sensor noise)")
         for name, pred in predictions.items():
             c, lw, ls = MODEL_STYLE[name]
@@ -98,7 +101,7 @@ def _plot_histograms(path: Path, reference: np.ndarray, predictions: dict[str, n
     ref = reference
     measured = ~np.isnan(ref)
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-    for i, (ax, ch) in enumerate(zip(axes, CHANNELS)):
+    for i, (ax, ch) in enumerate(zip(axes, CHANNELS, strict=True)):
         if not measured[:, i].any():
             ax.text(0.5, 0.5, f"{ch}: unmeasured in the reference", ha="center", transform=ax.transAxes)
             continue
@@ -127,10 +130,10 @@ def _plot_scatter(path: Path, samples: Any, reference: np.ndarray, predictions: 
     pick = rng.choice(len(samples), size=min(SCATTER_POINTS, len(samples)), replace=False)
     slips = (("kappa", "slip ratio κ (-)", 1.0, 0), ("alpha", "slip angle α (deg)", 180 / np.pi, 1))
     fig, axes = plt.subplots(1, 2, figsize=(13, 5))
-    for ax, (key, label, factor, col) in zip(axes, slips):
+    for ax, (key, label, factor, col) in zip(axes, slips, strict=True):
         x = samples.op[key][pick] * factor
         ax.scatter(x, ref[pick, col], s=4, color="0.5", label="reference", alpha=0.5)
-        for name in ("pacejka", "brush", "fused"):
+        for name in contract.MODELS:
             ax.scatter(x, predictions[name][pick, col], s=2, color=MODEL_STYLE[name][0], label=name, alpha=0.5)
         ax.set_xlabel(label)
         ax.set_ylabel(f"{CHANNELS[col]} (N)")
