@@ -11,7 +11,13 @@ departures from the tyre the node evaluates (`PlantConfig`, all switchable):
 2. **Transient slip**: first-order relaxation of kappa and tan(alpha) with the MF relaxation
    lengths sigma_kappa, sigma_alpha (`physics.transient.SlipRelaxation`). The published states
    carry the kinematic (unrelaxed) slips, as a vehicle sim would, so a steady-state model
-   sees a lag it does not model.
+   sees a lag it does not model. Low-speed slip model: sigma_kappa fades to zero below
+   `relaxation_fade_speed` V_fade (5 m/s; share 0 up to V_fade/2, a cosine ramp to 1 at V_fade),
+   so near standstill the longitudinal slip is steady-state. Why: the relaxation time
+   sigma/|Vx| grows without bound as the car slows, while the wheel's spin time does not, so a
+   locked wheel released at 2 m/s spun up long before the relaxed slip followed; it overshot
+   to kappa = +1.5 and rang (reference Fx +2 kN in a braking run, issue 16). With the fade the
+   locked-to-rolling transition is first order and cannot overshoot (`test/test_sim_release.py`).
 3. **Road friction map** (`FrictionMap`): a mu scale over road position and time (dry, wet,
    a wet patch, mu-split left/right, a wet interval). The true value is published in the
    `road_friction` channel unless `hide_road_friction` is set, which makes the road an
@@ -127,6 +133,7 @@ class PlantConfig:
     use_mode: int = 111
     low_speed_damping: float = 3000.0                # N s/m, k_Vlow0 (transient only)
     low_speed_limit: float = 8.0                     # m/s, V_low: the damping fades out up to here
+    relaxation_fade_speed: float = 5.0               # m/s, V_fade: sigma_kappa fades to 0 below it (transient only)
 
     def __post_init__(self) -> None:
         if len(self.noise_std) != 6 or any(not (s >= 0 and math.isfinite(s)) for s in self.noise_std):
@@ -145,7 +152,7 @@ class PlantConfig:
                 "transient": self.transient, "noise_std": list(self.noise_std),
                 "hide_road_friction": self.hide_road_friction, "pressure": self.pressure,
                 "use_mode": self.use_mode, "low_speed_damping": self.low_speed_damping,
-                "low_speed_limit": self.low_speed_limit}
+                "low_speed_limit": self.low_speed_limit, "relaxation_fade_speed": self.relaxation_fade_speed}
 
 
 @dataclass
@@ -208,6 +215,8 @@ class TyrePlant:
         kappa_eff = kappa' + k_Vlow (omega Re - Vx)/Kxk, k_Vlow = k_Vlow0 (1 + cos(pi |Vx|/V_low))/2.
         `re` (the radius used for the kinematic slip) and `dkappa_domega` (d kappa/d omega of the
         kinematic slip) feed `dfx_domega`, which lets the integrator step the wheel implicitly.
+        Below `relaxation_fade_speed` sigma_kappa is scaled by `low_speed_relaxation_share` (module
+        docstring, item 2).
         """
         n, rows, cfg = self.n, [], self.config
         k_eff, a_eff, re_out, rl, mux, muy, gain = ([0.0] * n for _ in range(7))
@@ -219,8 +228,9 @@ class TyrePlant:
             if relax:
                 t_i = math.tan(a_i)
                 if self._started:
-                    lag_share = decay_point(vx_i, dt, self._sigma_kappa[i])[1]
-                    k_i = relax_point(self._kappa_state[i], k_i, vx_i, dt, self._sigma_kappa[i])
+                    sigma_k = self._sigma_kappa[i] * low_speed_relaxation_share(vx_i, cfg.relaxation_fade_speed)
+                    lag_share = decay_point(vx_i, dt, sigma_k)[1]
+                    k_i = relax_point(self._kappa_state[i], k_i, vx_i, dt, sigma_k)
                     t_i = relax_point(self._tan_state[i], t_i, vx_i, dt, self._sigma_alpha[i])
                 self._kappa_state[i], self._tan_state[i] = k_i, t_i
                 a_i = math.atan(t_i)
@@ -256,6 +266,16 @@ class TyrePlant:
         if not std.any():
             return wrench.copy()
         return wrench + rng.standard_normal(wrench.shape) * std
+
+
+def low_speed_relaxation_share(vx: float, fade_speed: float) -> float:
+    """The share of sigma_kappa kept at speed vx: 1 above `fade_speed`, (1 - cos(pi |vx| / fade_speed)) / 2
+    below it, 0 at standstill (the low-speed slip model of the module docstring)."""
+    if abs(vx) >= fade_speed:
+        return 1.0
+    if abs(vx) <= 0.5 * fade_speed:
+        return 0.0
+    return 0.5 * (1.0 - math.cos(math.pi * (2.0 * abs(vx) / fade_speed - 1.0)))
 
 
 def _chord_share(force: float, stiffness: float, slip: float) -> float:

@@ -1,0 +1,73 @@
+"""Issue 16 item 4: a locked wheel released at low speed rolls again without ringing.
+
+The plant's relaxation-length model has the time constant sigma_kappa/|Vx|, which grows without bound
+as the car slows while the wheel's does not: released from a lock at about 2 m/s, the wheel used to
+overshoot to a slip ratio of +1.5 (spinning at 2.5x the rolling speed) and ring for several cycles,
+driving the reference Fx to +2 kN in a braking run. The low-speed slip model (`plant.py`,
+`relaxation_fade_speed`) fades sigma_kappa out below 5 m/s. Measured on the default 1 kHz simulation,
+after the pedal release, per wheel: the largest swing that is part of three successive alternating
+swings between local extrema (a ring; a single overshoot-and-return is two swings) must stay below
+    kappa 0.02,  omega 0.5 rad/s,  Fx 400 N.
+The Fx bound leaves room for physics: a free-rolling wheel decelerating with the car at ~1 g needs
+Fx = I*domega/dt / Rl of 110-250 N, which flips sign when the other axle's wheels unlock.
+The same measure on the old model (fade off) shows the ringing, so the test can fail.
+"""
+import numpy as np
+import pytest
+
+from tyre_node.sim.integrator import simulate
+from tyre_node.sim.plant import PlantConfig, low_speed_relaxation_share
+
+AMPLITUDE = {"slip_ratio": 0.02, "angular_speed": 0.5, "Fx": 400.0}
+
+
+def ring_amplitude(x: np.ndarray) -> float:
+    """The largest swing that is the smallest of three successive alternating swings between the
+    extrema of x (0 when x has fewer than three swings)."""
+    x = np.asarray(x, float)
+    x = x[np.r_[True, np.diff(x) != 0]]
+    d = np.diff(x)
+    extrema = np.r_[0, np.flatnonzero(np.sign(d[1:]) != np.sign(d[:-1])) + 1, len(x) - 1]
+    swings = np.abs(np.diff(x[extrema]))
+    if len(swings) < 3:
+        return 0.0
+    return float(np.max(np.minimum(np.minimum(swings[2:], swings[1:-1]), swings[:-2])))
+
+
+def after_release(maneuver: str, road: str, plant: PlantConfig) -> dict[str, float]:
+    r = simulate(maneuver, rate=1000.0, seed=3, road_name=road, plant=plant)
+    released = np.argmax((r.t > 1.0) & (r.vehicle["speed"] < 5.0))   # the manoeuvres release below 5 m/s
+    signals = {"slip_ratio": r.channel("slip_ratio"), "angular_speed": r.channel("angular_speed"),
+               "Fx": r.force("Fx", clean=True)}
+    return {name: max(ring_amplitude(x[released:, w]) for w in range(4)) for name, x in signals.items()}
+
+
+def test_ring_amplitude_counts_rings_not_single_overshoots():
+    t = np.linspace(0, 1, 1001)
+    assert ring_amplitude(np.tanh(10 * t)) == 0.0                            # monotone
+    assert ring_amplitude(np.r_[np.linspace(0, 2, 50), np.linspace(2, 1, 50)]) == 0.0   # one overshoot
+    ring = 1 - np.exp(-3 * t) * np.cos(40 * t)
+    assert ring_amplitude(ring) > 1.0                                        # a damped ring: swings ~2, 1.8, ...
+
+
+def test_the_share_of_the_relaxation_length_fades_smoothly():
+    v = np.linspace(0, 6, 601)
+    share = np.array([low_speed_relaxation_share(x, 5.0) for x in v])
+    assert share[0] == 0 and share[v <= 2.5].max() == 0 and np.all(share[v >= 5] == 1)
+    assert np.all(np.diff(share) >= 0)
+    assert low_speed_relaxation_share(3.75, 5.0) == pytest.approx(0.5)
+    assert low_speed_relaxation_share(-4.0, 5.0) == low_speed_relaxation_share(4.0, 5.0)
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("maneuver,road", [("braking", "dry"), ("mu_split_braking", "mu_split")])
+def test_no_ringing_after_brake_release(maneuver, road):
+    got = after_release(maneuver, road, PlantConfig())
+    for name, limit in AMPLITUDE.items():
+        assert got[name] < limit, (name, got)
+
+
+@pytest.mark.timeout(120)
+def test_the_old_model_rang():
+    got = after_release("braking", "dry", PlantConfig(relaxation_fade_speed=0.0))
+    assert got["slip_ratio"] > 5 * AMPLITUDE["slip_ratio"] and got["Fx"] > 3 * AMPLITUDE["Fx"], got
