@@ -3,6 +3,7 @@ turn slip, road friction, broadcasting, and the float fast path == the array pat
 from __future__ import annotations
 
 import math
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -13,8 +14,10 @@ from hypothesis import strategies as st
 from tyre_node.physics.mf import OUTPUT_COLUMNS, MagicFormula, MFResult
 from tyre_node.physics.tir import read_tir
 
+from _paths import data_files
+
 TYRES = Path(__file__).resolve().parents[1] / "config" / "tyres"
-FILES = sorted(TYRES.glob("*.tir"))
+FILES = data_files(TYRES, "*.tir", 8)  # an empty set would fail collection, not skip
 BOOK = read_tir(TYRES / "PacejkaBook_Defaults.tir")  # symmetric: no shifts, E = 0
 MF61 = read_tir(TYRES / "MagicFormula61_Paramerters.tir")
 MODES = (111, 211, 121, 112, 212)
@@ -55,7 +58,7 @@ def test_point_path_equals_array_path_everywhere(case):
     point = mf.evaluate_point(*args)
     array = mf.evaluate(*args)
     assert isinstance(point, MFResult) and isinstance(point.Fx, float)
-    for name, p_value, a_value in zip(OUTPUT_COLUMNS, point, array):
+    for name, p_value, a_value in zip(OUTPUT_COLUMNS, point, array, strict=False):  # `limited`: below
         assert _close(p_value, a_value, scale=1e-300), (name, p_value, float(a_value))
     assert bool(point.limited) == bool(array.limited)
 
@@ -208,7 +211,7 @@ def test_turn_slip_reduces_peak_side_force():
     mf = MagicFormula(MF61, 112)
     alpha = np.linspace(0.0, 0.3, 61)
     peaks = [np.abs(mf.evaluate(6000.0, 0.0, alpha, 0.0, phit).Fy).max() for phit in (0.0, 0.2, 0.5, 1.0)]
-    assert all(b < a for a, b in zip(peaks, peaks[1:]))
+    assert all(b < a for a, b in pairwise(peaks))
     assert np.all(np.isfinite(mf.evaluate(6000.0, 0.05, alpha, 0.02, 0.3).Mz))
 
 

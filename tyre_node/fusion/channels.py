@@ -20,10 +20,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from tyre_node.contract import WRENCH_CHANNELS  # the order of `dataset.SampleSet.reference` too
 from tyre_node.fusion.features import OUTPUTS
-
-# The reference wrench's components, in the order of `dataset.SampleSet.reference`.
-WRENCH_CHANNELS: tuple[str, ...] = ("Fx", "Fy", "Fz", "Mx", "My", "Mz")
 
 
 @dataclass(frozen=True)
