@@ -11,7 +11,7 @@ import hashlib
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Literal, Sequence
 
 import numpy as np
 
@@ -91,7 +91,7 @@ def fusion_function(cfg: NodeConfig, learned: "LearnedFusion | None" = None) -> 
         w = cfg.linear_w
         u = 1.0 - w
 
-        def linear(v, out) -> Six:
+        def linear(v: StateValues, out: wheel.WheelOutput) -> Six:
             p, b = out.pacejka, out.brush
             return (w * p[0] + u * b[0], w * p[1] + u * b[1], w * p[2] + u * b[2],
                     w * p[3] + u * b[3], w * p[4] + u * b[4], w * p[5] + u * b[5])
@@ -123,8 +123,8 @@ def _learned_function(learned: "LearnedFusion") -> FuseFunction:
 def load_learned(cfg: NodeConfig, profile_dirs: Sequence[Path],
                  tyre: TyreProperties) -> "LearnedFusion":
     """Load and validate `fusion.checkpoint` for `tyre`; ModelBuildError with the reason."""
-    if not cfg.fusion_checkpoint:
-        return None
+    if not cfg.fusion_checkpoint:  # (fusion_function says so first; this keeps the contract by itself)
+        raise ModelBuildError("fusion.method=learned needs a fusion.checkpoint")
     try:
         from tyre_node.fusion.inference import load_fusion
         path = resolve_model_path(cfg.fusion_checkpoint, profile_dirs)
@@ -165,7 +165,8 @@ def _build_physics(cfg: NodeConfig, profile_dirs: Sequence[Path]) -> Physics:
     except ValueError as exc:
         raise ModelBuildError(f"pacejka.use_mode={cfg.use_mode}: {exc}") from None
     try:
-        brush = "derived" if cfg.brush_mode == "derived" else explicit_brush(cfg, mf, tyre)
+        brush: Literal["derived"] | BrushParams = (
+            "derived" if cfg.brush_mode == "derived" else explicit_brush(cfg, mf, tyre))
         model = wheel.WheelModel(mf, brush=brush, pacejka_transient=cfg.pacejka_transient,
                                  max_gap_s=cfg.transient_max_gap)
     except (ValueError, TypeError) as exc:

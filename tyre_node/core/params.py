@@ -151,7 +151,7 @@ class NodeConfig:
     pacejka_transient: bool
     transient_max_gap: float
     brush_mode: str
-    brush_explicit: tuple[float, float, float, float, float]  # cpx, cpy, a, mu_x, mu_y
+    brush_explicit: tuple[float, ...]  # cpx, cpy, a, mu_x, mu_y
     fusion_method: str
     fusion_checkpoint: str
     linear_w: float
