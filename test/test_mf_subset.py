@@ -1,10 +1,10 @@
-"""Output subsets (``outputs=``, `point_kernel`) and the compile-time optimiser behind them.
+"""Output subsets (``outputs=``, `point_kernel`) and the numba-compiled point path behind them.
 
-The subset paths must give exactly what the full evaluation gives for the outputs they keep:
-bit for bit on the array path (same numpy operations), and on the float path bit for bit too
-except where the full kernel meets a float exception in a part the subset does not compute (it
-then falls back to numpy), where the stated tolerance is 1e-12 relative. The compiled full array
-solver must equal the interpreted `solver.solve` bit for bit (it is what guards the optimiser).
+The subset paths must give exactly what the full evaluation gives for the outputs they keep: bit
+for bit on the array path (same numpy operations; a subset without radii skips them), and on the
+compiled point path to 1e-12 relative (numba calls libm where numpy may use its own SIMD maths).
+The compiled point path must equal the interpreted array `solver.solve` to that tolerance at random
+operating points, NaN and inf included.
 """
 from __future__ import annotations
 
@@ -18,15 +18,15 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tyre_node.physics.mf import OUTPUT_COLUMNS, WHEEL_OUTPUTS, MagicFormula, kernel, result_type, solver
+from tyre_node.physics.mf import OUTPUT_COLUMNS, WHEEL_OUTPUTS, MagicFormula, result_type, solver
 from tyre_node.physics.tir import read_tir
 
 FILES = data_files(TYRES, "*.tir", 8)
 CASES = data_files(MFEVAL, "*__grid__um*.csv", 10)
 INPUTS = ("in_Fz", "in_kappa", "in_alpha", "in_gamma", "in_phit", "in_Vx", "in_P")
 _MODELS = {(f.name, m): MagicFormula(read_tir(f), m) for f in FILES for m in (111, 212)}
-# a few fixed subsets (each new subset is a compile, ~0.1 s): the wheel's, the loaded-radius root
-# search alone, and the aligning moment with the rolling radius iteration
+# a few fixed subsets: the wheel's (no radii), the loaded-radius root search alone, and the
+# aligning moment with the rolling radius iteration
 SUBSETS = (WHEEL_OUTPUTS, ("Rl", "rho", "Cz", "limited"), ("Mz", "t", "2a", "Mzr", "omega", "Re"))
 
 
@@ -101,8 +101,8 @@ def test_any_subset_equals_full_everywhere(case):
 
 
 @pytest.mark.parametrize("tyre", FILES, ids=lambda f: f.stem)
-def test_compiled_full_array_solver_equals_solve(tyre):
-    """The optimiser (fold, propagate, share, eliminate) changes no bit of any output."""
+def test_compiled_point_equals_array_solve(tyre):
+    """numba's compilation of the equations gives the array path's numbers (1e-12), NaN/inf included."""
     rng = np.random.default_rng(7)
     for use_mode in (111, 212):
         mf = MagicFormula(read_tir(tyre), use_mode)
@@ -116,20 +116,25 @@ def test_compiled_full_array_solver_equals_solve(tyre):
         road = rng.uniform(0.3, 1.2, n)
         with np.errstate(all="ignore"):
             expected = solver.solve(p, m, *args, omega, road)
-            compiled = kernel.array_solver(p, m)(p, m, *args, omega, road)
-        for name, a, b in zip(OUTPUT_COLUMNS + ["limited"], expected, compiled):
-            assert _identical(np.broadcast_to(a, (n,)), np.broadcast_to(b, (n,))), (use_mode, name)
+        for i in range(n):
+            point = mf.evaluate_point(*(float(a[i]) for a in args), float(omega[i]), float(road[i]))
+            for name, a, b in zip(OUTPUT_COLUMNS + ["limited"], point, expected):
+                assert _close(float(a), float(np.broadcast_to(b, (n,))[i])), (use_mode, i, name, a)
 
 
-def test_unrequested_work_is_not_compiled():
+def test_radii_are_skipped_only_when_not_asked_for():
     mf = MagicFormula(read_tir(TYRES / "MagicFormula62_Paramerters.tir"), 111)
-    from tyre_node.physics.mf import _subset
-    keep, _ = _subset(WHEEL_OUTPUTS)
-    full = kernel.specialised_source("scalar", mf._p, mf.modes)
-    wheel = kernel.specialised_source("scalar", mf._p, mf.modes, keep)
-    assert "for " in full.split("def solve")[1]           # the Re iteration and the Rl root search
-    assert "for " not in wheel.split("def solve")[1]       # neither is needed for the wheel outputs
-    assert "if False" not in full and "if True" not in full
+    args = (np.linspace(1000.0, 8000.0, 50), 0.05, 0.03, 0.02)
+    full = mf.evaluate(*args)
+    wheel = mf.evaluate(*args, outputs=WHEEL_OUTPUTS + ("t",))
+    for field in wheel._fields:
+        assert _identical(getattr(wheel, field), getattr(full, field)), field
+    with np.errstate(all="ignore"):
+        skipped = solver.solve(mf._p, mf.modes, *(np.broadcast_to(a, (50,)) for a in args), 0.0, 16.7,
+                               2.2e5, None, 1.0, radii=False)
+    radius_columns = [OUTPUT_COLUMNS.index(c) for c in ("Re", "omega", "rho", "Rl", "Cz")]
+    assert all(np.isnan(skipped[i]).all() for i in radius_columns)
+    assert not any(np.isnan(full[i]).any() for i in radius_columns)
 
 
 def test_outputs_validation_and_names():
@@ -144,10 +149,11 @@ def test_outputs_validation_and_names():
     assert mf.point_kernel(("Fx",)) is mf.point_kernel(["Fx"])
 
 
-def test_point_fallback_gives_numpy_values():
-    """Where the float path raises (negative pressure), the subset gives the array path's values."""
+def test_negative_pressure_gives_numpy_values_on_the_point_path():
+    """A negative pressure makes a NaN power; the compiled point path gives the array path's values."""
     mf = _MODELS[("MagicFormula61_Paramerters.tir", 212)]
     point = mf.point_kernel(WHEEL_OUTPUTS)(4000.0, 0.05, 0.02, 0.0, 0.0, 20.0, -1.0)
-    array = mf.evaluate(4000.0, 0.05, 0.02, 0.0, 0.0, 20.0, -1.0, outputs=WHEEL_OUTPUTS)
-    assert all(_identical(float(a), b) for a, b in zip(array[:-1], point[:-1]))
+    with np.errstate(all="ignore"):
+        array = mf.evaluate(4000.0, 0.05, 0.02, 0.0, 0.0, 20.0, -1.0, outputs=WHEEL_OUTPUTS)
+    assert all(_close(float(a), b) for a, b in zip(array[:-1], point[:-1]))
     assert isinstance(point.limited, bool) and point.limited == bool(array.limited)

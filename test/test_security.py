@@ -52,12 +52,9 @@ SUBPROCESS_CALLS = frozenset({"subprocess.run", "subprocess.Popen", "subprocess.
 DYNAMIC_IMPORTS = frozenset({"importlib.import_module", "__import__", "builtins.__import__"})
 
 # (path inside the repo, enclosing function, rule) -> (count, why it is safe). Reviewed by hand.
-ALLOWED: dict[tuple[str, str, str], tuple[int, str]] = {
-    ("tyre_node/physics/mf/kernel.py", "_compile_solver", "eval-exec"): (
-        2, "compile()+exec() of the package's own equation source (inspect.getsource of "
-           "tyre_node.physics.mf modules), re-parsed with ast; .tir values enter only as "
-           "ast.Constant nodes, never as source text"),
-}
+# (The one entry, kernel.py's compile()+exec() of the equation source, went with the AST kernel:
+# numba compiles the equations now, issue 17.)
+ALLOWED: dict[tuple[str, str, str], tuple[int, str]] = {}
 
 
 @dataclass(frozen=True)
@@ -290,10 +287,12 @@ def test_a_planted_violation_in_a_copy_of_the_package_fails_the_check(tmp_path: 
 def test_an_allow_list_entry_that_grew_or_vanished_fails(tmp_path: Path) -> None:
     kernel = PACKAGE_DIR / "physics" / "mf" / "kernel.py"
     findings = scan_source(kernel.read_text(encoding="utf-8"), "tyre_node/physics/mf/kernel.py")
-    assert not unexplained(findings)
-    extra = findings + [Finding("tyre_node/physics/mf/kernel.py", 999, "_compile_solver", "eval-exec", "x")]
-    assert unexplained(extra) and "expects 2" in unexplained(extra)[0]
-    assert any("expects 2" in p for p in unexplained([]))
+    assert not unexplained(findings)  # numba, no exec
+    planted = [Finding("tyre_node/x.py", 3, "f", "eval-exec", "x"), Finding("tyre_node/x.py", 9, "f", "eval-exec", "y")]
+    allowed = {("tyre_node/x.py", "f", "eval-exec"): (1, "reviewed")}
+    assert unexplained(planted[:1], allowed) == []
+    assert "expects 1" in unexplained(planted, allowed)[0]  # grew
+    assert any("expects 1" in p for p in unexplained([], allowed))  # vanished
 
 
 # ====================================================================== the scanner on planted code

@@ -17,23 +17,26 @@ reproduces MFeval exactly).
 Outputs are MFeval's (see OUTPUT_COLUMNS) except its finite-difference instKya; `limited` is True
 where the limit checks clipped an input (slip, camber, load, pressure outside the .tir ranges).
 
-`outputs=` (a sequence of attribute or column names, e.g. WHEEL_OUTPUTS) asks for a subset: the
-equations are compiled with everything else removed (kernel.py, optimise.py), so e.g. the loaded
-radius root search is never run when nobody wants Rl. The result is then a `result_type(outputs)`
-named tuple with just those fields, each equal to the full evaluation's (the same operations).
+`outputs=` (a sequence of attribute or column names, e.g. WHEEL_OUTPUTS) asks for a subset: the result
+is a `result_type(outputs)` named tuple with just those fields, each equal to the full evaluation's.
+A subset without Re, omega, rho, Rl and Cz skips the radius computations (``solve(..., radii=False)``).
+
+Two paths, one set of equations: `evaluate` runs `solver.solve` on numpy arrays as written;
+`evaluate_point` and `point_kernel` run the same functions compiled by numba (kernel.py).
 """
 from __future__ import annotations
 
 import math
 from collections import namedtuple
 from functools import lru_cache
+from operator import itemgetter
 from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from ..tir import TyreProperties
 from .inputs import EPSILON
-from .kernel import array_solver, scalar_solver
+from . import kernel
 from .modes import Modes, parse_use_mode
 from .solver import solve
 
@@ -46,6 +49,7 @@ _ATTRIBUTES = [c if c[0].isalpha() else c[1:] + c[0] for c in OUTPUT_COLUMNS]  #
 _INDEX = {**{c: i for i, c in enumerate(OUTPUT_COLUMNS)}, **{a: i for i, a in enumerate(_ATTRIBUTES)},
           "limited": len(OUTPUT_COLUMNS)}
 _CHUNK = 8192  # batch points per pass: keeps the temporaries in cache
+_RADIUS_OUTPUTS = frozenset(_INDEX[c] for c in ("Re", "omega", "rho", "Rl", "Cz"))
 
 
 class MFResult(namedtuple("_MFResultFields", _ATTRIBUTES + ["limited"])):
@@ -140,24 +144,16 @@ class MagicFormula:
             # read_tir's SANE_RANGES exclude this; a hand-built TyreProperties may not
             raise ValueError(f"{tp.name}: parameter magnitudes overflow the model's derived constants "
                              "(FNOMIN, UNLOADED_RADIUS, VERTICAL_STIFFNESS: see tir.SANE_RANGES)") from None
-        self._scalar = None  # compiled on first evaluate_point (see kernel.py); batch users never pay for it
+        self._record = kernel.params_record(self._p, self.modes)  # what the compiled point path reads
         self._points: dict[tuple[str, ...], Callable[..., Any]] = {}
         self._last_outputs: Any = None  # identity cache of the last `outputs` argument
         self._last_point: Any = None
 
-    @property
-    def _scalar_solve(self):
-        if self._scalar is None:
-            self._scalar = scalar_solver(self._p, self.modes)
-        return self._scalar
-
     def warm_up(self, outputs: Sequence[str] | None = None) -> "MagicFormula":
-        """Compile the float path now (about 0.1-0.3 s, cached per parameter set, mode and output
-        subset) instead of on the first `evaluate_point` call -- e.g. before swapping a new model
-        into a running node."""
-        if outputs is None:
-            _ = self._scalar_solve
-        else:
+        """Compile (first time on a machine, ~10-20 s) or load (~0.5 s) the compiled point path now,
+        instead of on the first `evaluate_point` call -- e.g. before a node starts serving."""
+        self.evaluate_point(self._p.FNOMIN, 0.0, 0.0)
+        if outputs is not None:
             self.point_kernel(outputs)
         return self
 
@@ -174,10 +170,10 @@ class MagicFormula:
         """
         p = self._p
         if outputs is None:
-            keep, result, solver_fn = None, MFResult, solve
+            keep, result, radii = None, MFResult, True
         else:
             keep, result = _subset(tuple(outputs))
-            solver_fn = array_solver(p, self.modes, keep)
+            radii = not _RADIUS_OUTPUTS.isdisjoint(keep)
         args = [Fz, kappa, alpha, gamma, phit, p.LONGVL if Vx is None else Vx,
                 p.INFLPRES if P is None else P, road_friction]
         if omega is not None:
@@ -186,18 +182,16 @@ class MagicFormula:
         shape = arrays[0].shape
         flat = [np.ascontiguousarray(a).reshape(-1) for a in arrays]
         n = flat[0].size
-        limited_at = len(OUTPUT_COLUMNS) if keep is None else (keep.index(len(OUTPUT_COLUMNS))
-                                                              if len(OUTPUT_COLUMNS) in keep else -1)
-        count = len(OUTPUT_COLUMNS) + 1 if keep is None else len(keep)
-        outs = [np.empty(n, dtype=bool) if i == limited_at else np.empty(n) for i in range(count)]
+        columns = range(len(OUTPUT_COLUMNS) + 1) if keep is None else keep
+        outs = [np.empty(n, dtype=bool) if i == len(OUTPUT_COLUMNS) else np.empty(n) for i in columns]
         with np.errstate(all="ignore"):
             for start in range(0, n, _CHUNK):
                 part = [a[start:start + _CHUNK] for a in flat]
                 omega_part = part[8] if omega is not None else None
-                values = solver_fn(p, self.modes, part[0], part[1], part[2], part[3], part[4], part[5],
-                                   part[6], omega_part, part[7])
-                for out, value in zip(outs, values):
-                    out[start:start + _CHUNK] = value
+                values = solve(p, self.modes, part[0], part[1], part[2], part[3], part[4], part[5],
+                               part[6], omega_part, part[7], radii)
+                for out, i in zip(outs, columns):
+                    out[start:start + _CHUNK] = values[i]
         return tuple.__new__(result, [o.reshape(shape) for o in outs])
 
     def evaluate_point(self, Fz: float, kappa: float, alpha: float, gamma: float = 0.0, phit: float = 0.0,
@@ -212,19 +206,9 @@ class MagicFormula:
             point = self._last_point if outputs is self._last_outputs else self.point_kernel(outputs)
             return point(Fz, kappa, alpha, gamma, phit, Vx, P, omega, road_friction)
         p = self._p
-        Vx = p.LONGVL if Vx is None else float(Vx)
-        P = p.INFLPRES if P is None else float(P)
-        omega = None if omega is None else float(omega)
-        try:
-            if P < 0.0:
-                raise ValueError("negative pressure")  # would make a complex power on the float path
-            solve = self._scalar if self._scalar is not None else self._scalar_solve
-            values = solve(p, self.modes, float(Fz), float(kappa), float(alpha), float(gamma),
-                           float(phit), Vx, P, omega, float(road_friction))
-        except (ArithmeticError, ValueError):
-            # a 0/0 or a math domain error: let numpy give its inf/nan, exactly as the array path
-            r = self.evaluate(Fz, kappa, alpha, gamma, phit, Vx, P, omega, road_friction)
-            return tuple.__new__(MFResult, [float(v) for v in r[:-1]] + [bool(r[-1])])
+        values = kernel.point(self._record, float(Fz), float(kappa), float(alpha), float(gamma), float(phit),
+                              p.LONGVL if Vx is None else float(Vx), p.INFLPRES if P is None else float(P),
+                              0.0 if omega is None else float(omega), float(road_friction), True)
         return tuple.__new__(MFResult, values)
 
     def point_kernel(self, outputs: Sequence[str] = WHEEL_OUTPUTS) -> Callable[..., Any]:
@@ -240,28 +224,19 @@ class MagicFormula:
 
     def _make_point(self, outputs: tuple[str, ...]) -> Callable[..., Any]:
         keep, result = _subset(outputs)
-        p, modes = self._p, self.modes
-        kernel = scalar_solver(p, modes, keep)
-        evaluate = self.evaluate
+        record, compiled = self._record, kernel.point
+        radii = not _RADIUS_OUTPUTS.isdisjoint(keep)
+        pick = itemgetter(*keep) if len(keep) > 1 else (lambda values: (values[keep[0]],))
         new = tuple.__new__
-        limited_at = keep.index(len(OUTPUT_COLUMNS)) if len(OUTPUT_COLUMNS) in keep else -1
-        default_vx, default_p = p.LONGVL, p.INFLPRES
+        default_vx, default_p = self._p.LONGVL, self._p.INFLPRES
 
         def point(Fz: float, kappa: float, alpha: float, gamma: float = 0.0, phit: float = 0.0,
                   Vx: float | None = None, P: float | None = None, omega: float | None = None,
                   road_friction: float = 1.0) -> Any:
-            Vx = default_vx if Vx is None else float(Vx)
-            P = default_p if P is None else float(P)
-            try:
-                if P < 0.0:
-                    raise ValueError("negative pressure")  # would make a complex power on the float path
-                return new(result, kernel(p, modes, float(Fz), float(kappa), float(alpha), float(gamma),
-                                          float(phit), Vx, P, None if omega is None else float(omega),
-                                          float(road_friction)))
-            except (ArithmeticError, ValueError):
-                # as evaluate_point: numpy's inf/nan where the float path would raise
-                r = evaluate(Fz, kappa, alpha, gamma, phit, Vx, P, omega, road_friction, outputs=outputs)
-                return new(result, [bool(v) if i == limited_at else float(v) for i, v in enumerate(r)])
+            values = compiled(record, float(Fz), float(kappa), float(alpha), float(gamma), float(phit),
+                              default_vx if Vx is None else float(Vx), default_p if P is None else float(P),
+                              0.0 if omega is None else float(omega), float(road_friction), radii)
+            return new(result, pick(values))
 
         point.__doc__ = f"{result.__doc__} at one operating point (python floats)."
         return point

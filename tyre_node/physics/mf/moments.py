@@ -7,7 +7,7 @@ MF 5.2 branches from the MF-Tyre equation manual.
 """
 from __future__ import annotations
 
-from ._xp import PI, any_, atan, cos, cosh, minimum, sign, sign1, sin, sqrt, tan, where
+from ._xp import INF, PI, any_, atan, cos, cosh, minimum, sign, sign1, sin, sqrt, tan, where
 
 
 def mz_coefficients(p, limits, Fz_mz, dfz, dpi, alpha_star, gamma_star, gamma, Vx, Kya, By, Cy,
@@ -109,4 +109,4 @@ def my(p, uFz, ukappa, gamma, Vx, P, Fx):
 
 def safe_inverse(x):
     """1/x with 1/0 = inf (no exception on the scalar path)."""
-    return where(x == 0.0, float("inf"), 1.0 / where(x == 0.0, 1.0, x))
+    return where(x == 0.0, INF, 1.0 / where(x == 0.0, 1.0, x))

@@ -1,7 +1,7 @@
 """The full steady-state evaluation, in MFeval 4.0's order (fullSteadyState).
 
-`solve` works on numpy arrays as written; `kernel.SCALAR_SOLVE` is the same code bound to python
-floats for the one-wheel hot path.
+`solve` works on numpy arrays as written (the batch path); `kernel.point` is the same function
+compiled by numba for one operating point (the one-wheel hot path).
 """
 from __future__ import annotations
 
@@ -12,11 +12,15 @@ from .moments import mx, my, mz, mz_coefficients
 from .radius import effective_radius, loaded_radius_61, loaded_radius_62
 from .relaxation import relaxation
 from .turnslip import mz_zetas, spin, zeta1, zeta2_zeta3
-from ._xp import all_, where
+from ._xp import NAN, all_, where
 
 
-def solve(p, m, Fz, kappa, alpha, gamma, phit, Vx, P, omega_given, road_friction):
-    """All MFeval outputs (OUTPUT_COLUMNS order) followed by the `limited` flag."""
+def solve(p, m, Fz, kappa, alpha, gamma, phit, Vx, P, omega_given, road_friction, radii=True):
+    """All MFeval outputs (OUTPUT_COLUMNS order) followed by the `limited` flag.
+
+    radii=False skips the rolling and loaded radii (Re, omega, rho, Rl, Cz come back NaN), which no
+    force or moment needs -- except omega in turn slip, which is then still solved.
+    """
     Fz = non_negative_load(Fz)
     uFz, ukappa, ualpha, ugamma, uVx = Fz, kappa, alpha, gamma, Vx
     P = default_pressure(p, P)
@@ -28,14 +32,17 @@ def solve(p, m, Fz, kappa, alpha, gamma, phit, Vx, P, omega_given, road_friction
         Fz_low, Fz_mz, kappa_low, rs, limited = Fz, Fz, kappa, 1.0, False
     dfz, dpi, alpha_star, gamma_star, cos_alpha_prime, LMUX_star, LMUY_star = basic_quantities(
         p, m.alpha_star, Fz, alpha, gamma, Vx, P, road_friction)
-    Re, Romega, omega = effective_radius(p, uVx, uFz, ukappa, dpi, omega_given)
+    if radii or m.turn_slip:
+        Re, Romega, omega = effective_radius(p, uVx, uFz, ukappa, dpi, omega_given)
+    else:
+        Re = Romega = omega = NAN * uFz
 
     if m.turn_slip:
         phi, eps_gamma = spin(p, Fz, alpha, gamma, phit, Vx, omega)
         z1 = zeta1(p, dfz, kappa, phi)
         z2, z3 = zeta2_zeta3(p, dfz, alpha, phi)
     else:
-        phi = eps_gamma = None
+        phi = eps_gamma = 0.0  # unused without turn slip
         z1 = z2 = z3 = 1.0
 
     Fx0, mux, Kxk = fx0(p, m.limits, Fz, kappa, gamma, Vx, dfz, dpi, LMUX_star, z1, rs)
@@ -71,7 +78,9 @@ def solve(p, m, Fz, kappa, alpha, gamma, phit, Vx, P, omega_given, road_friction
     Mx = mx(p, Fz, gamma, dpi, Fy)
     My = my(p, uFz, ukappa, gamma, uVx, P, Fx)
 
-    if p.is_mf61:
+    if not radii:
+        Re = omega = rho = Rl = Cz = NAN * uFz
+    elif p.is_mf61:
         rho, Rl, Cz = loaded_radius_61(p, Fz_low, Fx, Fy, dpi, omega, Romega)
     else:
         rho, Rl, Cz = loaded_radius_62(p, Fz, gamma, Fx, Fy, dpi, omega, Romega)
