@@ -27,6 +27,7 @@ INSTALL_REQUIRES = [
     "ros-diagnostic-msgs~=5.3.6",
     # numerics and learning
     "numpy>=2.4,<3",
+    "numba>=0.68.1,<0.69",  # 0.x minor releases change what they compile
     "torch>=2.15,<3",
     "safetensors>=0.8,<1",
     # recording (zstandard and lz4 are mcap's chunk compressions, record.compression)

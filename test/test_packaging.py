@@ -48,7 +48,7 @@ ROSDEP_KEYS = {
     "pytest-timeout": "python3-pytest-timeout", "hypothesis": "python3-hypothesis", "psutil": "python3-psutil",
 }
 # no key in rosdistro (checked in the whole file: test/data/rosdep/SOURCES.md): pip, documented in the README
-NO_ROSDEP_KEY = {"torch", "safetensors", "mcap", "mcap-ros2-support", "zstandard", "lz4", "rosbags"}
+NO_ROSDEP_KEY = {"torch", "safetensors", "mcap", "mcap-ros2-support", "zstandard", "lz4", "rosbags", "numba"}
 # what setup.py needs to build the wheel
 SOURCES = ("setup.py", "setup.cfg", "package.xml", "resource", "tyre_node", "config", "msg_defs")
 

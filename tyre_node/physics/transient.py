@@ -23,8 +23,9 @@ A fresh or reset wheel starts in the steady state of its first input (x = u): a 
 mid-run does not invent a transient from zero slip.
 
 Three forms, one set of equations (:func:`decay`, :func:`_relax`):
-- :class:`SlipRelaxation` — vectorised state for many wheels, one step at a time (the node);
-- :func:`relax_point` — one state, python floats (the node's per-wheel fast path);
+- :class:`SlipRelaxation` — vectorised state for many wheels, one step at a time (the tests'
+  many-wheel reference; the node and the simulator step each wheel with :func:`relax_point`);
+- :func:`relax_point` — one state, python floats (the node's and the simulator's per-wheel path);
 - :func:`relax_sequence` — one wheel's whole time series (the trainer), as an exact linear
   scan (blocked Hillis-Steele prefix scan of the affine maps x -> E x + (1 - E) u): O(N log B)
   numpy work, no python loop per sample. It equals stepping to rounding (~1e-15 relative), not
