@@ -11,7 +11,7 @@ outputs and for the wheel's subset (``outputs=WHEEL_OUTPUTS``), against floors o
 - start-up: importing the MF module (numba included) and the first call, cold (empty numba cache:
   compiling) and cached, each in a fresh interpreter.
 Times are CPU time of this process (``time.process_time``: one core, robust to other load on the
-machine), medians over repeats; the engine and start-up figures are wall time. Run:
+machine), medians over repeats; the start-up figures are wall time of fresh interpreters. Run:
 ``python -m bench mf`` (or ``make bench``).
 """
 from __future__ import annotations
@@ -70,15 +70,6 @@ _KEEP = tuple(len(OUTPUT_COLUMNS) if c == "limited" else OUTPUT_COLUMNS.index(c)
 _WheelResult = result_type(WHEEL_OUTPUTS)
 
 
-def _wall(fn, repeats: int = REPEATS) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
-
-
 class _PlainMF(MagicFormula):
     """evaluate_point by CPython running `solver.solve` on python floats (no compilation)."""
 
@@ -121,11 +112,11 @@ def engine_comparison(tp) -> None:
     engines = {"numba": numba_mf.point_kernel(WHEEL_OUTPUTS), "plain python": plain_mf.evaluate_point}
     for name, fn in engines.items():  # the same numbers from both
         assert np.allclose(fn(*points[1])[:-1], engines["numba"](*points[1])[:-1], rtol=1e-12, atol=1e-9), name
-    floor = _wall(lambda: [_python_floor(0.3) for _ in range(2000)]) / 2000
-    print(f"  engines (wall time, load average {os.getloadavg()[0]:.1f}; floor {floor * 1e6:.2f} us):")
+    floor = _median_time(lambda: [_python_floor(0.3) for _ in range(2000)]) / 2000
+    print(f"  engines (CPU time, load average {os.getloadavg()[0]:.1f}; floor {floor * 1e6:.2f} us):")
     for name, fn in engines.items():
         count = 100 if name == "plain python" else 2000
-        point = _wall(lambda: [fn(*a) for a in points[:count]]) / count
+        point = _median_time(lambda: [fn(*a) for a in points[:count]]) / count
         model = WheelModel(numba_mf if name == "numba" else plain_mf)
 
         def run_steps() -> None:
@@ -133,7 +124,7 @@ def engine_comparison(tp) -> None:
             for j, sample in enumerate(samples[:count]):
                 step(model, state, sample, 1_000_000 * j)
 
-        wheel = _wall(run_steps) / count
+        wheel = _median_time(run_steps) / count
         print(f"    {name:13s}: point(WHEEL) {point * 1e6:8.2f} us, wheel.step {wheel * 1e6:8.2f} us "
               f"(budget <= 20 us)")
 

@@ -3,7 +3,9 @@ sequence replay throughput (the trainer's path), each against a floor measured i
 
 Floors: for the scalar path, a python call of a 9-float-argument function doing ~30 float ops
 (what any pure-python per-sample step costs at the least); for the sequence path, one np.sin
-pass over an array of the same length. Medians of repeated runs; one core.
+pass over an array of the same length. Medians of repeated runs; one core. Times are CPU time of
+this process (``time.process_time``, as bench_mf): on this shared machine wall time mostly measures
+the other users (at a load average of 11, a 2 us call read 70 us of wall time).
 """
 from __future__ import annotations
 
@@ -26,18 +28,18 @@ from tyre_node.resources import default_tir_path
 def _per_call_us(fn: Callable[[int], None], calls: int, repeats: int = 7) -> float:
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn(calls)
-        times.append((time.perf_counter() - t0) / calls)
+        times.append((time.process_time() - t0) / calls)
     return 1e6 * statistics.median(times)
 
 
 def _median_s(fn: Callable[[], object], repeats: int = 5) -> float:
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     return statistics.median(times)
 
 
