@@ -11,8 +11,8 @@ Statically, from every import statement of `tyre_node/` (module level and inside
 - the module-level imports form no cycle;
 - no module but `contract.py` spells a `wheels/` topic in a string.
 
-Dynamically, in a fresh interpreter: the core's model builder (no torch either), `tyre train`, `tyre mf`, `tyre bag`, `tyre sim --list`, the
-simulator's offline path run for real and leave no rclpy and no ROS
+Dynamically, in a fresh interpreter: the core's model builder (no torch either), `tyre train`, `tyre mf`,
+`tyre bag`, `tyre sim --list`, the simulator's offline path run for real and leave no rclpy and no ROS
 message package in `sys.modules`.
 """
 from __future__ import annotations
@@ -141,7 +141,7 @@ def test_no_import_cycle():
              for m, p in modules.items()}
     # a package's __init__ importing its own modules is how a package hands names on, not a cycle
     graph = {m: [i for i in deps if not (p.name == "__init__.py" and _within(i, m))]
-             for (m, deps), p in zip(graph.items(), modules.values())}
+             for (m, deps), p in zip(graph.items(), modules.values(), strict=True)}
     state: dict[str, int] = {}
     cycles: list[list[str]] = []
 
@@ -247,7 +247,7 @@ def test_offline_commands_import_no_ros(tmp_path):
     tir = ROOT / "config" / "tyres" / "PacejkaBook_Defaults.tir"
     proc = subprocess.run([sys.executable, "-c", _OFFLINE, str(tmp_path), str(bag), str(tir)],
                           capture_output=True, text=True, timeout=120, cwd=tmp_path)
-    line = next((l for l in proc.stdout.splitlines() if l.startswith("CHECKS ")), None)
+    line = next((s for s in proc.stdout.splitlines() if s.startswith("CHECKS ")), None)
     assert line is not None, proc.stdout[-2000:] + proc.stderr[-4000:]
     checks = json.loads(line[len("CHECKS "):])
     assert {k: v["exit"] for k, v in checks.items()} == {k: 0 for k in checks}

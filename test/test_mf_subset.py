@@ -8,8 +8,6 @@ operating points, NaN and inf included.
 """
 from __future__ import annotations
 
-from _paths import MFEVAL, TYRES, data_files
-
 import csv
 from pathlib import Path
 
@@ -20,6 +18,8 @@ from hypothesis import strategies as st
 
 from tyre_node.physics.mf import OUTPUT_COLUMNS, WHEEL_OUTPUTS, MagicFormula, result_type, solver
 from tyre_node.physics.tir import read_tir
+
+from _paths import MFEVAL, TYRES, data_files
 
 FILES = data_files(TYRES, "*.tir", 8)
 CASES = data_files(MFEVAL, "*__grid__um*.csv", 10)
@@ -62,7 +62,7 @@ def test_subset_equals_full_on_the_oracle_grid(case):
         args = [float(column[row]) for column in inputs]
         fast, slow = point(*args), mf.evaluate_point(*args)
         assert fast == mf.evaluate_point(*args, outputs=WHEEL_OUTPUTS)
-        for field, value in zip(WHEEL_OUTPUTS, fast):
+        for field, value in zip(WHEEL_OUTPUTS, fast, strict=True):
             assert _close(value, getattr(slow, field)), (row, field, value, getattr(slow, field))
 
 
@@ -93,7 +93,7 @@ def test_any_subset_equals_full_everywhere(case):
     full_array, full_point = mf.evaluate(*args), mf.evaluate_point(*args)
     sub_array = mf.evaluate(*args, outputs=outputs)
     sub_point = mf.evaluate_point(*args, outputs=outputs)
-    for name, a_value, p_value in zip(outputs, sub_array, sub_point):
+    for name, a_value, p_value in zip(outputs, sub_array, sub_point, strict=True):
         assert _identical(a_value, full_array[name]), name
         assert _close(float(p_value), float(full_point[name])), (name, p_value, full_point[name])
     if "limited" in outputs:

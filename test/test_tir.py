@@ -1,8 +1,6 @@
 """The .tir reader: every shipped file reads; format features; [UNITS] conversion; clear errors."""
 from __future__ import annotations
 
-from _paths import TYRES, data_files
-
 import hashlib
 import math
 import re
@@ -12,6 +10,8 @@ import pytest
 
 from tyre_node.physics.mf import MagicFormula
 from tyre_node.physics.tir import MFEVAL_DEFAULTS, TirError, TyreProperties, parse_tir, read_tir
+
+from _paths import TYRES, data_files
 
 CONFIG = TYRES
 ALL_FILES = data_files(CONFIG, "*.tir", 8)  # 5 MFeval examples + 3 Chrono files (config/tyres/SOURCES.md)

@@ -15,13 +15,13 @@ from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 
+from tyre_node import contract
+from tyre_node.core.params import FUSION_METHODS, ConfigError, NodeConfig, resolve_model_path
 from tyre_node.physics import blends, wheel
 from tyre_node.physics.brush import BrushParams
 from tyre_node.physics.mf import MagicFormula
-from tyre_node.physics.tir import TirError, TyreProperties, read_tir
-from tyre_node import contract
-from tyre_node.core.params import FUSION_METHODS, ConfigError, NodeConfig, resolve_model_path
 from tyre_node.physics.state import ChannelDefaults, StateValues
+from tyre_node.physics.tir import TirError, TyreProperties, read_tir
 
 if TYPE_CHECKING:
     from tyre_node.fusion.inference import LearnedFusion
@@ -80,8 +80,8 @@ class ModelBundle:
 
 def fusion_function(cfg: NodeConfig, learned: "LearnedFusion | None" = None) -> FuseFunction:
     """The `fusion.method` as a function of a batch of (input, wheel output) pairs (see
-    FuseFunction): one fused wrench per pair. The blends work component by component on python floats (the same IEEE operations as
-    `physics.blends.linear_blend`, without the numpy round trip)."""
+    FuseFunction): one fused wrench per pair. The blends work component by component on python floats (the
+    same IEEE operations as `physics.blends.linear_blend`, without the numpy round trip)."""
     method = cfg.fusion_method
     if method == "pacejka":
         return lambda pairs: [out.pacejka for _, out in pairs]
@@ -116,7 +116,7 @@ def _learned_function(learned: "LearnedFusion") -> FuseFunction:
         three = fuse_many([(v, out.pacejka, out.brush, out.kappa_relaxed, out.alpha_relaxed)
                            for v, out in pairs])
         return [(fx, fy, out.pacejka[2], out.pacejka[3], out.pacejka[4], mz)
-                for (fx, fy, mz), (_, out) in zip(three, pairs)]
+                for (fx, fy, mz), (_, out) in zip(three, pairs, strict=True)]
     return fused
 
 

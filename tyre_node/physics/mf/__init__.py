@@ -30,7 +30,7 @@ import math
 from collections import namedtuple
 from functools import lru_cache
 from operator import itemgetter
-from typing import Any, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 
@@ -52,7 +52,7 @@ _CHUNK = 8192  # batch points per pass: keeps the temporaries in cache
 _RADIUS_OUTPUTS = frozenset(_INDEX[c] for c in ("Re", "omega", "rho", "Rl", "Cz"))
 
 
-class MFResult(namedtuple("_MFResultFields", _ATTRIBUTES + ["limited"])):
+class MFResult(namedtuple("_MFResultFields", _ATTRIBUTES + ["limited"])):  # type: ignore[misc]  # fields from OUTPUT_COLUMNS
     """One attribute per output (``a2``/``b2`` for "2a"/"2b"); ``r["2a"]`` works too."""
 
     __slots__ = ()
@@ -84,7 +84,7 @@ def _subset(outputs: tuple[str, ...]) -> tuple[tuple[int, ...], type]:
     if len(set(names)) != len(names):
         raise ValueError(f"outputs named twice in {list(outputs)}")
     keep = tuple(_INDEX[n] for n in names)
-    base = namedtuple("_MFSubsetFields", names)
+    base = namedtuple("_MFSubsetFields", names)  # type: ignore[misc]  # the caller's subset
     result = type("MFSubset", (base,), {"__slots__": (), "__getitem__": _get_by_name,
                                         "__doc__": f"Magic Formula outputs {', '.join(names)}."})
     return keep, result
@@ -103,6 +103,9 @@ def result_type(outputs: Sequence[str]) -> type:
 
 class _Params:
     """The .tir parameters as attributes, plus the parameter-only quantities the equations need."""
+
+    if TYPE_CHECKING:  # the .tir coefficients (PCX1, FNOMIN, ...) are set by name from the file
+        def __getattr__(self, name: str) -> float: ...
 
     def __init__(self, tp: TyreProperties) -> None:
         for key, value in tp.params.items():
