@@ -116,14 +116,18 @@ def engine_comparison(tp) -> None:
     print(f"  engines (CPU time, load average {os.getloadavg()[0]:.1f}; floor {floor * 1e6:.2f} us):")
     for name, fn in engines.items():
         count = 100 if name == "plain python" else 2000
-        point = _median_time(lambda: [fn(*a) for a in points[:count]]) / count
         model = WheelModel(numba_mf if name == "numba" else plain_mf)
 
-        def run_steps() -> None:
+        def run_points(fn=fn, count=count) -> None:
+            for a in points[:count]:
+                fn(*a)
+
+        def run_steps(model=model, count=count) -> None:
             state = WheelState()
             for j, sample in enumerate(samples[:count]):
                 step(model, state, sample, 1_000_000 * j)
 
+        point = _median_time(run_points) / count
         wheel = _median_time(run_steps) / count
         print(f"    {name:13s}: point(WHEEL) {point * 1e6:8.2f} us, wheel.step {wheel * 1e6:8.2f} us "
               f"(budget <= 20 us)")

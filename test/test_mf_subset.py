@@ -118,7 +118,7 @@ def test_compiled_point_equals_array_solve(tyre):
             expected = solver.solve(p, m, *args, omega, road)
         for i in range(n):
             point = mf.evaluate_point(*(float(a[i]) for a in args), float(omega[i]), float(road[i]))
-            for name, a, b in zip(OUTPUT_COLUMNS + ["limited"], point, expected):
+            for name, a, b in zip(OUTPUT_COLUMNS + ["limited"], point, expected, strict=True):
                 assert _close(float(a), float(np.broadcast_to(b, (n,))[i])), (use_mode, i, name, a)
 
 
@@ -155,5 +155,5 @@ def test_negative_pressure_gives_numpy_values_on_the_point_path():
     point = mf.point_kernel(WHEEL_OUTPUTS)(4000.0, 0.05, 0.02, 0.0, 0.0, 20.0, -1.0)
     with np.errstate(all="ignore"):
         array = mf.evaluate(4000.0, 0.05, 0.02, 0.0, 0.0, 20.0, -1.0, outputs=WHEEL_OUTPUTS)
-    assert all(_close(float(a), b) for a, b in zip(array[:-1], point[:-1]))
+    assert all(_close(float(a), b) for a, b in zip(array[:-1], point[:-1], strict=True))
     assert isinstance(point.limited, bool) and point.limited == bool(array.limited)

@@ -34,9 +34,10 @@ from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 
-from ..tir import TyreProperties
-from .inputs import EPSILON
+from tyre_node.physics.tir import TyreProperties
+
 from . import kernel
+from .inputs import EPSILON
 from .modes import Modes, parse_use_mode
 from .solver import solve
 
@@ -172,6 +173,8 @@ class MagicFormula:
         outputs: None -> an MFResult of everything; a subset of names -> a `result_type(outputs)`.
         """
         p = self._p
+        keep: tuple[int, ...] | None
+        result: type
         if outputs is None:
             keep, result, radii = None, MFResult, True
         else:
@@ -193,7 +196,7 @@ class MagicFormula:
                 omega_part = part[8] if omega is not None else None
                 values = solve(p, self.modes, part[0], part[1], part[2], part[3], part[4], part[5],
                                part[6], omega_part, part[7], radii)
-                for out, i in zip(outs, columns):
+                for out, i in zip(outs, columns, strict=True):
                     out[start:start + _CHUNK] = values[i]
         return tuple.__new__(result, [o.reshape(shape) for o in outs])
 

@@ -38,7 +38,7 @@ def limit_inputs(p, Fz, kappa, alpha, gamma, phit, Vx, P):
         kappa = kappa * reduction_linear
         phit = phit * reduction_linear
     else:
-        reduction_smooth = 1.0  # type: ignore[assignment]  # a float or an array: the kernel compiles both
+        reduction_smooth = 1.0  # a float or an array
     kappa_low = kappa
     phit = where(Vx < 0.0, -phit, phit)  # turn slip changes sign when running backwards
     speed_sum = abs(Vx) + abs(tan(alpha) * Vx)

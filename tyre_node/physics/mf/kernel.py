@@ -43,14 +43,14 @@ MODE_FLAGS = ("limits", "alpha_star", "turn_slip")
 
 
 @overload(_xp.where)
-def _where_scalar(condition, a, b):
+def _where_scalar(condition, a, b):  # type: ignore[no-untyped-def]  # numba matches it to the lambda's, annotations too
     if isinstance(condition, nbtypes.Boolean):
         return lambda condition, a, b: a if condition else b
     return None
 
 
 @overload(_xp.sign1)
-def _sign1_scalar(x):
+def _sign1_scalar(x):  # type: ignore[no-untyped-def]  # numba matches it to the lambda's, annotations too
     if isinstance(x, nbtypes.Number):
         return lambda x: -1.0 if x < 0.0 else 1.0
     return None
@@ -87,7 +87,8 @@ def params_record(params: Any, modes: Any) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy")
-def point(record, Fz, kappa, alpha, gamma, phit, Vx, P, omega, road_friction, radii):
+def point(record: np.ndarray, Fz: float, kappa: float, alpha: float, gamma: float, phit: float, Vx: float,
+          P: float, omega: float, road_friction: float, radii: bool) -> tuple:
     """`solver.solve` at one operating point (floats; omega 0 = solve it): OUTPUT_COLUMNS + limited."""
     p = record[0]
     return solver.solve(p, p, Fz, kappa, alpha, gamma, phit, Vx, P, omega, road_friction, radii)
