@@ -11,7 +11,7 @@ export ROS_DOMAIN_ID ?= $(shell $(PYTHON) -c "import random; print(random.randin
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
 export MPLBACKEND := Agg
 
-.PHONY: venv test lint demo bench clean
+.PHONY: venv test lint demo bench clean eval
 
 venv: $(STAMP)
 
@@ -36,6 +36,11 @@ lint: $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/tyre demo
+
+# The fusion's generalisation suite (issue 16): 3 plants x 6 cross-validation folds, report in out/eval/eval.md
+eval: $(STAMP)
+	rm -rf out/eval/bags
+	$(VENV)/bin/tyre eval --size full -o out/eval
 
 bench: $(STAMP)
 	$(PY) -m bench

@@ -19,6 +19,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("tyre_node.cli.sim", "run the embedded vehicle simulator (publishes wheel states and reference forces)"),
     "bag": ("tyre_node.cli.bag", "inspect, export and repair recorded MCAP bags"),
     "train": ("tyre_node.cli.train", "train the fusion network from recorded bags"),
+    "eval": ("tyre_node.cli.eval", "cross-validate the fusion on plants, manoeuvres and roads it has not seen"),
     "demo": ("tyre_node.cli.demo", "run the main job on the embedded default"),
 }
 

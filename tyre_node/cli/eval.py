@@ -1,0 +1,65 @@
+"""`tyre eval`: the fusion's generalisation suite (cross-validation over plants, manoeuvres and roads)."""
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+HELP = "cross-validate the learned fusion on simulator plants, manoeuvre families and roads it has not seen"
+
+EPILOG = """\
+For each plant (a simulated "real" tyre that differs from the node's), the suite writes one simulator
+bag per (manoeuvre, road) cell of the size's grid, then trains the fusion once per fold: one
+manoeuvre family left out, and one road left out. Every model (pacejka, brush, linear, sigmoid,
+fused) is scored on the left-out bags: RMSE, excess RMSE over the plant's sensor-noise floor, the
+dissertation accuracy per bag and pooled, and the ratios of the acceptance rule (issue 16). Writes
+eval.md, eval.json and eval_ratios.png into --output (bags under --output/bags).
+
+sizes:
+  full   3 plants x (3 families + 3 roads) = 18 folds, 8 s bags (make eval; ~15 min on 2 cores)
+  small  2 plants x (2 families + 2 roads) = 8 folds, 3 s bags, tiny network (the test; < 1 min)
+
+examples:
+  tyre eval                                  # the full suite into out/eval
+  tyre eval --size small -o /tmp/eval        # a quick look
+  tyre eval --plants other_tyre --seed 3     # one plant, another seed
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from tyre_node.fusion.evaluate import PLANTS, SIZES
+
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = EPILOG
+    parser.add_argument("--size", choices=tuple(SIZES), default="full", help="suite size (default full)")
+    parser.add_argument("-o", "--output", type=Path, default=Path("out/eval"), metavar="DIR",
+                        help="report folder (default out/eval)")
+    parser.add_argument("--seed", type=int, default=0, metavar="N",
+                        help="seed of the bags and the training (default 0)")
+    parser.add_argument("--plants", nargs="+", choices=tuple(PLANTS), default=None, metavar="PLANT",
+                        help=f"plants to run (default: the size's; choose from {', '.join(PLANTS)})")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar and no per-fold lines")
+
+
+def run(args: argparse.Namespace) -> int:
+    from tyre_node.fusion.evaluate import SIZES, run_suite, verdicts, write_report
+
+    size = SIZES[args.size]
+    out = args.output
+    if out.exists() and not out.is_dir():
+        print(f"tyre eval: error: {out} exists and is not a folder", file=sys.stderr)
+        return 2
+    if (out / "bags").exists() and any((out / "bags").iterdir()):
+        print(f"tyre eval: error: {out / 'bags'} is not empty (bags of an earlier run); choose another --output "
+              "or remove it", file=sys.stderr)
+        return 2
+    log = (lambda _m: None) if args.quiet else (lambda m: print(m, file=sys.stderr))
+    result = run_suite(out, size, seed=args.seed, plants=args.plants, progress=not args.quiet, log=log)
+    plants = f" --plants {' '.join(args.plants)}" if args.plants else ""
+    result.command = f"tyre eval --size {args.size} -o {shlex.quote(str(out))} --seed {args.seed}{plants}"
+    report = write_report(result, out)
+    v = verdicts(result)
+    print(f"{len(result.folds)} folds in {result.seconds:.0f} s; fusion loses in {len(v['losses'])} "
+          f"fold-channels, misses the goal in {len(v['failures'])}; wrote {report}")
+    return 0

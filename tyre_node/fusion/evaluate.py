@@ -1,0 +1,491 @@
+"""The generalisation suite (issue 16 item 5): cross-validated fusion against plants it has not seen.
+
+It replaces one hand-picked held-out set by cross-validation on simulator bags (real MCAP, replayed
+through the node's physics exactly as `tyre train` does):
+- **plants** (`PLANTS`): the simulator's "real" tyre, each a different mismatch against the node's
+  tyre (the default profile's PacejkaBook 205/60R15): the default scaling mismatch, the same factors
+  in the opposite directions, and a different tyre altogether (a PAC2002 passenger-car file whose
+  shifts PHX1, PHY1, PVY1..4, QHZ1 are non-zero: conicity, ply steer, residual torque);
+- **folds**, per plant: one manoeuvre *family* left out (train on the others, test on it), and one
+  *road* left out. Each bag is one (manoeuvre, road) cell of the size's grid, so each kind of
+  cross-validation tests every bag exactly once;
+- **metrics**, per fold and overall (the pooled held-out predictions of a plant's folds of one kind),
+  per channel Fx, Fy, Mz, for pacejka, brush, linear, sigmoid and fused: RMSE; the *excess* RMSE over
+  the reference's noise floor, sqrt(max(RMSE^2 - sigma^2, 0)), sigma the plant's known sensor noise
+  (a channel a fold barely excites sits at the floor and says nothing); the dissertation accuracy
+  both per bag (mean over bags) and pooled (one peak over the fold), both labelled; and the ratios
+  fused / best single model (excess), fused / linear and fused / sigmoid (RMSE), fused Mz / MF Mz.
+  The report lists where the fusion loses as well as where it wins.
+
+The acceptance rule the report checks (issue 16): fused / best single <= 0.5 in excess RMSE for Fx
+and Fy on every fold where the best single model's excess is above 2 x the noise floor, fused below
+both blends, and fused Mz no worse than the MF's (unless the excess of both is below 2 x the floor:
+such a fold does not excite Mz and says nothing).
+
+`tyre eval` (cli/eval.py) runs it; `make eval` runs the "full" size. Sizes differ only in the grid,
+the bag length and the training budget (`SIZES`).
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from tyre_node.fusion.channels import blank_unmeasured, plan_channels
+from tyre_node.fusion.dataset import SampleSet, fxfymz, load_bag
+from tyre_node.fusion.features import OUTPUTS
+from tyre_node.fusion.metrics import DISSERTATION_LABEL, channel_metrics
+
+MODELS: tuple[str, ...] = ("pacejka", "brush", "linear", "sigmoid", "fused")
+SINGLE: tuple[str, ...] = ("pacejka", "brush")
+WRENCH_INDEX = {"Fx": 0, "Fy": 1, "Mz": 5}   # of the plant's noise_std (Fx, Fy, Fz, Mx, My, Mz)
+FLOOR_FACTOR = 2.0        # a fold counts for the Fx/Fy goal when the best single excess > 2 x sigma
+GOAL_VS_BEST = 0.5
+
+
+@dataclass(frozen=True)
+class PlantCase:
+    """One simulator plant: a name, what it is, and its `sim.plant.PlantConfig` keyword arguments."""
+    name: str
+    description: str
+    tir: str | None = None                      # a file under config/tyres/, None: the node's tyre
+    scaling: Mapping[str, float] | None = None  # None: the plant's default scaling
+    hide_road_friction: bool = False
+
+    def config(self) -> Any:
+        from tyre_node.resources import package_share
+        from tyre_node.sim.plant import PlantConfig
+
+        kwargs: dict[str, Any] = {"hide_road_friction": self.hide_road_friction}
+        if self.scaling is not None:
+            kwargs["scaling"] = dict(self.scaling)
+        if self.tir is not None:
+            kwargs["tir_path"] = str(package_share() / "config" / "tyres" / self.tir)
+        return PlantConfig(**kwargs)
+
+
+PLANTS: dict[str, PlantCase] = {p.name: p for p in (
+    PlantCase("scaling", "the default mismatch: LMUX 1.05, LMUY 0.93, LKX 1.10, LKY 0.88, LTR 1.15"),
+    PlantCase("scaling_reversed", "the opposite directions: LMUX 0.93, LMUY 1.06, LKX 0.90, LKY 1.12, LTR 0.87",
+              scaling={"LMUX": 0.93, "LMUY": 1.06, "LKX": 0.90, "LKY": 1.12, "LTR": 0.87}),
+    PlantCase("other_tyre", "a different tyre: PAC2002 (audi_Pac02Tire.tir), shifts PHX1, PHY1, PVY1-4, QHZ1 != 0, "
+              "no scaling", tir="audi__json__audi_Pac02Tire.tir", scaling={}),
+)}
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One manoeuvre of a family, with parameter overrides."""
+    maneuver: str
+    params: tuple[tuple[str, float], ...] = ()
+
+
+@dataclass(frozen=True)
+class SuiteSize:
+    """The grid (families x roads), the bag length and the training budget of one suite size."""
+    name: str
+    families: Mapping[str, tuple[Cell, ...]]
+    roads: tuple[str, ...]
+    duration: float                 # s per bag (the random manoeuvre gets 2x)
+    internal_rate: float            # simulator integration rate, Hz
+    epochs: int
+    patience: int
+    hidden: tuple[int, ...]
+    plants: tuple[str, ...] = tuple(PLANTS)
+
+
+_FAMILIES_FULL: dict[str, tuple[Cell, ...]] = {
+    "longitudinal": (Cell("braking"), Cell("braking", (("brake_torque", 3500.0),)), Cell("acceleration")),
+    "lateral": (Cell("step_steer"), Cell("slalom"), Cell("sine_with_dwell")),
+    "combined": (Cell("random"),),
+}
+SIZES: dict[str, SuiteSize] = {s.name: s for s in (
+    SuiteSize("full", _FAMILIES_FULL, ("dry", "wet", "snow"), duration=8.0, internal_rate=1000.0,
+              epochs=60, patience=8, hidden=(32, 32)),
+    SuiteSize("small", {"longitudinal": (Cell("braking"),), "lateral": (Cell("step_steer"),)}, ("dry", "snow"),
+              duration=3.0, internal_rate=500.0, epochs=3, patience=3, hidden=(8, 8),
+              plants=("scaling", "other_tyre")),
+)}
+
+
+@dataclass(frozen=True)
+class Bag:
+    path: Path
+    family: str
+    road: str
+    maneuver: str
+
+
+@dataclass
+class FoldResult:
+    """One fold: which bags it tested, the metrics per model and channel, ratios and verdicts."""
+    plant: str
+    kind: str                      # "family" or "road"
+    left_out: str
+    test_bags: list[str]
+    train_bags: list[str]
+    samples: int
+    metrics: dict[str, dict[str, dict[str, Any]]]
+    ratios: dict[str, dict[str, Any]]
+    seconds: float = 0.0
+
+
+@dataclass
+class SuiteResult:
+    size: str
+    seed: int
+    folds: list[FoldResult]
+    overall: list[FoldResult]
+    noise: dict[str, dict[str, float]]
+    command: str = ""
+    seconds: float = 0.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------------------- metrics
+def excess_rmse(rmse: float, sigma: float) -> float:
+    """sqrt(max(RMSE^2 - sigma^2, 0)): the error beyond the reference's own noise."""
+    return math.sqrt(max(rmse * rmse - sigma * sigma, 0.0))
+
+
+def fold_metrics(predictions: Mapping[str, np.ndarray], reference: np.ndarray, bag: np.ndarray,
+                 noise: Mapping[str, float]) -> dict[str, dict[str, dict[str, Any]]]:
+    """{model: {channel: {rmse, excess_rmse, accuracy_pooled, accuracy_per_bag, samples}}}.
+
+    `reference` (N, 3) Fx, Fy, Mz with NaN where unmeasured, `bag` (N,) the bag of each row."""
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    bags = np.unique(bag)
+    for model, pred in predictions.items():
+        per: dict[str, dict[str, Any]] = {}
+        for i, ch in enumerate(OUTPUTS):
+            pooled = channel_metrics(pred[:, i], reference[:, i])
+            if pooled.samples == 0:
+                per[ch] = {"rmse": None, "excess_rmse": None, "accuracy_pooled": None, "accuracy_per_bag": None,
+                           "samples": 0}
+                continue
+            per_bag = [channel_metrics(pred[bag == b, i], reference[bag == b, i]).dissertation_accuracy_pct
+                       for b in bags]
+            per_bag = [a for a in per_bag if a == a]
+            per[ch] = {"rmse": pooled.rmse, "excess_rmse": excess_rmse(pooled.rmse, noise[ch]),
+                       "accuracy_pooled": _finite(pooled.dissertation_accuracy_pct),
+                       "accuracy_per_bag": float(np.mean(per_bag)) if per_bag else None,
+                       "samples": pooled.samples}
+        out[model] = per
+    return out
+
+
+def _finite(x: float) -> float | None:
+    return None if x != x else float(x)
+
+
+def fold_ratios(metrics: Mapping[str, Mapping[str, Mapping[str, Any]]],
+                noise: Mapping[str, float]) -> dict[str, dict[str, Any]]:
+    """Per channel: the best single model (by excess RMSE) and fused / best single (excess), fused /
+    linear and / sigmoid (RMSE), fused / pacejka (RMSE); whether the fold counts for the goal (best
+    single excess > FLOOR_FACTOR x sigma) and whether fused passes it."""
+    out: dict[str, dict[str, Any]] = {}
+    for ch in OUTPUTS:
+        fused = metrics["fused"][ch]
+        if fused["rmse"] is None:
+            out[ch] = {"unmeasured": True}
+            continue
+        best = min(SINGLE, key=lambda m: metrics[m][ch]["excess_rmse"])
+        best_excess = metrics[best][ch]["excess_rmse"]
+        r = {"best_single": best, "best_single_excess": best_excess,
+             "vs_best_single": _ratio(fused["excess_rmse"], best_excess),
+             "vs_linear": _ratio(fused["rmse"], metrics["linear"][ch]["rmse"]),
+             "vs_sigmoid": _ratio(fused["rmse"], metrics["sigmoid"][ch]["rmse"]),
+             "vs_pacejka": _ratio(fused["rmse"], metrics["pacejka"][ch]["rmse"]),
+             "counts": bool(best_excess > FLOOR_FACTOR * noise[ch])}
+        if ch == "Mz":  # no worse than the MF, unless both sit at the noise floor (then the fold says nothing)
+            mf_excess = metrics["pacejka"][ch]["excess_rmse"]
+            at_floor = max(mf_excess, fused["excess_rmse"]) <= FLOOR_FACTOR * noise[ch]
+            r["counts"] = not at_floor
+            r["passes"] = bool(fused["rmse"] <= metrics["pacejka"][ch]["rmse"] or at_floor)
+        else:
+            r["passes"] = bool((not r["counts"] or r["vs_best_single"] <= GOAL_VS_BEST)
+                               and r["vs_linear"] < 1.0 and r["vs_sigmoid"] < 1.0)
+        out[ch] = r
+    return out
+
+
+def _ratio(a: float | None, b: float | None) -> float | None:
+    if a is None or b is None:
+        return None
+    if b == 0:
+        return 0.0 if a == 0 else math.inf
+    return a / b
+
+
+# ---------------------------------------------------------------------------------------- the suite
+def simulate_bags(root: Path, plant: PlantCase, size: SuiteSize, seed: int,
+                  progress: Callable[[str], None] | None = None) -> list[Bag]:
+    """Write the plant's grid of bags (one per manoeuvre and road) under root/<plant>."""
+    from tyre_node.fusion.simbags import write_sim_bag
+
+    config = plant.config()
+    bags = []
+    k = 0
+    for family, cells in size.families.items():
+        for cell in cells:
+            for road in size.roads:
+                k += 1
+                duration = size.duration * (2.0 if cell.maneuver == "random" else 1.0)
+                path = write_sim_bag(root / plant.name, cell.maneuver, duration, seed=seed * 1000 + k, road=road,
+                                     plant=config, internal_rate=size.internal_rate, params=dict(cell.params))
+                bags.append(Bag(path, family, road, cell.maneuver))
+                if progress:
+                    progress(f"{plant.name}: {path.name}")
+    return bags
+
+
+def _noise(plant: PlantCase) -> dict[str, float]:
+    std = plant.config().noise_std
+    return {ch: float(std[WRENCH_INDEX[ch]]) for ch in OUTPUTS}
+
+
+def run_fold(samples: Sequence[SampleSet], bags: Sequence[Bag], test: np.ndarray, constants: Any,
+             train_config: Any, noise: Mapping[str, float], plant: str, kind: str, left_out: str,
+             unmeasured: Sequence[str] = ()) -> tuple[FoldResult, dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """Train on the bags not in `test` (bool per bag), evaluate every model on the test bags.
+
+    Returns the fold, the test predictions, the test reference (NaN where unmeasured) and bag ids."""
+    from tyre_node.fusion.checkpoint import Checkpoint
+    from tyre_node.fusion.inference import LearnedFusion
+    from tyre_node.fusion.train import baseline_predictions, fit, prepare, split_blocks
+
+    start = time.perf_counter()
+    train = SampleSet.concat([s for s, t in zip(samples, test, strict=True) if not t])
+    held = SampleSet.concat([s for s, t in zip(samples, test, strict=True) if t])
+    plan = plan_channels(fxfymz(train.reference), unmeasured)
+    config = replace(train_config, unmeasured=plan.unmeasured)
+    fit_idx, val_idx = split_blocks(train, 0.15, 1.0, config.seed)
+    result = fit(prepare(train.subset(fit_idx), constants), prepare(train.subset(val_idx), constants),
+                 constants, config)
+    fusion = LearnedFusion(Checkpoint(Path("fold.safetensors"),
+                                      {k: np.asarray(v, float) for k, v in result.tensors.items()},
+                                      result.hidden, "", unmeasured=plan.unmeasured))
+    predictions = baseline_predictions(held, fusion)
+    reference = blank_unmeasured(fxfymz(held.reference), plan.unmeasured)
+    metrics = fold_metrics(predictions, reference, held.bag, noise)
+    fold = FoldResult(plant, kind, left_out, [b.path.name for b, t in zip(bags, test, strict=True) if t],
+                      [b.path.name for b, t in zip(bags, test, strict=True) if not t], len(held), metrics,
+                      fold_ratios(metrics, noise), time.perf_counter() - start)
+    return fold, predictions, reference, held.bag
+
+
+def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[str] | None = None,
+              progress: bool = True, log: Callable[[str], None] = print) -> SuiteResult:
+    """Simulate, cross-validate and score every plant of `size`; returns the results (not yet written)."""
+    from tqdm import tqdm
+
+    from tyre_node.cli.train import node_physics
+    from tyre_node.fusion.features import TyreConstants
+    from tyre_node.fusion.train import TrainConfig
+
+    start = time.perf_counter()
+    model, rules, tyre, _ = node_physics(None)
+    constants = TyreConstants.from_tir(tyre)
+    train_config = TrainConfig(seed=seed, max_epochs=size.epochs, patience=size.patience, hidden=size.hidden,
+                               progress=False)
+    chosen = list(plants or size.plants)
+    folds: list[FoldResult] = []
+    overall: list[FoldResult] = []
+    noise_by_plant = {}
+    n_folds = len(chosen) * (len(size.families) + len(size.roads))
+    bar = tqdm(total=n_folds, desc="cross-validation folds", unit="fold", disable=not progress)
+    for name in chosen:
+        plant = PLANTS[name]
+        noise = _noise(plant)
+        noise_by_plant[name] = noise
+        bags = simulate_bags(out_dir / "bags", plant, size, seed,
+                             progress=(lambda m: bar.set_postfix_str(m[-40:])) if progress else None)
+        samples = []
+        for i, b in enumerate(bags):
+            s, _ = load_bag(b.path, model, rules, bag_index=i)
+            if s is None:
+                raise RuntimeError(f"{b.path}: no state paired with a reference")
+            samples.append(s)
+        for kind, keys in (("family", list(size.families)), ("road", list(size.roads))):
+            pooled_pred: dict[str, list[np.ndarray]] = {m: [] for m in MODELS}
+            pooled_ref, pooled_bag = [], []
+            for key in keys:
+                test = np.array([(b.family if kind == "family" else b.road) == key for b in bags])
+                fold, pred, ref, bag_ids = run_fold(samples, bags, test, constants, train_config, noise, name, kind,
+                                                    key)
+                folds.append(fold)
+                for m in MODELS:
+                    pooled_pred[m].append(pred[m])
+                pooled_ref.append(ref)
+                pooled_bag.append(bag_ids)
+                bar.update()
+                log(f"{name} / leave {kind} {key!r} out: " + ", ".join(
+                    f"{ch} fused/best {_fmt(fold.ratios[ch].get('vs_best_single'))}" for ch in ("Fx", "Fy"))
+                    + f", Mz fused/MF {_fmt(fold.ratios['Mz'].get('vs_pacejka'))}")
+            ref_all, bag_all = np.concatenate(pooled_ref), np.concatenate(pooled_bag)
+            metrics = fold_metrics({m: np.concatenate(v) for m, v in pooled_pred.items()}, ref_all, bag_all, noise)
+            overall.append(FoldResult(name, kind, "all (pooled folds)", [b.path.name for b in bags], [],
+                                      len(ref_all), metrics, fold_ratios(metrics, noise)))
+    bar.close()
+    return SuiteResult(size.name, seed, folds, overall, noise_by_plant, seconds=time.perf_counter() - start)
+
+
+def _fmt(x: float | None, digits: int = 3) -> str:
+    return "n/a" if x is None else f"{x:.{digits}f}"
+
+
+# ----------------------------------------------------------------------------------------- report
+UNITS = {"Fx": "N", "Fy": "N", "Mz": "N m"}
+
+
+def verdicts(result: SuiteResult) -> dict[str, list[str]]:
+    """Where the fusion wins and where it loses (one line per fold and channel), and goal failures."""
+    wins: list[str] = []
+    losses: list[str] = []
+    failures: list[str] = []
+    for f in result.folds + result.overall:
+        for ch in OUTPUTS:
+            r = f.ratios[ch]
+            if r.get("unmeasured"):
+                continue
+            where = f"{f.plant} / {f.kind} {f.left_out} / {ch}"
+            line = (f"{where}: fused/best single ({r['best_single']}) {_fmt(r['vs_best_single'])}, "
+                    f"/linear {_fmt(r['vs_linear'])}, /sigmoid {_fmt(r['vs_sigmoid'])}, /MF {_fmt(r['vs_pacejka'])}")
+            lose = (r["vs_best_single"] is not None and r["vs_best_single"] > 1.0) or r["vs_pacejka"] > 1.0 \
+                or r["vs_linear"] > 1.0 or r["vs_sigmoid"] > 1.0
+            (losses if lose else wins).append(line)
+            if not r["passes"]:
+                failures.append(line)
+    return {"wins": wins, "losses": losses, "failures": failures}
+
+
+def _metrics_rows(f: FoldResult, noise: Mapping[str, float]) -> list[str]:
+    rows = []
+    for ch in OUTPUTS:
+        for m in MODELS:
+            v = f.metrics[m][ch]
+            if v["rmse"] is None:
+                rows.append(f"| {f.plant} | {f.kind}: {f.left_out} | {ch} | {m} | unmeasured | | | |")
+                continue
+            accuracy = f"{_fmt(v['accuracy_per_bag'], 1)} | {_fmt(v['accuracy_pooled'], 1)}"
+            rows.append(f"| {f.plant} | {f.kind}: {f.left_out} | {ch} | {m} | {v['rmse']:.1f} | "
+                        f"{v['excess_rmse']:.1f} | {accuracy} |")
+    return rows
+
+
+def _ratio_rows(f: FoldResult, noise: Mapping[str, float]) -> list[str]:
+    rows = []
+    for ch in OUTPUTS:
+        r = f.ratios[ch]
+        if r.get("unmeasured"):
+            rows.append(f"| {f.plant} | {f.kind}: {f.left_out} | {ch} | unmeasured | | | | | | |")
+            continue
+        counts = "yes" if r["counts"] else f"no (< {FLOOR_FACTOR:g} σ)"
+        rows.append(f"| {f.plant} | {f.kind}: {f.left_out} | {ch} | {r['best_single']} "
+                    f"{r['best_single_excess']:.1f} | {counts} | **{_fmt(r['vs_best_single'])}** | "
+                    f"{_fmt(r['vs_linear'])} | {_fmt(r['vs_sigmoid'])} | {_fmt(r['vs_pacejka'])} | "
+                    f"{'pass' if r['passes'] else '**FAIL**'} |")
+    return rows
+
+
+def write_report(result: SuiteResult, out_dir: Path) -> Path:
+    """eval.md (tables), eval.json (everything) and eval_ratios.png into out_dir; returns eval.md."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "eval.json").write_text(json.dumps(_as_json(result), indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    plot = _plot_ratios(result, out_dir / "eval_ratios.png")
+    v = verdicts(result)
+    noise = "; ".join(f"{p}: " + ", ".join(f"{ch} {n[ch]:g} {UNITS[ch]}" for ch in OUTPUTS)
+                      for p, n in result.noise.items())
+    lines = [
+        f"# Fusion generalisation suite ({result.size})",
+        "",
+        f"Command: `{result.command}`  ",
+        f"Seed {result.seed}; {len(result.folds)} folds in {result.seconds:.0f} s. Node tyre: the default profile's. "
+        "Plants:",
+        "",
+        *[f"- `{PLANTS[p].name}`: {PLANTS[p].description}" for p in result.noise],
+        "",
+        f"Reference noise floor σ (the plant's sensor noise): {noise}.",
+        "Excess RMSE = sqrt(max(RMSE² − σ², 0)). A fold counts for the Fx/Fy goal when the best single model's "
+        f"excess is above {FLOOR_FACTOR:g} σ. Goal: fused / best single ≤ {GOAL_VS_BEST} (excess) on every fold that "
+        "counts, fused below both blends (RMSE); Mz: fused ≤ MF (RMSE).",
+        "",
+        "## Ratios per fold and overall",
+        "",
+        "| plant | fold (left out) | channel | best single, excess | counts | fused / best (excess) | fused / linear | "
+        "fused / sigmoid | fused / MF | goal |",
+        "|---|---|---|---|---|---:|---:|---:|---:|---|",
+    ]
+    for f in result.folds + result.overall:
+        lines += _ratio_rows(f, result.noise[f.plant])
+    lines += ["", f"![ratios]({plot.name})", "", f"## Where the fusion loses ({len(v['losses'])})", "",
+              *([f"- {x}" for x in v["losses"]] or ["- nowhere"]), "",
+              f"## Goal not met ({len(v['failures'])})", "", *([f"- {x}" for x in v["failures"]] or ["- none"]), "",
+              f"## Where the fusion wins ({len(v['wins'])})", "", *[f"- {x}" for x in v["wins"]], "",
+              "## Metrics per fold and overall", "",
+              f"Accuracy: the {DISSERTATION_LABEL}; *per bag* is the mean of each held-out bag's figure (each with "
+              "its own peak), *pooled* uses one peak over all the fold's held-out bags (the seed's figure).", "",
+              "| plant | fold (left out) | channel | model | RMSE | excess RMSE | accuracy per bag (%) "
+              "| accuracy pooled (%) |",
+              "|---|---|---|---|---:|---:|---:|---:|"]
+    for f in result.folds + result.overall:
+        lines += _metrics_rows(f, result.noise[f.plant])
+    lines += ["", "## Folds", ""]
+    for f in result.folds:
+        lines.append(f"- {f.plant} / {f.kind} {f.left_out}: {f.samples} held-out samples, {f.seconds:.0f} s; "
+                     f"held out {', '.join(f.test_bags)}")
+    report = out_dir / "eval.md"
+    report.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return report
+
+
+def _as_json(result: SuiteResult) -> dict[str, Any]:
+    def fold(f: FoldResult) -> dict[str, Any]:
+        return {"plant": f.plant, "kind": f.kind, "left_out": f.left_out, "test_bags": f.test_bags,
+                "train_bags": f.train_bags, "samples": f.samples, "seconds": round(f.seconds, 2),
+                "metrics": f.metrics, "ratios": _json_safe(f.ratios)}
+    return {"size": result.size, "seed": result.seed, "command": result.command, "seconds": round(result.seconds, 1),
+            "noise": result.noise, "folds": [fold(f) for f in result.folds],
+            "overall": [fold(f) for f in result.overall], "verdicts": verdicts(result), **result.extra}
+
+
+def _json_safe(tree: Any) -> Any:
+    if isinstance(tree, dict):
+        return {k: _json_safe(v) for k, v in tree.items()}
+    if isinstance(tree, float) and not math.isfinite(tree):
+        return None
+    return tree
+
+
+def _plot_ratios(result: SuiteResult, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plants = list(result.noise)
+    fig, axes = plt.subplots(len(plants), 1, figsize=(11, 3.2 * len(plants)), squeeze=False)
+    for ax, plant in zip(axes[:, 0], plants, strict=True):
+        folds = [f for f in result.folds + result.overall if f.plant == plant]
+        x = np.arange(len(folds))
+        for j, (ch, key) in enumerate((("Fx", "vs_best_single"), ("Fy", "vs_best_single"), ("Mz", "vs_pacejka"))):
+            vals = [f.ratios[ch].get(key) or np.nan for f in folds]
+            versus = "best single (excess)" if ch != "Mz" else "MF"
+            ax.bar(x + (j - 1) * 0.27, vals, width=0.27, label=f"{ch}: fused / {versus}")
+        ax.axhline(GOAL_VS_BEST, color="k", ls="--", lw=0.8)
+        ax.axhline(1.0, color="tab:red", ls=":", lw=0.8)
+        ax.set_xticks(x, [f"{f.kind}:\n{f.left_out}" for f in folds], fontsize=7)
+        ax.set_ylabel("ratio")
+        ax.set_title(f"plant {plant}: below the dashed line meets the Fx/Fy goal, above the red line the fusion loses",
+                     fontsize=9)
+        ax.grid(alpha=0.3, axis="y")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
