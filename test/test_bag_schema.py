@@ -1,8 +1,6 @@
 """msg_defs/ against the installed interfaces; schema text and RIHS01 hashes against references."""
 from __future__ import annotations
 
-from _paths import BAGS
-
 import importlib
 import json
 import os
@@ -14,6 +12,8 @@ from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.msg import get_types_from_msg
 
 from tyre_node.bag import cdr_size, schema
+
+from _paths import BAGS
 
 SHARE = Path(os.environ.get("AMENT_PREFIX_PATH", str(Path(__file__).parents[1] / ".venv"))).joinpath("share")
 RECORDED = ["sensor_msgs/msg/JointState", "geometry_msgs/msg/WrenchStamped",

@@ -34,9 +34,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from _paths import data_files
+
 REPO = Path(__file__).resolve().parents[1]
 TYRES = REPO / "config" / "tyres"
-SHIPPED = sorted(TYRES.glob("*.tir"))
+SHIPPED = data_files(TYRES, "*.tir", 8)  # an empty set would fail collection, not skip
 CASE_SECONDS = 5.0  # a correct reader needs milliseconds; this bounds a hang
 # Errors that concern the whole file, so no single line can be named.
 WHOLE_FILE_ERRORS = ("required parameter", "binary data", "not a .tir file", "cannot read file", "no FITTYP")
@@ -258,7 +260,7 @@ def long_line_mutations(data: bytes) -> list[Case]:
     return [Case("2MB-comment", b"".join(lines[:i] + [long_comment] + lines[i:]), expect="model", benign=True),
             Case(f"long-number {key}", b"".join(lines[:i] + [_replace_value(lines[i], "1" * 200_000)]
                                                   + lines[i + 1:]), expect="error", line=i + 1),
-            Case(f"long-key", b"".join(lines[:i] + [b"K" * 200_000 + b" = 1\n"] + lines[i:]), expect="model"),
+            Case("long-key", b"".join(lines[:i] + [b"K" * 200_000 + b" = 1\n"] + lines[i:]), expect="model"),
             Case(f"long-string {key}", b"".join(lines[:i] + [b"NOTE = '" + b"x" * 500_000 + b"'\n"] + lines[i:]),
                  expect="model"),
             Case("long-section-name", b"".join(lines + [b"[" + b"S" * 200_000 + b"]\n"]), expect="model",
@@ -294,7 +296,7 @@ def evaluate_file(path: str, scalar: bool = True) -> dict:
         mf = MagicFormula(tp)
     except ValueError as exc:
         return {**result, "outcome": "model_error", "message": str(exc)}
-    except BaseException as exc:  # noqa: BLE001
+    except BaseException as exc:  # noqa: BLE001 — the point of the test
         return {"outcome": "crash", "stage": "MagicFormula", "type": type(exc).__name__,
                 "traceback": traceback.format_exc()[-3000:]}
     stage = "evaluate"
@@ -316,7 +318,7 @@ def evaluate_file(path: str, scalar: bool = True) -> dict:
             state = wheel.WheelState()
             steps = [wheel.step(model, state, wheel.WheelInput(Fz=fnomin, kappa=0.05 * j, alpha=0.02),
                                 j * 1_000_000) for j in range(3)]
-    except BaseException as exc:  # noqa: BLE001
+    except BaseException as exc:  # noqa: BLE001 — the point of the test
         return {"outcome": "crash", "stage": stage, "type": type(exc).__name__,
                 "traceback": traceback.format_exc()[-3000:]}
     nominal = tuple(float(np.asarray(x)) for x in (nominal.Fx, nominal.Fy, nominal.Mz))

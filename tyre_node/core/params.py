@@ -113,6 +113,14 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("bad_input.min_road_friction", _LIM.min_road_friction,
               "smallest road_friction accepted (-); below it the Magic Formula degenerates",
               1e-6, 1.0),
+    ParamSpec("bad_input.max_channels", _LIM.max_channels,
+              "a state naming more channels is dropped before its names are decoded (a state has ~10)",
+              1, 100000),
+    ParamSpec("bad_input.max_state_bytes", _LIM.max_state_bytes,
+              "bytes: a larger state message is dropped unread (and not recorded)", 64, 1 << 26),
+    ParamSpec("bad_input.max_abs_reference", _LIM.max_abs_reference,
+              "N and N·m: a reference force or moment beyond it is refused (kept out of the live RMSE)",
+              1.0, MAX_F),
     # recording (issue 4)
     ParamSpec("record.enabled", True, "record inputs, outputs, /diagnostics, parameter events"),
     ParamSpec("record.dir", "bags", "folder for recordings (relative: the working directory)"),
@@ -146,7 +154,7 @@ class NodeConfig:
     pacejka_transient: bool
     transient_max_gap: float
     brush_mode: str
-    brush_explicit: tuple[float, float, float, float, float]  # cpx, cpy, a, mu_x, mu_y
+    brush_explicit: tuple[float, ...]  # cpx, cpy, a, mu_x, mu_y
     fusion_method: str
     fusion_checkpoint: str
     publish_std: bool
@@ -224,7 +232,10 @@ def config_from_values(values: Mapping[str, Any]) -> NodeConfig:
             max_abs_slip_angle=float(v["bad_input.max_abs_slip_angle"]),
             max_abs_speed=float(v["bad_input.max_abs_speed"]),
             max_abs_angular_speed=float(v["bad_input.max_abs_angular_speed"]),
-            min_road_friction=float(v["bad_input.min_road_friction"])),
+            min_road_friction=float(v["bad_input.min_road_friction"]),
+            max_channels=int(v["bad_input.max_channels"]),
+            max_state_bytes=int(v["bad_input.max_state_bytes"]),
+            max_abs_reference=float(v["bad_input.max_abs_reference"])),
         record=RecordSettings(
             enabled=bool(v["record.enabled"]), directory=v["record.dir"],
             max_bytes=int(v["record.max_bytes"]), max_duration=float(v["record.max_duration"]),

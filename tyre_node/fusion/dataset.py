@@ -29,7 +29,6 @@ from tyre_node.physics.state import ChannelDefaults, InputLimits, parse_state
 from tyre_node.physics.wheel import WheelInput
 
 
-
 @dataclass(frozen=True)
 class StateRules:
     """How the node reads a state: defaults of absent optional channels (already resolved against
@@ -82,8 +81,8 @@ class SampleSet:
 
     def subset(self, index: np.ndarray) -> "SampleSet":
         return SampleSet({k: v[index] for k, v in self.op.items()}, self.pacejka[index], self.brush[index],
-                         self.relaxed[index], self.reference[index], self.stamp_ns[index], self.stream[index], self.streams,
-                         self.bag[index])
+                         self.relaxed[index], self.reference[index], self.stamp_ns[index], self.stream[index],
+                         self.streams, self.bag[index])
 
     @staticmethod
     def concat(sets: Sequence["SampleSet"]) -> "SampleSet":
@@ -96,7 +95,8 @@ class SampleSet:
             streams += s.streams
         return SampleSet({k: np.concatenate([s.op[k] for s in sets]) for k in OPERATING_POINT},
                          np.concatenate([s.pacejka for s in sets]), np.concatenate([s.brush for s in sets]),
-                         np.concatenate([s.relaxed for s in sets]), np.concatenate([s.reference for s in sets]), np.concatenate([s.stamp_ns for s in sets]),
+                         np.concatenate([s.relaxed for s in sets]), np.concatenate([s.reference for s in sets]),
+                         np.concatenate([s.stamp_ns for s in sets]),
                          np.concatenate(stream_parts), streams, np.concatenate([s.bag for s in sets]))
 
 
@@ -163,7 +163,7 @@ def _read_streams(path: Path, rules: StateRules, stats: ReplayStats) -> dict[str
 
 
 _N_RESOLVED = WheelInput._fields.index("omega")
-assert _N_RESOLVED == len(WheelInput._fields) - 1
+assert _N_RESOLVED == len(WheelInput._fields) - 1  # noqa: S101 — an import-time invariant
 
 
 def replay_stream(model: Any, states: list[tuple[int, WheelInput]]) -> tuple[np.ndarray, dict, Any]:
