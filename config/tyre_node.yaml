@@ -32,6 +32,7 @@
     fusion.method: "learned"          # learned | linear | sigmoid | pacejka | brush
     fusion.checkpoint: "fusion/default.safetensors"  # safetensors + JSON, trained for the default
                                       # tyre by `tyre train --sim-default` (see config/fusion/README.md)
+    fusion.publish_std: true          # learned: also publish force/fused_std (its standard deviation)
     fusion.linear.w: 0.5              # linear: F = w*F_pacejka + (1-w)*F_brush
     fusion.sigmoid.s: 10.0            # sigmoid: w = 1/(1+exp(-s*(F_pacejka - c))), forces in N
     fusion.sigmoid.c: 0.5

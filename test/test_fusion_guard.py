@@ -85,7 +85,7 @@ def test_asymmetric_heads_give_an_offset_at_zero_slip():
     op = {"Fz": np.array([4000.0]), "kappa": np.array([0.0]), "alpha": np.array([0.0]), "gamma": np.array([0.0]),
           "Vx": np.array([20.0]), "P": np.array([2.2e5]), "phit": np.array([0.0]), "road_friction": np.array([1.0])}
     zero = np.zeros((1, 3))
-    for symmetric, asymmetric in zip(SYMMETRIC, FUSIONS):
+    for symmetric, asymmetric in zip(SYMMETRIC, FUSIONS, strict=True):
         np.testing.assert_allclose(symmetric.fuse_batch(op, zero, zero, np.zeros((1, 2))), 0.0, atol=1e-9)
         assert np.min(np.abs(asymmetric.fuse_batch(op, zero, zero, np.zeros((1, 2))))) > 1.0
 

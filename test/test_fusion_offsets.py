@@ -15,12 +15,12 @@ import pytest
 
 pytest.importorskip("sensor_msgs.msg")
 
-from tyre_node.cli.train import node_physics  # noqa: E402
-from tyre_node.fusion.inference import load_fusion  # noqa: E402
-from tyre_node.fusion.simbags import SimBagSpec, write_sim_bags  # noqa: E402
-from tyre_node.fusion.train import TrainConfig, TrainJob, run_training  # noqa: E402
-from tyre_node.physics import wheel  # noqa: E402
-from tyre_node.sim.plant import PlantConfig, TyrePlant, default_tir_path  # noqa: E402
+from tyre_node.cli.train import node_physics
+from tyre_node.fusion.inference import load_fusion
+from tyre_node.fusion.simbags import SimBagSpec, write_sim_bags
+from tyre_node.fusion.train import TrainConfig, TrainJob, run_training
+from tyre_node.physics import wheel
+from tyre_node.sim.plant import PlantConfig, TyrePlant, default_tir_path
 
 pytestmark = pytest.mark.timeout(300)
 

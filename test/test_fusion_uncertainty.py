@@ -6,12 +6,13 @@ import math
 import numpy as np
 import torch
 
-from _fusion_helpers import CONSTANTS, random_model_outputs, random_operating_points, random_relaxed, random_tensors
 from tyre_node.fusion.checkpoint import Checkpoint
 from tyre_node.fusion.features import build_features, force_scale
 from tyre_node.fusion.inference import LearnedFusion
 from tyre_node.fusion.train import net_from_tensors
 from tyre_node.fusion.uncertainty import calibrated_std, coverage, fit_calibration
+
+from _fusion_helpers import CONSTANTS, random_model_outputs, random_operating_points, random_relaxed, random_tensors
 
 torch.set_num_threads(1)
 HIDDEN = (16, 16)
@@ -25,9 +26,22 @@ def test_calibration_recovers_a_known_spread_scale_and_floor():
     residual = rng.standard_normal((n, 2)) * calibrated_std(variance, true)
     fitted = fit_calibration(variance, residual)
     np.testing.assert_allclose(fitted[0], true[0], rtol=0.05)
-    assert fitted[1, 0] == 0.0 and math.isclose(fitted[1, 1], float(np.sqrt(np.mean(residual[:, 1] ** 2))))
+    assert fitted[1, 0] == 0.0 and math.isclose(fitted[1, 1], 7.0, rel_tol=0.03)
     inside = coverage(residual, calibrated_std(variance, fitted))
     np.testing.assert_allclose(inside, math.erf(2 / math.sqrt(2)), atol=0.005)   # 95.45 %
+
+
+def test_heavy_tails_get_the_conformal_level_not_the_rms():
+    """Residuals with bursts (a transient): +-2 RMS would hold ~99 %; the conformal level holds 95.45 %."""
+    rng = np.random.default_rng(3)
+    n = 20_000
+    burst = rng.random((n, 1)) < 0.03                                    # 3 % of samples in transients
+    residual = rng.standard_normal((n, 1)) * np.where(burst, 150.0, 10.0)
+    variance = np.zeros((n, 1))
+    fitted = fit_calibration(variance, residual)
+    rms = float(np.sqrt(np.mean(residual ** 2)))
+    assert np.mean(np.abs(residual) <= 2 * rms) > 0.975
+    np.testing.assert_allclose(coverage(residual, calibrated_std(variance, fitted)), 0.9545, atol=0.002)
 
 
 def test_nan_residuals_are_left_out():

@@ -98,9 +98,11 @@ def _publish_and_check(proc, client, seed: int, base_ns: int) -> None:
             for k, r in enumerate(got[(w, m)]):
                 if m in ("fused", "fused_std"):
                     # the node fuses all the states of a wake-up in one matrix product: each row is
-                    # the same arithmetic, but BLAS may sum in another order than for one sample
-                    np.testing.assert_allclose(r.values, expected[k][m], rtol=1e-13, atol=1e-9,
-                                               err_msg=str((w, m, k)))
+                    # the same arithmetic, but BLAS may sum in another order than for one sample; the
+                    # std divides that ~1e-13 relative difference of the members' forces by their
+                    # spread (a few N of forces of thousands), hence its wider tolerance
+                    np.testing.assert_allclose(r.values, expected[k][m], rtol=1e-13 if m == "fused" else 1e-9,
+                                               atol=1e-9, err_msg=str((w, m, k)))
                 else:
                     assert r.values == tuple(expected[k][m]), (w, m, k)  # exact
     fused = np.array([r.values for r in got[("fl", "fused")]])

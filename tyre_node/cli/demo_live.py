@@ -106,12 +106,12 @@ class DemoMonitor:
     def __init__(self, namespace: str = "/vehicle", node_name: str = "tyre_node") -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import WrenchStamped
         from rcl_interfaces.srv import GetParameters, SetParameters
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
         from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from geometry_msgs.msg import WrenchStamped
         from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import JointState
 

@@ -30,7 +30,6 @@ class UserError(Exception):
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from tyre_node.fusion.checkpoint import MAX_MEMBERS
     from tyre_node.fusion.features import DEFAULT_ASYMMETRY_PRIOR, DEFAULT_MEMBERS
 
     parser.formatter_class = argparse.RawDescriptionHelpFormatter

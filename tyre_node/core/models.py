@@ -31,7 +31,7 @@ Six = tuple[float, float, float, float, float, float]
 # one per pair, or None when the method has no uncertainty): a batch, so that the learned fusion
 # runs its network once for all the states of one wake-up
 FuseFunction = Callable[[Sequence[tuple[StateValues, "wheel.WheelOutput"]]],
-                        tuple[list[Six], "list[Sequence[float]] | None"]]
+                        tuple[list[Six], "list[list[float]] | None"]]
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,7 +117,7 @@ def _learned_function(learned: "LearnedFusion", publish_std: bool = True) -> Fus
     predict_many = learned.predict_many
 
     def fused(pairs: Sequence[tuple[StateValues, "wheel.WheelOutput"]]
-              ) -> tuple[list[Six], list[Sequence[float]]]:
+              ) -> tuple[list[Six], list[list[float]] | None]:
         three, std = predict_many([(v, out.pacejka, out.brush, out.kappa_relaxed, out.alpha_relaxed)
                                    for v, out in pairs])
         return [(fx, fy, out.pacejka[2], out.pacejka[3], out.pacejka[4], mz)

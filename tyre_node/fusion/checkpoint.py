@@ -90,7 +90,7 @@ def mlp_shapes(hidden: tuple[int, ...], members: int) -> dict[str, tuple[int, ..
     layout: weight is (out, in)), with the asymmetric head."""
     sizes = (len(FEATURES), *hidden, len(NET_OUTPUTS))
     shapes: dict[str, tuple[int, ...]] = {}
-    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
         shapes[f"mlp.{2 * i}.weight"] = (members, n_out, n_in)
         shapes[f"mlp.{2 * i}.bias"] = (members, n_out)
     shapes["asym.weight"] = (members, len(NET_OUTPUTS), sizes[-2])
@@ -306,7 +306,7 @@ def _load_tensors(path: Path, blob: bytes) -> dict[str, np.ndarray]:
 
     try:
         return load(blob)
-    except Exception as err:  # the library raises several types for malformed files
+    except Exception as err:  # noqa: BLE001 — safetensors raises several types for malformed files
         raise CheckpointError(f"{path}: corrupt safetensors data: {err}") from None
 
 

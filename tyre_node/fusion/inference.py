@@ -32,9 +32,19 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from tyre_node.fusion.checkpoint import Checkpoint, CheckpointError, load_checkpoint
-from tyre_node.fusion.features import (FEATURE_SIGNS, FEATURES, FORCE_SCALE_FLOOR, MU_FLOOR, NET_OUTPUT_SIGNS,
-                                       NET_OUTPUTS, OUTPUTS, SLIP_SCALE, TyreConstants, build_features,
-                                       force_scale)
+from tyre_node.fusion.features import (
+    FEATURE_SIGNS,
+    FEATURES,
+    FORCE_SCALE_FLOOR,
+    MU_FLOOR,
+    NET_OUTPUT_SIGNS,
+    NET_OUTPUTS,
+    OUTPUTS,
+    SLIP_SCALE,
+    TyreConstants,
+    build_features,
+    force_scale,
+)
 from tyre_node.fusion.uncertainty import LEARNED_COMPONENTS
 
 __all__ = ["CheckpointError", "LearnedFusion", "load_fusion"]
@@ -105,7 +115,7 @@ class LearnedFusion:
         plus the asymmetric head, written as `network.FusionNet.correction` (unfolded)."""
         z = (features - self._center) * self._inv_scale
         h = (z[None, :, :] * FEATURE_SIGNS[:, None, :])[:, None]                # (4, 1, N, F)
-        for w, b in zip(self._weights[:-1], self._biases[:-1]):
+        for w, b in zip(self._weights[:-1], self._biases[:-1], strict=True):
             h = np.tanh(h @ w + b[:, None, :])                                   # (4, K, N, H)
         out = h @ self._weights[-1] + self._biases[-1][:, None, :]
         symmetric = (out * NET_OUTPUT_SIGNS[:, None, None, :]).mean(axis=0)
@@ -170,7 +180,8 @@ class LearnedFusion:
         rows = [self._features(*sample) for sample in samples]
         corrections = self._folded.correction(np.array([features for features, _ in rows], dtype=float))
         fused, std = [], []
-        for (_, scales), correction in zip(rows, corrections.reshape(len(rows), -1).tolist()):  # member-major
+        members_major = corrections.reshape(len(rows), -1).tolist()          # per sample: member 0's 6, member 1's, ...
+        for (_, scales), correction in zip(rows, members_major, strict=True):
             f, s = self._combine_one(scales, correction)
             fused.append(f)
             std.append(s)
@@ -189,15 +200,11 @@ class LearnedFusion:
         mean, var = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
         for c in range(3):
             p, u = pac[c], unit[c]
-            total = total2 = 0.0
-            for j in range(c, 6 * self.members, 6):
-                f = p * (1.0 + GAIN_LIMIT * tanh(correction[j + 3] / GAIN_LIMIT)) + u * correction[j]
-                total += f
-                total2 += f * f
-            m = total * k_inv
+            forces = [p * (1.0 + GAIN_LIMIT * tanh(correction[j + 3] / GAIN_LIMIT)) + u * correction[j]
+                      for j in range(c, 6 * self.members, 6)]
+            m = sum(forces) * k_inv
             mean[c] = m
-            v = total2 * k_inv - m * m      # population variance; rounding may leave it a hair below 0
-            var[c] = v if v > 0.0 else 0.0
+            var[c] = sum((f - m) * (f - m) for f in forces) * k_inv   # population variance, two-pass
         Fx, Fy, Mz = mean
         magnitude = math.sqrt(Fx * Fx + Fy * Fy + MAGNITUDE_EPS ** 2)
         radial = self.force_bound * S / magnitude
@@ -207,7 +214,8 @@ class LearnedFusion:
         Mz = limit if limit < Mz else Mz
         fused = (Fx * radial, Fy * radial, Mz)
         if True in self._fallback:
-            fused = tuple(p if fallback else f for p, f, fallback in zip(pac, fused, self._fallback))
+            fx, fy, fm = self._fallback
+            fused = (pfx if fx else fused[0], pfy if fy else fused[1], pmz if fm else fused[2])
         (ax, bx), (ay, by), (_, bz), (_, bmx), (_, bmy), (am, bm) = self._calibration_rows
         sqrt = math.sqrt
         std = [sqrt(ax * ax * var[0] + bx * bx), sqrt(ay * ay * var[1] + by * by), bz, bmx, bmy,
@@ -277,9 +285,9 @@ class _FoldedEnsemble:
         self.n_mirrors = len(FEATURE_SIGNS)
         self.first = np.stack([np.hstack([_affine(msd[:, None] * w, b - (msd * center) @ w, True)
                                           for msd in FEATURE_SIGNS * inv_scale])  # msd = diagonal of M_s D
-                               for w, b in zip(weights[0], biases[0])])
-        self.hidden = [np.stack([_affine(w, b, True) for w, b in zip(wl, bl)])     # (K, H + 1, H' + 1)
-                       for wl, bl in zip(weights[1:-1], biases[1:-1])]
+                               for w, b in zip(weights[0], biases[0], strict=True)])
+        self.hidden = [np.stack([_affine(w, b, True) for w, b in zip(wl, bl, strict=True)])     # (K, H + 1, H' + 1)
+                       for wl, bl in zip(weights[1:-1], biases[1:-1], strict=True)]
         last = []
         for k in range(self.members):
             member = _affine(weights[-1][k], biases[-1][k], False)

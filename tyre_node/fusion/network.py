@@ -68,6 +68,17 @@ class FusionNet(nn.Module):
     """K MLP corrections (symmetric part + asymmetric head), their mean and the friction guard
     (module docstring). Layer l of member k: weights[l][k] is (out, in), as torch.nn.Linear."""
 
+    # buffers (register_buffer below), declared for the type checker
+    center: torch.Tensor
+    scale: torch.Tensor
+    feature_signs: torch.Tensor
+    output_signs: torch.Tensor
+    R0: torch.Tensor
+    force_bound: torch.Tensor
+    moment_bound: torch.Tensor
+    measured: torch.Tensor
+    keep: torch.Tensor
+
     def __init__(self, center: np.ndarray, scale: np.ndarray, R0: float, force_bound: float,
                  moment_bound: float, hidden: tuple[int, ...] = DEFAULT_HIDDEN,
                  members: int = DEFAULT_MEMBERS, unmeasured: tuple[str, ...] = ()) -> None:
@@ -75,7 +86,7 @@ class FusionNet(nn.Module):
         sizes = (len(FEATURES), *hidden, len(NET_OUTPUTS))
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
-        for n_in, n_out in zip(sizes[:-1], sizes[1:]):
+        for n_in, n_out in zip(sizes[:-1], sizes[1:], strict=True):
             self.weights.append(_uniform((members, n_out, n_in), n_in))
             self.biases.append(_uniform((members, n_out), n_in))
         # Start at the Magic Formula: a zero correction until the data says otherwise.
@@ -102,7 +113,7 @@ class FusionNet(nn.Module):
         asymmetric head; d in units of S (forces) and S*R0 (moment)."""
         z = (features - self.center) / self.scale
         h = (z.unsqueeze(0) * self.feature_signs.unsqueeze(1)).unsqueeze(1)  # (4 mirrors, 1, N, F)
-        for w, b in zip(self.weights[:-1], self.biases[:-1]):
+        for w, b in zip(self.weights[:-1], self.biases[:-1], strict=True):
             h = torch.tanh(h @ w.transpose(1, 2) + b.unsqueeze(1))         # (4, K, N, H)
         out = h @ self.weights[-1].transpose(1, 2) + self.biases[-1].unsqueeze(1)
         symmetric = (out * self.output_signs[:, None, None, :]).mean(dim=0)

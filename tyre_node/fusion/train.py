@@ -40,8 +40,14 @@ from tqdm import tqdm
 
 from tyre_node.fusion.channels import ChannelPlan, blank_unmeasured, measured_mask, plan_channels
 from tyre_node.fusion.dataset import SampleSet, fxfymz
-from tyre_node.fusion.features import (DEFAULT_ASYMMETRY_PRIOR, DEFAULT_MEMBERS, Normalisation, TyreConstants,
-                                       build_features, force_scale)
+from tyre_node.fusion.features import (
+    DEFAULT_ASYMMETRY_PRIOR,
+    DEFAULT_MEMBERS,
+    Normalisation,
+    TyreConstants,
+    build_features,
+    force_scale,
+)
 from tyre_node.fusion.network import DEFAULT_HIDDEN, FusionNet, guard_bounds
 
 
@@ -138,13 +144,14 @@ def _tensors(a: Arrays, device: torch.device, unmeasured: tuple[str, ...]) -> tu
                  for x in (a.features, a.pacejka, a.S, ref, mask))
 
 
-def _members_forward(model: torch.nn.Module, x, pac, S) -> torch.Tensor:
+def _members_forward(model: torch.nn.Module, x: torch.Tensor, pac: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
     """Each member's guarded forces (K, N, 3), through the DDP wrapper when there is one (its
     forward hooks synchronise the gradients)."""
     return model(x, pac, S, members=True)
 
 
-def _loss(model: torch.nn.Module, net: FusionNet, x, pac, S, ref, mask, weights, prior: float) -> torch.Tensor:
+def _loss(model: torch.nn.Module, net: FusionNet, x: torch.Tensor, pac: torch.Tensor, S: torch.Tensor,
+          ref: torch.Tensor, mask: torch.Tensor, weights: torch.Tensor, prior: float) -> torch.Tensor:
     err = (_members_forward(model, x, pac, S) - ref) * mask
     return (err * err * weights).mean(dim=1).sum() + prior * net.asymmetry_penalty()
 
@@ -202,7 +209,8 @@ def fit(train: Arrays, val: Arrays, constants: TyreConstants, config: TrainConfi
         for s in range(steps):
             idx = order[s * batch:(s + 1) * batch][my_rank::world]
             optimiser.zero_grad(set_to_none=True)
-            loss = _loss(model, net, *(t[idx] for t in train_t), weights, config.asymmetry_prior)
+            x, pac, S, ref, measured = (t[idx] for t in train_t)
+            loss = _loss(model, net, x, pac, S, ref, measured, weights, config.asymmetry_prior)
             loss.backward()
             optimiser.step()
             running += float(loss.detach())
@@ -233,7 +241,7 @@ def calibrate(net: FusionNet, constants: TyreConstants, val: Arrays) -> np.ndarr
     from tyre_node.fusion.uncertainty import LEARNED_COMPONENTS, fit_calibration
 
     placeholder = np.tile([0.0, 1.0], (6, 1))
-    draft = LearnedFusion(Checkpoint(None, {k: np.asarray(v, float) for k, v in
+    draft = LearnedFusion(Checkpoint(Path("calibration-draft.safetensors"), {k: np.asarray(v, float) for k, v in
                                             checkpoint_tensors(net, constants, placeholder).items()},
                                      net.hidden, "", unmeasured=net.unmeasured))
     corrections = draft.correction(val.features)
@@ -266,7 +274,7 @@ def _channel_weights(reference: np.ndarray, mask: np.ndarray) -> np.ndarray:
 def checkpoint_tensors(net: FusionNet, constants: TyreConstants, calibration: np.ndarray) -> dict[str, np.ndarray]:
     """The tensors `checkpoint.save_checkpoint` stores for this network."""
     tensors: dict[str, np.ndarray] = {}
-    for i, (w, b) in enumerate(zip(net.weights, net.biases)):
+    for i, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
         tensors[f"mlp.{2 * i}.weight"] = w.detach().cpu().numpy()
         tensors[f"mlp.{2 * i}.bias"] = b.detach().cpu().numpy()
     tensors["asym.weight"] = net.asym_weight.detach().cpu().numpy()
@@ -287,7 +295,7 @@ def net_from_tensors(tensors: dict[str, np.ndarray], hidden: tuple[int, ...],
     members = int(np.shape(tensors["mlp.0.weight"])[0])
     net = FusionNet(tensors["norm.center"], tensors["norm.scale"], r0, fb, mb, hidden, members, unmeasured)
     with torch.no_grad():
-        for i, (w, b) in enumerate(zip(net.weights, net.biases)):
+        for i, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
             w.copy_(torch.as_tensor(np.asarray(tensors[f"mlp.{2 * i}.weight"])))
             b.copy_(torch.as_tensor(np.asarray(tensors[f"mlp.{2 * i}.bias"])))
         net.asym_weight.copy_(torch.as_tensor(np.asarray(tensors["asym.weight"])))

@@ -6,10 +6,17 @@ Per wrench component c (Fx, Fy, Fz, Mx, My, Mz) the published standard deviation
 
 with var_k the (population) variance of the K ensemble members' forces at this input (zero for Fz,
 Mx and My, which the fusion passes through from the Magic Formula) and (a_c, b_c) fitted once,
-after training, on the early-stopping split (whole time blocks the weights never trained on) by
-maximising the Gaussian likelihood of the fused force's residual against the reference:
+after training, on the early-stopping split (whole time blocks the weights never trained on), in
+two steps:
 
-    minimise  sum_i log sigma_c(x_i)^2 + r_i^2 / sigma_c(x_i)^2 .
+1. the shape: maximum Gaussian likelihood of the fused force's residual r against the reference,
+       minimise  sum_i log sigma_c(x_i)^2 + r_i^2 / sigma_c(x_i)^2 ;
+2. the level: both scaled by one factor so that +-2 sigma holds the conformal quantile of the
+   normalised residuals |r_i| / sigma_c(x_i) (split conformal prediction, Vovk et al. 2005; Lei et
+   al. 2018): ceil((n + 1) 0.9545) / n of them lie inside. The residuals are heavy-tailed (a
+   transient is a burst of large errors), so the likelihood alone sets sigma near the RMS residual,
+   and +-2 RMS then holds more than 95 % of a heavy-tailed distribution (measured on the default
+   bags: 98.9 % held-out coverage for Fx with step 1 alone).
 
 Why this form. The ensemble spread (Lakshminarayanan et al. 2017, "Simple and scalable predictive
 uncertainty estimation using deep ensembles") measures where the members disagree: far from the
@@ -24,7 +31,14 @@ within +-2 sigma; 95.4 % for a calibrated Gaussian) is the check, and the traine
 """
 from __future__ import annotations
 
+import functools
+import math
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    import torch
 
 # Wrench components in message order; the learned fusion estimates Fx, Fy and Mz (indices 0, 1, 5).
 WRENCH: tuple[str, ...] = ("Fx", "Fy", "Fz", "Mx", "My", "Mz")
@@ -37,9 +51,9 @@ COVERAGE_SIGMAS = 2.0
 def fit_calibration(variance: np.ndarray, residual: np.ndarray, iterations: int = 200) -> np.ndarray:
     """(C, 2) rows (a, b) for (N, C) member variances and (N, C) residuals (NaN rows are ignored).
 
-    Maximum likelihood over log a and log b (Newton steps of torch's L-BFGS on two parameters per
-    channel); a channel without spread (variance 0 everywhere) gets a = 0 and b = its RMS residual,
-    the closed-form optimum."""
+    Step 1 (module docstring): maximum likelihood over log a and log b (torch's L-BFGS on two
+    parameters per channel); a channel without spread (variance 0 everywhere) gets a = 0 and b = its
+    RMS residual, the closed-form optimum. Step 2: the conformal level (`conformal_scale`)."""
     import torch
 
     variance, residual = np.asarray(variance, float), np.asarray(residual, float)
@@ -49,7 +63,8 @@ def fit_calibration(variance: np.ndarray, residual: np.ndarray, iterations: int 
         v, r = variance[ok, c], residual[ok, c]
         rms = float(np.sqrt(np.mean(r ** 2))) if r.size else 1.0
         if r.size == 0 or not np.any(v > 0):
-            out[c] = (0.0, max(rms, FLOOR_MIN))
+            b = max(rms, FLOOR_MIN)
+            out[c] = (0.0, b * conformal_scale(r / b) if r.size else b)
             continue
         vt, r2 = torch.as_tensor(v, dtype=torch.float64), torch.as_tensor(r ** 2, dtype=torch.float64)
         # start: spread alone explains the residual, and half the residual is floor
@@ -58,17 +73,35 @@ def fit_calibration(variance: np.ndarray, residual: np.ndarray, iterations: int 
                               requires_grad=True)
         optimiser = torch.optim.LBFGS([params], max_iter=iterations, line_search_fn="strong_wolfe")
 
-        def nll() -> torch.Tensor:
-            optimiser.zero_grad()
-            var = torch.exp(2 * params[0]) * vt + torch.exp(2 * params[1])
-            loss = (torch.log(var) + r2 / var).mean()
-            loss.backward()
-            return loss
-
-        optimiser.step(nll)
+        optimiser.step(functools.partial(_negative_log_likelihood, optimiser, params, vt, r2))
         a, b = np.exp(params.detach().numpy())
-        out[c] = (float(a), float(max(b, FLOOR_MIN)))
+        b = max(float(b), FLOOR_MIN)
+        scale = conformal_scale(r / np.sqrt(a * a * v + b * b))
+        out[c] = (float(a) * scale, b * scale)
     return out
+
+
+def _negative_log_likelihood(optimiser: "torch.optim.Optimizer", params: "torch.Tensor", variance: "torch.Tensor",
+                             squared_residual: "torch.Tensor") -> "torch.Tensor":
+    """The L-BFGS closure: mean Gaussian NLL (up to constants) of sigma^2 = exp(2 p0) var + exp(2 p1)."""
+    import torch
+
+    optimiser.zero_grad()
+    var = torch.exp(2 * params[0]) * variance + torch.exp(2 * params[1])
+    loss = (torch.log(var) + squared_residual / var).mean()
+    loss.backward()
+    return loss
+
+
+def conformal_scale(normalised: np.ndarray, sigmas: float = COVERAGE_SIGMAS) -> float:
+    """The factor on sigma that puts the split-conformal quantile of |normalised| residuals at
+    +-`sigmas`: the ceil((n + 1) p)-th smallest |r| / sigma, p the Gaussian coverage of +-sigmas."""
+    z = np.sort(np.abs(np.asarray(normalised, float)))
+    if z.size == 0:
+        return 1.0
+    p = math.erf(sigmas / math.sqrt(2.0))
+    rank = min(int(math.ceil((z.size + 1) * p)), z.size) - 1
+    return max(float(z[rank]) / sigmas, 1e-6)
 
 
 def calibrated_std(variance: np.ndarray, calibration: np.ndarray) -> np.ndarray:

@@ -50,7 +50,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from tyre_node import __version__, contract
-from tyre_node.contract import BRUSH, FUSED, FUSED_STD, MODELS, NODE_NAME, PACEJKA
+from tyre_node.contract import BRUSH, FUSED, FUSED_STD, NODE_NAME, PACEJKA
 from tyre_node.core.models import ModelBuildError, ModelBundle, ModelInfo, build_bundle
 from tyre_node.core.params import (
     PARAMETERS,
