@@ -15,7 +15,9 @@ from tyre_node.fusion.report import acceptance_ratios
 from tyre_node.fusion.simbags import DEFAULT_EVALUATION, DEFAULT_TRAINING, write_sim_bags
 from tyre_node.fusion.train import TrainConfig, TrainJob, run_training
 
-pytestmark = pytest.mark.timeout(400)
+# the 4-member ensemble trains in one batched pass, about 2-3x one network's time (it took 274 s of
+# training on the loaded 2-core machine of 2026-12-17; simulating the 18 bags comes on top)
+pytestmark = pytest.mark.timeout(900)
 
 
 @pytest.fixture(scope="module")
