@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from tyre_node.physics.mf import MagicFormula, solver
+from tyre_node.physics.mf.turnslip import MzZetas
 from tyre_node.physics.tir import read_tir
 
 TYRES = Path(__file__).resolve().parents[1] / "config" / "tyres"
@@ -42,7 +43,7 @@ def test_issue_point_matches_mfeval():
     assert point.Mzr == pytest.approx(float(array.Mzr), rel=1e-12)
 
 
-def _mfeval_mz_zetas(p, Fz, dfz, gamma, phit, phi, muy, Gyk, epsilon_gamma):
+def _mfeval_mz_zetas(p, Fz, dfz, gamma, phit, phi, muy, Gyk, epsilon_gamma, zeta2):
     """MFeval 4.0 calculateMz0's zeta5..zeta8, written out with complex acos (MATLAB semantics)."""
     R0 = p.UNLOADED_RADIUS
     zeta5 = np.cos(np.arctan(p.QDTP1 * R0 * phi))
@@ -57,7 +58,7 @@ def _mfeval_mz_zetas(p, Fz, dfz, gamma, phit, phi, muy, Gyk, epsilon_gamma):
     Mzp90 = Mzp_inf * (2.0 / np.pi) * np.arctan(p.QCRP2 * R0 * np.abs(phit)) * Gyk
     zeta7 = (2.0 / np.pi) * np.arccos((Mzp90 / np.abs(Drp)).astype(complex))
     _COMPLEX_ZETA7.append(np.imag(zeta7) != 0.0)
-    return zeta5, zeta6, zeta7, 0.0, 1.0 + Drp
+    return MzZetas(0.0, zeta2, zeta5, zeta6, zeta7, 0.0, 1.0 + Drp)
 
 
 _COMPLEX_ZETA7: list[np.ndarray] = []

@@ -5,8 +5,13 @@ choices (MF 5.2 branches from the MF-Tyre equation manual).
 """
 from __future__ import annotations
 
+from collections import namedtuple
+
 from ._xp import atan, cos, cos_atan, exp, minimum, sign, sign1, sin, where
 from .turnslip import zeta4 as turn_slip_zeta4
+
+Lateral = namedtuple("Lateral", "Fy0 muy Kya By Cy SHy SVy")
+"""Pure lateral slip: the force and the factors the aligning moment reuses (calculateFy0)."""
 
 
 def fx0(p, limits, Fz, kappa, gamma, Vx, dfz, dpi, LMUX_star, zeta1, reduction_smooth):
@@ -31,9 +36,10 @@ def fx0(p, limits, Fz, kappa, gamma, Vx, dfz, dpi, LMUX_star, zeta1, reduction_s
     return Fx0, mux, Kxk
 
 
-def fy0(p, m, Fz, dfz, dpi, alpha_star, gamma_star, Vx, LMUY_star, zeta2, zeta3,
-        reduction_smooth, phi, epsilon_gamma):
-    """Pure lateral slip force. Returns (Fy0, muy, Kya, By, Cy, SHy, SVy)."""
+def fy0(p, m, Fz, b, gamma_star, Vx, zeta2, zeta3, reduction_smooth, phi, epsilon_gamma):
+    """Pure lateral slip force, a `Lateral`. b: the `inputs.Basic` quantities; gamma_star is given
+    apart (the aligning moment also wants Fy0 at gamma* = 0)."""
+    dfz, dpi, alpha_star, LMUY_star = b.dfz, b.dpi, b.alpha_star, b.LMUY_star
     Fz0_prime = p.Fz0_prime
     Kya = (p.PKY1 * Fz0_prime * (1.0 + p.PPY1 * dpi) * (1.0 - p.PKY3 * abs(gamma_star))
            * sin(p.PKY4 * atan((Fz / Fz0_prime) / ((p.PKY2 + p.PKY5 * gamma_star * gamma_star)
@@ -76,7 +82,7 @@ def fy0(p, m, Fz, dfz, dpi, alpha_star, gamma_star, Vx, LMUY_star, zeta2, zeta3,
     if m.alpha_star:
         Fy0 = where(Vx < 0.0, -Fy0, Fy0)
     muy = where(Fz == 0.0, 0.0, muy)
-    return Fy0, muy, Kya, By, Cy, SHy, SVy
+    return Lateral(Fy0, muy, Kya, By, Cy, SHy, SVy)
 
 
 def gxa(p, limits, kappa, alpha_star, gamma_star, dfz):

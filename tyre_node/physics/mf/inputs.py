@@ -6,10 +6,15 @@ low-speed model below VXLOW: a linear reduction of kappa, alpha and phit, and a 
 """
 from __future__ import annotations
 
+from collections import namedtuple
+
 from ._xp import EPS, PI, any_, cos, maximum, minimum, sign, sin, sqrt, tan, where
 
 # MFeval's epsilon (4.E6a), taken with the sign of the quantity it protects.
 EPSILON = 1e-6
+
+Basic = namedtuple("Basic", "dfz dpi alpha_star gamma_star cos_alpha_prime LMUX_star LMUY_star")
+"""The normalised load and pressure, the starred slips and the friction scalings (calculateBasic)."""
 
 
 def non_negative_load(Fz):
@@ -58,7 +63,7 @@ def limit_inputs(p, Fz, kappa, alpha, gamma, phit, Vx, P):
 
 
 def basic_quantities(p, alpha_star_mode, Fz, alpha, gamma, Vx, P, road_friction):
-    """dfz, dpi, alpha*, gamma*, cos(alpha') and the friction scaling factors (calculateBasic).
+    """A `Basic`: dfz, dpi, alpha*, gamma*, cos(alpha') and the friction scaling factors (calculateBasic).
 
     `road_friction` multiplies LMUX and LMUY: the MF-Tyre way to model a road's friction level.
     """
@@ -77,7 +82,7 @@ def basic_quantities(p, alpha_star_mode, Fz, alpha, gamma, Vx, P, road_friction)
     # (4.E7) with LMUV = 0 and (4.E8) with A_mu = 1 (MFeval: matches TNO): lambda* = lambda' = lambda
     LMUX_star = p.LMUX * road_friction
     LMUY_star = p.LMUY * road_friction
-    return dfz, dpi, alpha_star, gamma_star, cos_alpha_prime, LMUX_star, LMUY_star
+    return Basic(dfz, dpi, alpha_star, gamma_star, cos_alpha_prime, LMUX_star, LMUY_star)
 
 
 def zero_speed_alpha(alpha, Vx):

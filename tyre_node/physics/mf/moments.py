@@ -7,24 +7,30 @@ MF 5.2 branches from the MF-Tyre equation manual.
 """
 from __future__ import annotations
 
+from collections import namedtuple
+
 from ._xp import INF, PI, any_, atan, cos, cosh, minimum, sign, sign1, sin, sqrt, tan, where
 
+MzCoefficients = namedtuple("MzCoefficients", "alpha_r alpha_t Kya_prime Bt Ct Dt Et Br Cr Ci Dr")
+"""The trail (B/C/D/Et at alpha_t) and residual moment (B/C/Dr at alpha_r) factors; Cr + i*Ci."""
 
-def mz_coefficients(p, limits, Fz_mz, dfz, dpi, alpha_star, gamma_star, gamma, Vx, Kya, By, Cy,
-                    SHy, SVy, LMUY_star, zeta0, zeta2, zeta5, zeta6, zeta7, zeta7_imag, zeta8):
-    """Trail and residual moment factors (MFeval calculateMz0). Fz_mz is the low-limited load.
 
-    Returns (alpha_r, alpha_t, Kya_prime, Bt, Ct, Dt, Et, Br, Cr, Ci, Dr); Cr + i*Ci is MFeval's
-    (complex, in turn slip) Cr = zeta7 (turnslip.py).
+def mz_coefficients(p, limits, Fz_mz, gamma, Vx, b, lateral, z):
+    """Trail and residual moment factors, `MzCoefficients` (MFeval calculateMz0).
+
+    Fz_mz: the low-limited load; b: `inputs.Basic`; lateral: `forces.Lateral` (Kya, By, Cy, SHy, SVy);
+    z: `turnslip.MzZetas`. Cr + i*Ci is MFeval's (complex, in turn slip) Cr = zeta7 (turnslip.py).
     """
+    dfz, dpi, alpha_star, gamma_star, LMUY_star = b.dfz, b.dpi, b.alpha_star, b.gamma_star, b.LMUY_star
+    Kya = lateral.Kya
     R0 = p.UNLOADED_RADIUS
     SHt = p.QHZ1 + p.QHZ2 * dfz + (p.QHZ3 + p.QHZ4 * dfz) * gamma_star  # (4.E35)
     Kya_prime = Kya + p.EPSILON_K * sign1(Kya)  # (4.E39)
-    SHf = SHy + SVy / Kya_prime  # (4.E38)
+    SHf = lateral.SHy + lateral.SVy / Kya_prime  # (4.E38)
     alpha_r = alpha_star + SHf  # (4.E37)
     alpha_t = alpha_star + SHt  # (4.E34)
     Dt = ((p.QDZ1 + p.QDZ2 * dfz) * (1.0 - p.PPZ1 * dpi) * (1.0 + p.QDZ3 * gamma + p.QDZ4 * gamma * gamma)
-          * Fz_mz * (R0 / p.Fz0_prime) * p.LTR * zeta5)  # (A60)
+          * Fz_mz * (R0 / p.Fz0_prime) * p.LTR * z.zeta5)  # (A60)
     Bt = ((p.QBZ1 + p.QBZ2 * dfz + p.QBZ3 * dfz * dfz) * (1.0 + p.QBZ4 * gamma + p.QBZ5 * abs(gamma))
           * p.LKY / LMUY_star)  # (A58)
     Ct = p.QCZ1  # (4.E41)
@@ -32,33 +38,34 @@ def mz_coefficients(p, limits, Fz_mz, dfz, dpi, alpha_star, gamma_star, gamma, V
           * (1.0 + (p.QEZ4 + p.QEZ5 * gamma_star) * (2.0 / PI) * atan(Bt * Ct * alpha_t)))  # (4.E44)
     if limits:
         Et = minimum(Et, 1.0)
-    Dr = (Fz_mz * R0 * ((p.QDZ6 + p.QDZ7 * dfz) * p.LRES * zeta2
+    Dr = (Fz_mz * R0 * ((p.QDZ6 + p.QDZ7 * dfz) * p.LRES * z.zeta2
                         + ((p.QDZ8 + p.QDZ9 * dfz) * (1.0 + p.PPZ2 * dpi)
-                           + (p.QDZ10 + p.QDZ11 * dfz) * abs(gamma_star)) * gamma_star * p.LKZC * zeta0)
-          * LMUY_star * sign(Vx) * cos(alpha_star) + zeta8 - 1.0)  # (4.E47)
-    Br = (p.QBZ9 * p.LKY / LMUY_star + p.QBZ10 * By * Cy) * zeta6  # (4.E45)
-    Cr = zeta7  # (4.E46)
-    Ci = zeta7_imag
-    return alpha_r, alpha_t, Kya_prime, Bt, Ct, Dt, Et, Br, Cr, Ci, Dr
+                           + (p.QDZ10 + p.QDZ11 * dfz) * abs(gamma_star)) * gamma_star * p.LKZC * z.zeta0)
+          * LMUY_star * sign(Vx) * cos(alpha_star) + z.zeta8 - 1.0)  # (4.E47)
+    Br = (p.QBZ9 * p.LKY / LMUY_star + p.QBZ10 * lateral.By * lateral.Cy) * z.zeta6  # (4.E45)
+    Cr = z.zeta7  # (4.E46)
+    Ci = z.zeta7_imag
+    return MzCoefficients(alpha_r, alpha_t, Kya_prime, Bt, Ct, Dt, Et, Br, Cr, Ci, Dr)
 
 
-def mz(p, kappa, gamma, dfz, cos_alpha_prime, alpha_r, alpha_t, Kxk, Kya_prime, Fy, Fx, Fy0_g0, Gyk,
-       SVyk_g0, Bt, Ct, Dt, Et, Br, Cr, Ci, Dr, reduction_smooth):
-    """Combined slip aligning moment. Fy0_g0 / SVyk_g0: pure Fy and SVyk at gamma = 0.
+def mz(p, kappa, gamma, Fx, Fy, Kxk, Gyk, Fy0_g0, SVyk_g0, b, c, reduction_smooth):
+    """Combined slip aligning moment. Returns (Mz, t, Mzr).
 
-    Returns (Mz, t, Mzr).
+    Fy0_g0 / SVyk_g0: pure Fy and SVyk at gamma = 0; b: `inputs.Basic`; c: `MzCoefficients`.
     """
+    dfz = b.dfz
+    Bt, Ct, Dt, Et, Br, Cr, Ci, Dr = c.Bt, c.Ct, c.Dt, c.Et, c.Br, c.Cr, c.Ci, c.Dr
     R0 = p.UNLOADED_RADIUS
-    k_ratio2 = (Kxk / Kya_prime) ** 2 * kappa * kappa
-    alpha_r_eq = atan(sqrt(tan(alpha_r) ** 2 + k_ratio2)) * sign(alpha_r)  # (A54)
-    alpha_t_eq = atan(sqrt(tan(alpha_t) ** 2 + k_ratio2)) * sign(alpha_t)  # (A55)
+    k_ratio2 = (Kxk / c.Kya_prime) ** 2 * kappa * kappa
+    alpha_r_eq = atan(sqrt(tan(c.alpha_r) ** 2 + k_ratio2)) * sign(c.alpha_r)  # (A54)
+    alpha_t_eq = atan(sqrt(tan(c.alpha_t) ** 2 + k_ratio2)) * sign(c.alpha_t)  # (A55)
     s = R0 * (p.SSZ1 + p.SSZ2 * (Fy / p.FNOMIN) + (p.SSZ3 + p.SSZ4 * dfz) * gamma) * p.LS  # (A56)
     Br_alpha = atan(Br * alpha_r_eq)
     # (4.E75) with complex Cr + i*Ci in turn slip: real(Dr*cos((Cr + i*Ci)*x)), as MFeval (turnslip.py)
     Mzr = Dr * cos(Cr * Br_alpha) * cosh(Ci * Br_alpha)
     Fy_prime = Gyk * Fy0_g0  # (4.E74)
     Ba = Bt * alpha_t_eq
-    t = Dt * cos(Ct * atan(Ba - Et * (Ba - atan(Ba)))) * cos_alpha_prime  # (4.E73)
+    t = Dt * cos(Ct * atan(Ba - Et * (Ba - atan(Ba)))) * b.cos_alpha_prime  # (4.E73)
     t = t * p.LFZO  # as TNO's dteval (MFeval)
     t = t * reduction_smooth
     Mzr = Mzr * reduction_smooth

@@ -12,7 +12,7 @@ from .inputs import basic_quantities, default_pressure, limit_inputs, non_negati
 from .moments import mx, my, mz, mz_coefficients
 from .radius import effective_radius, loaded_radius_61, loaded_radius_62
 from .relaxation import relaxation
-from .turnslip import mz_zetas, spin, zeta1, zeta2_zeta3
+from .turnslip import mz_zetas, no_spin, spin, zeta1, zeta2_zeta3
 
 
 def solve(p, m, Fz, kappa, alpha, gamma, phit, Vx, P, omega_given, road_friction, radii=True):
@@ -30,8 +30,8 @@ def solve(p, m, Fz, kappa, alpha, gamma, phit, Vx, P, omega_given, road_friction
         Fz_mz = where(Fz <= 0.0, 0.0, Fz_low)
     else:
         Fz_low, Fz_mz, kappa_low, rs, limited = Fz, Fz, kappa, 1.0, False
-    dfz, dpi, alpha_star, gamma_star, cos_alpha_prime, LMUX_star, LMUY_star = basic_quantities(
-        p, m.alpha_star, Fz, alpha, gamma, Vx, P, road_friction)
+    b = basic_quantities(p, m.alpha_star, Fz, alpha, gamma, Vx, P, road_friction)
+    dfz, dpi, alpha_star, gamma_star = b.dfz, b.dpi, b.alpha_star, b.gamma_star
     if radii or m.turn_slip:
         Re, Romega, omega = effective_radius(p, uVx, uFz, ukappa, dpi, omega_given)
     else:
@@ -45,9 +45,9 @@ def solve(p, m, Fz, kappa, alpha, gamma, phit, Vx, P, omega_given, road_friction
         phi = eps_gamma = 0.0  # unused without turn slip
         z1 = z2 = z3 = 1.0
 
-    Fx0, mux, Kxk = fx0(p, m.limits, Fz, kappa, gamma, Vx, dfz, dpi, LMUX_star, z1, rs)
-    Fy0, muy, Kya, By, Cy, SHy, SVy = fy0(p, m, Fz, dfz, dpi, alpha_star, gamma_star, Vx, LMUY_star,
-                                          z2, z3, rs, phi, eps_gamma)
+    Fx0, mux, Kxk = fx0(p, m.limits, Fz, kappa, gamma, Vx, dfz, dpi, b.LMUX_star, z1, rs)
+    lateral = fy0(p, m, Fz, b, gamma_star, Vx, z2, z3, rs, phi, eps_gamma)
+    Fy0, muy, Kya = lateral.Fy0, lateral.muy, lateral.Kya
     G_yk = gyk(p, m.limits, kappa, alpha_star, gamma_star, dfz)
     G_xa = gxa(p, m.limits, kappa, alpha_star, gamma_star, dfz)
     Fx = G_xa * Fx0  # (4.E50)
@@ -55,26 +55,21 @@ def solve(p, m, Fz, kappa, alpha, gamma, phit, Vx, P, omega_given, road_friction
     Fy = G_yk * Fy0 + SVyk  # (4.E58)
 
     if m.turn_slip:
-        z0 = 0.0
-        z5, z6, z7, z7i, z8 = mz_zetas(p, Fz_mz, dfz, gamma, phit, phi, muy, G_yk, eps_gamma)
+        zetas = mz_zetas(p, Fz_mz, dfz, gamma, phit, phi, muy, G_yk, eps_gamma, z2)
     else:
-        z0 = z5 = z6 = z7 = z8 = 1.0
-        z7i = 0.0
-    alpha_r, alpha_t, Kya_prime, Bt, Ct, Dt, Et, Br, Cr, Ci, Dr = mz_coefficients(
-        p, m.limits, Fz_mz, dfz, dpi, alpha_star, gamma_star, gamma, Vx, Kya, By, Cy, SHy, SVy,
-        LMUY_star, z0, z2, z5, z6, z7, z7i, z8)
+        zetas = no_spin()
+    coefficients = mz_coefficients(p, m.limits, Fz_mz, gamma, Vx, b, lateral, zetas)
     # Mz' uses the pure lateral force at zero camber (and, for MF 5.2, SVyk with that friction)
     if all_(gamma_star == 0.0):
         Fy0_g0, muy_g0 = Fy0, muy  # fy0 depends on camber only through gamma*
     else:
-        Fy0_g0, muy_g0, _Kya, _By, _Cy, _SHy, _SVy = fy0(p, m, Fz, dfz, dpi, alpha_star, 0.0, Vx, LMUY_star,
-                                                         z2, z3, rs, phi, eps_gamma)
+        lateral_g0 = fy0(p, m, Fz, b, 0.0, Vx, z2, z3, rs, phi, eps_gamma)
+        Fy0_g0, muy_g0 = lateral_g0.Fy0, lateral_g0.muy
     if p.is_mf52:
         SVyk_g0 = svyk(p, Fz, kappa, alpha_star, gamma_star, dfz, muy_g0, 1.0, rs)
     else:
         SVyk_g0 = 0.0
-    Mz, t, Mzr = mz(p, kappa, gamma, dfz, cos_alpha_prime, alpha_r, alpha_t, Kxk, Kya_prime, Fy, Fx, Fy0_g0,
-                    G_yk, SVyk_g0, Bt, Ct, Dt, Et, Br, Cr, Ci, Dr, rs)
+    Mz, t, Mzr = mz(p, kappa, gamma, Fx, Fy, Kxk, G_yk, Fy0_g0, SVyk_g0, b, coefficients, rs)
     Mx = mx(p, Fz, gamma, dpi, Fy)
     My = my(p, uFz, ukappa, gamma, uVx, P, Fx)
 

@@ -18,9 +18,19 @@ non-turn-slip result.
 """
 from __future__ import annotations
 
+from collections import namedtuple
+
 from ._xp import PI, acos, acosh, atan, cos_atan, maximum, minimum, sign, sign1, sin, sqrt, tan, where
 
 _TINY = 1e-300
+
+MzZetas = namedtuple("MzZetas", "zeta0 zeta2 zeta5 zeta6 zeta7 zeta7_imag zeta8")
+"""The turn-slip factors of the aligning moment; all 1 (zeta7_imag 0) without turn slip (`no_spin`)."""
+
+
+def no_spin():
+    """MzZetas without turn slip (4.E31 ff. as written without the zetas)."""
+    return MzZetas(1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 1.0)
 
 
 def spin(p, Fz, alpha, gamma, phit, Vx, omega):
@@ -70,11 +80,11 @@ def zeta4(p, limits, Fz, dfz, dpi, Vx, Kya, Kyg0, SVyg, phi, epsilon_gamma, zeta
     return 1.0 + SHyp - SVyg / Kya_prime  # (4.84)
 
 
-def mz_zetas(p, Fz, dfz, gamma, phit, phi, muy, Gyk, epsilon_gamma):
-    """zeta5..zeta8 for the aligning moment (4.91-4.103 and the MF-Tyre manual).
+def mz_zetas(p, Fz, dfz, gamma, phit, phi, muy, Gyk, epsilon_gamma, zeta2):
+    """The aligning moment's `MzZetas` in turn slip (4.83, 4.91-4.103 and the MF-Tyre manual).
 
-    Returns (zeta5, zeta6, zeta7, zeta7_imag, zeta8): zeta7 is complex where |Mzp90/Drp| > 1, as in
-    MFeval (module docstring); zeta7 here is its real part and zeta7_imag the imaginary part's size.
+    zeta7 is complex where |Mzp90/Drp| > 1, as in MFeval (module docstring): zeta7 here is its real
+    part and zeta7_imag the imaginary part's size. zeta2 (4.77) is passed through.
     """
     R0 = p.UNLOADED_RADIUS
     zeta5 = cos_atan(p.QDTP1 * R0 * phi)  # (4.91)
@@ -91,4 +101,4 @@ def mz_zetas(p, Fz, dfz, gamma, phit, phi, muy, Gyk, epsilon_gamma):
     zeta7 = (2.0 / PI) * acos(minimum(maximum(ratio, -1.0), 1.0))  # real part of (2/pi)*acos(ratio)
     zeta7_imag = (2.0 / PI) * acosh(maximum(abs(ratio), 1.0))  # its imaginary part, 0 inside [-1, 1]
     zeta8 = 1.0 + Drp
-    return zeta5, zeta6, zeta7, zeta7_imag, zeta8
+    return MzZetas(0.0, zeta2, zeta5, zeta6, zeta7, zeta7_imag, zeta8)  # zeta0 = 0 (4.83)
