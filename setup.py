@@ -30,7 +30,7 @@ setup(
         *share_tree("config"),
         *share_tree("msg_defs"),
     ],
-    install_requires=["setuptools"],
+    install_requires=["setuptools", "scipy>=1.17,<2"],
     zip_safe=True,
     maintainer="tyre_node developers",
     description="Magic Formula, brush and learned-fusion tyre forces over ROS 2 topics",

@@ -19,6 +19,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("tyre_node.cli.sim", "run the embedded vehicle simulator (publishes wheel states and reference forces)"),
     "bag": ("tyre_node.cli.bag", "inspect, export and repair recorded MCAP bags"),
     "train": ("tyre_node.cli.train", "train the fusion network from recorded bags"),
+    "fit": ("tyre_node.cli.fit", "refit the Magic Formula from recorded bags and write a .tir"),
     "demo": ("tyre_node.cli.demo", "run the main job on the embedded default"),
 }
 

@@ -87,9 +87,10 @@ def read_profile(path: Path) -> dict[str, Any]:
     return values
 
 
-def node_physics(profile: Path | None) -> tuple[Any, Any, Any, str]:
+def node_physics(profile: Path | None, tir: Path | None = None) -> tuple[Any, Any, Any, str]:
     """(WheelModel, StateRules, TyreProperties, profile path) exactly as the node builds them: the
-    profile's `defaults.*` resolved against the .tir and its `bad_input.*` limits."""
+    profile's `defaults.*` resolved against the .tir and its `bad_input.*` limits. `tir` replaces
+    the profile's `pacejka.tir_file` (as `-p pacejka.tir_file:=...` would)."""
     from tyre_node.fusion.dataset import StateRules
     from tyre_node.resources import ResourceNotFound, package_share
     from tyre_node.ros.models import ModelBuildError, build_physics, resolved_defaults
@@ -103,6 +104,8 @@ def node_physics(profile: Path | None) -> tuple[Any, Any, Any, str]:
     profile = profile.expanduser().resolve()
     values = read_profile(profile)
     values["fusion.method"] = "pacejka"  # the trainer needs the physics only, never the old fusion
+    if tir is not None:
+        values["pacejka.tir_file"] = str(Path(tir).expanduser().resolve())
     try:
         cfg = config_from_values(values)
         physics = build_physics(cfg, [profile.parent])

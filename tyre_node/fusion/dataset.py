@@ -20,7 +20,7 @@ import re
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
@@ -219,18 +219,47 @@ def load_bag(path: Path | str, model: Any, rules: StateRules, bag_index: int = 0
     return (SampleSet.concat(parts) if parts else None), stats
 
 
+_WORKER_PHYSICS: dict[bytes, tuple[Any, StateRules]] = {}  # per worker process: built once per physics
+
+
+def _load_in_worker(job: tuple[Callable[[], tuple[Any, StateRules]], Path, int]
+                    ) -> tuple[SampleSet | None, ReplayStats, dict[str, Any]]:
+    import pickle  # our own callable, pickled by pool.map a moment ago: its bytes are the cache key
+
+    physics, path, index = job
+    key = pickle.dumps(physics)
+    if key not in _WORKER_PHYSICS:
+        _WORKER_PHYSICS[key] = physics()
+    model, rules = _WORKER_PHYSICS[key]
+    return (*load_bag(path, model, rules, index), bag_sha256(path))
+
+
 def load_bags(paths: Iterable[Path | str], model: Any, rules: StateRules,
-              progress: bool = False) -> tuple[SampleSet, ReplayStats, list[dict[str, Any]]]:
-    """All paired samples of several bags, the summed stats and each bag's hashes."""
+              progress: bool = False, jobs: int = 1,
+              physics: Callable[[], tuple[Any, StateRules]] | None = None
+              ) -> tuple[SampleSet, ReplayStats, list[dict[str, Any]]]:
+    """All paired samples of several bags, the summed stats and each bag's hashes.
+
+    jobs > 1 replays the bags in that many processes; `physics` (a picklable callable returning
+    (model, rules), e.g. a functools.partial of `cli.train.node_physics`-like code) then builds the
+    model in each worker, since a compiled model does not pickle. The result is the same, in order."""
     from tqdm import tqdm
 
     paths = [Path(p) for p in paths]
     total = ReplayStats()
     sets, hashes = [], []
-    for i, path in enumerate(tqdm(paths, desc="replaying bags", unit="bag", disable=not progress)):
-        samples, stats = load_bag(path, model, rules, i)
+    if jobs > 1 and physics is not None and len(paths) > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=min(jobs, len(paths))) as pool:
+            results = list(tqdm(pool.map(_load_in_worker, [(physics, p, i) for i, p in enumerate(paths)]),
+                                total=len(paths), desc="replaying bags", unit="bag", disable=not progress))
+    else:
+        results = [(*load_bag(p, model, rules, i), bag_sha256(p))
+                   for i, p in enumerate(tqdm(paths, desc="replaying bags", unit="bag", disable=not progress))]
+    for samples, stats, digest in results:
         total.add(stats)
-        hashes.append({**bag_sha256(path), **{"paired": stats.paired}})
+        hashes.append({**digest, **{"paired": stats.paired}})
         if samples is not None:
             sets.append(samples)
     if not sets:

@@ -31,7 +31,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Iterator, Mapping
 
-__all__ = ["TirError", "TyreProperties", "read_tir", "parse_tir", "MFEVAL_DEFAULTS", "REQUIRED_KEYS",
+__all__ = ["TirError", "TyreProperties", "read_tir", "parse_tir", "si_factor", "MFEVAL_DEFAULTS", "REQUIRED_KEYS",
            "SANE_RANGES", "MAX_FILE_BYTES", "MAX_LINE_CHARS"]
 
 
@@ -302,6 +302,12 @@ def parse_tir(source: str | bytes, path: str = "<string>") -> TyreProperties:
     _validate(path, params, key_lines)
     return TyreProperties(path=path, sha256=hashlib.sha256(data).hexdigest(), text=text, params=params,
                           strings=strings, units=units, explicit=frozenset(raw), fittyp=fittyp)
+
+
+def si_factor(tp: TyreProperties, key: str) -> float:
+    """SI value / file value of parameter `key` under the file's [UNITS] (1 for dimensionless ones):
+    what a writer divides by to put an SI value back in the file's units."""
+    return _conversion(key.upper(), _unit_factors(tp.path, tp.units, {}))
 
 
 # ---------------------------------------------------------------------------------------------- helpers

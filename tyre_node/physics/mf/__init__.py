@@ -24,16 +24,17 @@ named tuple with just those fields, each equal to the full evaluation's (the sam
 """
 from __future__ import annotations
 
+import copy
 import math
 from collections import namedtuple
 from functools import lru_cache
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
 from ..tir import TyreProperties
 from .inputs import EPSILON
-from .kernel import array_solver, scalar_solver
+from .kernel import array_solver, parameters_read, scalar_solver
 from .modes import Modes, parse_use_mode
 from .solver import solve
 
@@ -95,6 +96,12 @@ def _get_by_name(self: tuple, key: Any) -> Any:
 def result_type(outputs: Sequence[str]) -> type:
     """The named tuple class `evaluate(..., outputs=outputs)` returns (fields: attribute names)."""
     return _subset(tuple(outputs))[1]
+
+
+# Parameters that _Params turns into derived constants (Fz0', 1/VXLOW, 1/FZMIN, 1/(PTY2 Fz0'), Q_FZ1,
+# the MF 5.2 contact-length defaults): varying them needs a new MagicFormula, not `evaluate_with`.
+DERIVED_INPUTS = frozenset({"LFZO", "FNOMIN", "VXLOW", "FZMIN", "PTY2", "VERTICAL_STIFFNESS", "UNLOADED_RADIUS",
+                            "Q_FZ2", "Q_A1", "Q_A2", "FITTYP"})
 
 
 class _Params:
@@ -178,6 +185,32 @@ class MagicFormula:
         else:
             keep, result = _subset(tuple(outputs))
             solver_fn = array_solver(p, self.modes, keep)
+        return self._run(p, solver_fn, keep, result, Fz, kappa, alpha, gamma, phit, Vx, P, omega, road_friction)
+
+    def evaluate_with(self, values: Mapping[str, float], outputs: Sequence[str], Fz: Any, kappa: Any, alpha: Any,
+                      gamma: Any = 0.0, phit: Any = 0.0, Vx: Any = None, P: Any = None, omega: Any = None,
+                      road_friction: Any = 1.0) -> Any:
+        """`evaluate(..., outputs=outputs)` with the parameters `values` (NAME -> value) in place of
+        the file's: the equations are compiled once per set of names and output subset, and the
+        values are read at run time, so a fitter pays no compilation per trial. Names that enter
+        the model's derived constants (`DERIVED_INPUTS`) cannot be varied this way."""
+        names = frozenset(values)
+        fixed = names & DERIVED_INPUTS
+        if fixed:
+            raise ValueError(f"{sorted(fixed)} enter derived constants: build a new MagicFormula instead")
+        unknown = [n for n in names if not hasattr(self._p, n)]
+        if unknown:
+            raise ValueError(f"unknown parameters {sorted(unknown)}")
+        keep, result = _subset(tuple(outputs))
+        solver_fn = array_solver(self._p, self.modes, keep, free=names)
+        p = copy.copy(self._p)
+        for name, value in values.items():
+            setattr(p, name, float(value))
+        return self._run(p, solver_fn, keep, result, Fz, kappa, alpha, gamma, phit, Vx, P, omega, road_friction)
+
+    def _run(self, p: "_Params", solver_fn: Callable[..., Any], keep: tuple[int, ...] | None, result: type,
+             Fz: Any, kappa: Any, alpha: Any, gamma: Any, phit: Any, Vx: Any, P: Any, omega: Any,
+             road_friction: Any) -> Any:
         args = [Fz, kappa, alpha, gamma, phit, p.LONGVL if Vx is None else Vx,
                 p.INFLPRES if P is None else P, road_friction]
         if omega is not None:
@@ -199,6 +232,12 @@ class MagicFormula:
                 for out, value in zip(outs, values):
                     out[start:start + _CHUNK] = value
         return tuple.__new__(result, [o.reshape(shape) for o in outs])
+
+    def parameters_read(self, outputs: Sequence[str], candidates: Iterable[str]) -> frozenset[str]:
+        """Which of `candidates` the outputs depend on in this file's MF version and mode."""
+        keep, _ = _subset(tuple(outputs))
+        names = frozenset(n for n in candidates if hasattr(self._p, n)) - DERIVED_INPUTS
+        return parameters_read(self._p, self.modes, keep, names)
 
     def evaluate_point(self, Fz: float, kappa: float, alpha: float, gamma: float = 0.0, phit: float = 0.0,
                        Vx: float | None = None, P: float | None = None, omega: float | None = None,

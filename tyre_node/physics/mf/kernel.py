@@ -67,16 +67,18 @@ def _aliases() -> dict[str, str]:
 
 
 class _Bind(Fold):
-    """``p.NAME`` -> the parameter's value and ``m.flag`` -> the mode flag (both code paths), folded."""
+    """``p.NAME`` -> the parameter's value and ``m.flag`` -> the mode flag (both code paths), folded.
+    Names in `free` stay ``p.NAME``: read from the `p` passed at run time (a fitter varies them)."""
 
-    def __init__(self, params: object, modes: object) -> None:
+    def __init__(self, params: object, modes: object, free: frozenset[str] = frozenset()) -> None:
         self.params = params
         self.modes = modes
+        self.free = free
 
     def visit_Attribute(self, node: ast.Attribute) -> ast.AST:
         self.generic_visit(node)
         if isinstance(node.value, ast.Name) and isinstance(node.ctx, ast.Load):
-            if node.value.id == "p" and hasattr(self.params, node.attr):
+            if node.value.id == "p" and hasattr(self.params, node.attr) and node.attr not in self.free:
                 return ast.copy_location(ast.Constant(getattr(self.params, node.attr)), node)
             if node.value.id == "m" and node.attr in _MODE_FLAGS:
                 return ast.copy_location(ast.Constant(getattr(self.modes, node.attr)), node)
@@ -216,19 +218,25 @@ def scalar_solver(params: object, modes: object, keep: tuple[int, ...] | None = 
     return _cached("scalar", params, modes, keep)
 
 
-def array_solver(params: object, modes: object, keep: tuple[int, ...] | None = None) -> types.FunctionType:
+def array_solver(params: object, modes: object, keep: tuple[int, ...] | None = None,
+                 free: frozenset[str] = frozenset()) -> types.FunctionType:
     """`solver.solve` for numpy arrays with the parameters and mode folded in, returning only
-    `keep` (as `scalar_solver`); the same numpy operations as `solve` on each kept output."""
-    return _cached("array", params, modes, keep)
+    `keep` (as `scalar_solver`); the same numpy operations as `solve` on each kept output.
+
+    free: parameter names left as run-time reads of the `p` argument instead of constants, so one
+    compilation serves every value of them (`MagicFormula.evaluate_with`, the fitter)."""
+    return _cached("array", params, modes, keep, free)
 
 
-def _cached(kind: str, params: object, modes: object, keep: tuple[int, ...] | None) -> types.FunctionType:
-    key = (kind, keep, tuple(sorted(vars(params).items())), tuple(getattr(modes, f) for f in _MODE_FLAGS))
+def _cached(kind: str, params: object, modes: object, keep: tuple[int, ...] | None,
+            free: frozenset[str] = frozenset()) -> types.FunctionType:
+    bound = tuple(sorted((k, v) for k, v in vars(params).items() if k not in free))
+    key = (kind, keep, free, bound, tuple(getattr(modes, f) for f in _MODE_FLAGS))
     solve = _SOLVER_CACHE.get(key)
     if solve is None:
         if len(_SOLVER_CACHE) >= _SOLVER_CACHE_SIZE:
             _SOLVER_CACHE.pop(next(iter(_SOLVER_CACHE)))
-        solve = _SOLVER_CACHE[key] = _compile_solver(kind, params, modes, keep)
+        solve = _SOLVER_CACHE[key] = _compile_solver(kind, params, modes, keep, free)
     return solve
 
 
@@ -267,13 +275,25 @@ def _called_functions(functions: dict[str, ast.FunctionDef]) -> set[str]:
     return needed
 
 
-def specialised_source(kind: str, params: object, modes: object, keep: tuple[int, ...] | None = None) -> str:
+def specialised_source(kind: str, params: object, modes: object, keep: tuple[int, ...] | None = None,
+                       free: frozenset[str] = frozenset()) -> str:
     """The source text `scalar_solver`/`array_solver` compile (for reading and debugging)."""
-    return ast.unparse(_specialised_tree(kind, params, modes, keep))
+    return ast.unparse(_specialised_tree(kind, params, modes, keep, free))
 
 
-def _specialised_tree(kind: str, params: object, modes: object, keep: tuple[int, ...] | None) -> ast.Module:
-    binder = _Specialise(params, modes) if kind == "scalar" else _Bind(params, modes)
+def parameters_read(params: object, modes: object, keep: tuple[int, ...], candidates: frozenset[str]) -> frozenset[str]:
+    """The `candidates` the outputs `keep` really depend on, for this parameter set and mode: those
+    left in the array solver once the other versions' branches and the dead code are gone."""
+    tree = _specialised_tree("array", params, modes, keep, candidates)
+    return frozenset(node.attr for node in ast.walk(tree) if isinstance(node, ast.Attribute)
+                     and isinstance(node.value, ast.Name) and node.value.id == "p" and node.attr in candidates)
+
+
+def _specialised_tree(kind: str, params: object, modes: object, keep: tuple[int, ...] | None,
+                      free: frozenset[str] = frozenset()) -> ast.Module:
+    if free and kind == "scalar":
+        raise ValueError("free parameters are for the array solver only")
+    binder = _Specialise(params, modes) if kind == "scalar" else _Bind(params, modes, free)
     tree = binder.visit(ast.parse(_inlined_source()))
     for node in tree.body:
         if isinstance(node, ast.FunctionDef) and node.name == "solve":
@@ -281,8 +301,9 @@ def _specialised_tree(kind: str, params: object, modes: object, keep: tuple[int,
     return ast.fix_missing_locations(tree)
 
 
-def _compile_solver(kind: str, params: object, modes: object, keep: tuple[int, ...] | None) -> types.FunctionType:
-    tree = _specialised_tree(kind, params, modes, keep)
+def _compile_solver(kind: str, params: object, modes: object, keep: tuple[int, ...] | None,
+                    free: frozenset[str] = frozenset()) -> types.FunctionType:
+    tree = _specialised_tree(kind, params, modes, keep, free)
     code = compile(tree, f"<tyre_node.physics.mf {kind} kernel>", "exec")
     names = _xp.SCALAR if kind == "scalar" else _xp.ARRAY
     namespace: dict[str, object] = {"__builtins__": builtins, **names}

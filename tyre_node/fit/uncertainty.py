@@ -1,0 +1,133 @@
+"""Uncertainty and identifiability of fitted values.
+
+- **Jacobian CI**: the cluster-robust ("sandwich") covariance at the solution,
+  cov = (J^T J)^-1 (sum_b g_b g_b^T) (J^T J)^-1 G/(G-1), g_b = J_b^T r_b summed over each 1 s block b
+  of a bag (all wheels), G blocks (Liang & Zeger 1986; Cameron & Miller 2015). Driving-data residuals
+  are not independent: a model error (e.g. the plant's transient against the node's) lasts for many
+  samples and shows on every wheel at once, and the classical s^2 (J^T J)^-1 (Seber & Wild 5.1)
+  would then claim a precision the data do not have. With white residuals both agree.
+  95 % CI = value +- 1.96 sqrt(cov_jj + floor_j^2), with a model-resolution floor of
+  `RESOLUTION` (0.5 %) of max(|value|, 10 x its typical change) as one standard error: the
+  node's relaxation model differs from a real (or the simulator's) transient, and that biases
+  the fit by an amount no residual statistic can see (measured on noise-free simulator bags at the
+  true values: LMUY +0.09 %, LTR -0.04 %, up to 0.25 % with sensor noise on; see test_fit_recovery).
+- **Excitation**: a value the data do not excite is one whose typical change (10 %) moves the
+  stage's channels by less than `EXCITATION_FLOOR` of their RMS.
+- **Identified**: excited, a 95 % half-width under `IDENTIFIED_SHARE` of that typical change,
+  and no correlation above `CORRELATION_LIMIT` with another fitted value.
+- **Bootstrap** over 1 s blocks (Kuensch 1989, the moving-block idea with fixed blocks): the
+  percentile CI of refits on resampled blocks; `solve.fit` runs it behind `--bootstrap N`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+EXCITATION_FLOOR = 1e-3
+RESOLUTION = 0.005 / 1.959963984540054   # one standard error: a 95 % half-width of 0.5 %
+IDENTIFIED_SHARE = 0.5
+CORRELATION_LIMIT = 0.95
+Z95 = 1.959963984540054
+
+
+@dataclass(frozen=True)
+class Analysis:
+    """Jacobian analysis of one stage at its solution."""
+
+    std: np.ndarray           # (p,) standard errors (AR(1)-widened)
+    correlation: np.ndarray   # (p, p)
+    sensitivity: np.ndarray   # (p,) RMS channel change (share of channel RMS) for a typical change
+    inflation: float          # median variance ratio cluster-robust / classical
+    dof: int
+
+
+def jacobian(fun: Callable[[np.ndarray], np.ndarray], x: np.ndarray, typical: np.ndarray,
+             r0: np.ndarray | None = None) -> np.ndarray:
+    """Forward-difference Jacobian (n, p) of fun at x, step 1e-6 of max(|x|, 10 x typical change)."""
+    r0 = fun(x) if r0 is None else r0
+    columns = []
+    for j in range(len(x)):
+        h = 1e-6 * max(abs(x[j]), 10.0 * typical[j])
+        step = x.copy()
+        step[j] += h
+        columns.append((fun(step) - r0) / h)
+    return np.stack(columns, axis=1)
+
+
+def analyse(J: np.ndarray, residual: np.ndarray, typical: np.ndarray, clusters: np.ndarray,
+            x: np.ndarray | None = None) -> Analysis:
+    """Covariance (cluster-robust), correlations and sensitivities from the Jacobian J (n_rows, p) of
+    the weighted residual (n_rows,) at the solution; clusters: (n_rows,) block id of each row."""
+    n, p = J.shape
+    dof = max(n - p, 1)
+    inverse = np.linalg.pinv(J.T @ J)
+    ids, index = np.unique(clusters, return_inverse=True)
+    g = np.zeros((len(ids), p))
+    np.add.at(g, index, J * residual[:, None])
+    groups = len(ids)
+    meat = g.T @ g * (groups / max(groups - 1, 1))
+    cov = inverse @ meat @ inverse
+    classical = np.diag(inverse) * float(residual @ residual) / dof
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        correlation = cov / np.outer(std, std)
+    if x is not None:
+        floor = RESOLUTION * np.maximum(np.abs(x), 10.0 * typical)
+        std = np.sqrt(std ** 2 + floor ** 2)
+        ratio = np.diag(cov) / classical
+    correlation = np.nan_to_num(correlation)
+    np.fill_diagonal(correlation, 1.0)
+    sensitivity = np.sqrt(np.mean(J ** 2, axis=0)) * typical
+    finite = ratio[np.isfinite(ratio)]
+    return Analysis(std, correlation, sensitivity, float(np.median(finite)) if finite.size else 1.0, dof)
+
+
+def classify(analysis: Analysis, x: np.ndarray, base: np.ndarray, typical: np.ndarray) -> list[str]:
+    """Per value: "fitted", "not excited", "not identified" or "correlated" (the weaker of a pair
+    above CORRELATION_LIMIT: the one that moved least from base relative to its uncertainty)."""
+    status = ["fitted"] * len(x)
+    share = Z95 * analysis.std / typical
+    for j in range(len(x)):
+        if analysis.sensitivity[j] < EXCITATION_FLOOR:
+            status[j] = "not excited"
+        elif share[j] > IDENTIFIED_SHARE:
+            status[j] = "not identified"
+    moved = np.abs(x - base) / np.maximum(analysis.std, 1e-300)
+    corr = np.abs(analysis.correlation)
+    for i in range(len(x)):
+        for k in range(i + 1, len(x)):
+            if corr[i, k] > CORRELATION_LIMIT and status[i] == status[k] == "fitted":
+                status[i if moved[i] <= moved[k] else k] = "correlated"
+    return status
+
+
+def to_freeze(analysis: Analysis, x: np.ndarray, base: np.ndarray, typical: np.ndarray) -> tuple[int | None, str]:
+    """The one value to hold at base next (and why), or (None, '') when all are identified: first
+    the least excited, then the least determined, then the weaker of the most correlated pair."""
+    status = classify(analysis, x, base, typical)
+    for why, score in (("not excited", -analysis.sensitivity), ("not identified", analysis.std / typical),
+                       ("correlated", -np.abs(x - base) / np.maximum(analysis.std, 1e-300))):
+        flagged = [j for j, s in enumerate(status) if s == why]
+        if flagged:
+            return max(flagged, key=lambda j: score[j]), why
+    return None, ""
+
+
+def strong_pairs(correlation: np.ndarray, names: list[str]) -> list[tuple[str, str, float]]:
+    """Pairs with |correlation| above CORRELATION_LIMIT."""
+    out = []
+    for i in range(len(names)):
+        for k in range(i + 1, len(names)):
+            if abs(correlation[i, k]) > CORRELATION_LIMIT:
+                out.append((names[i], names[k], float(correlation[i, k])))
+    return out
+
+
+def block_resample(blocks: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Row indices of one block-bootstrap resample: as many blocks as there are, drawn with replacement."""
+    order = np.argsort(blocks, kind="stable")
+    unique, starts, counts = np.unique(blocks[order], return_index=True, return_counts=True)
+    chosen = rng.integers(0, len(unique), len(unique))
+    return np.concatenate([order[starts[c]:starts[c] + counts[c]] for c in chosen])
