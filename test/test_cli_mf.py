@@ -1,8 +1,6 @@
 """`tyre mf` end to end: the real console script on real CSV files."""
 from __future__ import annotations
 
-from _paths import SHARED
-
 import csv
 import subprocess
 import sys
@@ -13,9 +11,11 @@ import pytest
 
 from tyre_node.physics.mf import OUTPUT_COLUMNS
 
-ROOT = Path(__file__).resolve().parents[1]
-TYRE = ROOT / "config" / "tyres" / "MagicFormula61_Paramerters.tir"
-REFERENCE = SHARED / "reference" / "mfeval" / "MagicFormula61_Paramerters__grid__um211.csv"
+from _paths import MFEVAL, REPO, TYRES
+
+ROOT = REPO
+TYRE = TYRES / "MagicFormula61_Paramerters.tir"
+REFERENCE = MFEVAL / "MagicFormula61_Paramerters__grid__um211.csv"
 TYRE_BIN = Path(sys.executable).with_name("tyre")
 INPUT_HEADER = "Fz,kappa,alpha,gamma,phit,Vx,P"
 
@@ -108,4 +108,5 @@ def test_unknown_columns_warned_and_header_only_input(tmp_path):
 def test_help():
     done = _tyre("mf", "--help")
     assert done.returncode == 0
-    assert "--tir FILE" in done.stdout and "--use-mode N" in done.stdout and "Fz,kappa,alpha,gamma,phit,Vx,P" in done.stdout
+    assert "--tir FILE" in done.stdout and "--use-mode N" in done.stdout
+    assert "Fz,kappa,alpha,gamma,phit,Vx,P" in done.stdout

@@ -5,15 +5,14 @@ import numpy as np
 import pytest
 
 pytest.importorskip("sensor_msgs.msg")
-from geometry_msgs.msg import WrenchStamped  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
+from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import JointState
 
-from tyre_node.bag.recorder import Recorder, RecorderConfig  # noqa: E402
-from tyre_node.fusion.dataset import StateRules, bag_sha256, load_bag, replay_stream  # noqa: E402
-from tyre_node.physics.state import (DROP_REASONS, ChannelDefaults, InputLimits,  # noqa: E402
-                                     parse_state)
-from tyre_node.physics.wheel import WheelInput, WheelModel, replay  # noqa: E402
-from tyre_node.resources import default_tir_path  # noqa: E402
+from tyre_node.bag.recorder import Recorder, RecorderConfig
+from tyre_node.fusion.dataset import StateRules, bag_sha256, load_bag, replay_stream
+from tyre_node.physics.state import DROP_REASONS, ChannelDefaults, InputLimits, parse_state
+from tyre_node.physics.wheel import WheelInput, WheelModel, replay
+from tyre_node.resources import default_tir_path
 
 NS = "/car"
 T0 = 1_700_000_000_000_000_000
@@ -163,7 +162,7 @@ def test_fault_table_is_what_the_node_rejects():
 
 
 def test_drops_use_the_node_reasons_and_the_profile_limits(faulty_bag, model, tmp_path):
-    from tyre_node.cli.train import node_physics
+    from tyre_node.core.profiles import node_physics
 
     profile = tmp_path / "profile.yaml"
     profile.write_text("/**:\n  ros__parameters:\n    bad_input:\n      max_vertical_load: 5000.0\n"

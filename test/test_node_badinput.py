@@ -14,8 +14,15 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tyre_node.ros.state_msg import (DROP_REASONS, KNOWN_CHANNELS, OPTIONAL_CHANNELS,
-                                     REQUIRED_CHANNELS, ChannelDefaults, InputLimits, parse_state)
+from tyre_node.physics.state import (
+    DROP_REASONS,
+    KNOWN_CHANNELS,
+    OPTIONAL_CHANNELS,
+    REQUIRED_CHANNELS,
+    ChannelDefaults,
+    InputLimits,
+    parse_state,
+)
 
 LIMITS = InputLimits()
 DEFAULTS = ChannelDefaults()
@@ -85,12 +92,12 @@ def test_parser_accepts_any_order_and_fills_defaults():
 
 # ---------------------------------------------------------------- the oracle for the fuzz
 def expected_reason(names: list[str], values: list[float]) -> str | None:
-    """The documented rules (DESIGN.md 'Bad input', params.py limits), first fault wins."""
+    """The documented rules (docs/DESIGN.md 'Bad input', params.py limits), first fault wins."""
     if len(names) != len(values):
         return "length_mismatch"
     if len(set(names)) != len(names):
         return "duplicate_channel"
-    rec = dict(zip(names, values))
+    rec = dict(zip(names, values, strict=True))
     if any(ch not in rec for ch in REQUIRED_CHANNELS):
         return "missing_channel"
     if any(not math.isfinite(v) for k, v in rec.items() if k in KNOWN_CHANNELS):

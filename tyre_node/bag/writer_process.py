@@ -12,7 +12,7 @@ The process owns the Writer, chunking, the flush period, rotation, metadata.yaml
 handling. It stops on end of file on the frames pipe, which happens both on `Recorder.close()`
 and when the recording process dies (even by kill -9): everything received is written, the file
 is finished (summary, footer) and metadata.yaml written, so a killed node leaves complete files.
-SIGINT/SIGTERM are ignored so that a Ctrl-C or a terminate sent to the node's process group
+SIGINT/SIGTERM/SIGHUP are ignored so that a Ctrl-C, a terminate or a closed terminal sent to the node's process group
 cannot cut the file short; the end of the pipe is the only stop signal.
 """
 from __future__ import annotations
@@ -26,6 +26,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Callable, Iterator
 
 import mcap
 from mcap.data_stream import RecordBuilder
@@ -33,6 +34,7 @@ from mcap.writer import CompressionType, Writer
 
 from tyre_node import __version__
 from tyre_node.bag import frames, metadata_yaml
+from tyre_node.bag.frames import Topic
 
 PROVENANCE_RECORD = "tyre_node"
 PROFILE = "ros2"
@@ -63,15 +65,6 @@ class WriterConfig:
                 or cfg.max_duration_s <= 0 or cfg.chunk_size <= 0 or not cfg.name or "/" in cfg.name:
             raise ValueError(f"invalid writer configuration {data!r}")
         return cfg
-
-
-@dataclass
-class Topic:
-    name: str
-    type_name: str
-    qos_yaml: str
-    definition: str
-    type_hash: str
 
 
 _NO_TIME = (2**63, -(2**63))  # (start, end) before the first message: any time replaces them
@@ -106,13 +99,13 @@ class CompactChunkIndexes(list):
         self._records = bytearray()
         self._count = 0
 
-    def append(self, chunk_index) -> None:  # the Writer's only mutation of its list
+    def append(self, chunk_index: Any) -> None:  # the Writer's only mutation of its list
         builder = RecordBuilder()
         chunk_index.write(builder)
         self._records += builder.end()
         self._count += 1
 
-    def __iter__(self):  # the Writer's only read: `for index in ...: index.write(builder)`
+    def __iter__(self) -> Iterator[Any]:  # the Writer's only read: `for index in ...: index.write(builder)`
         return iter([_SerializedRecords(bytes(self._records))] if self._count else [])
 
     def __len__(self) -> int:
@@ -187,10 +180,10 @@ class OpenFile:
         sequence = self.sequences[channel_id] + 1
         self.writer.add_message(channel_id, log_time_ns, data, publish_time_ns, sequence)
         self.sequences[channel_id] = sequence  # after success: the topic's count of messages added
-        stats = self.stats
-        if log_time_ns > stats.end_ns:
+        stats = self.stats  # (the times are None only after final_stats)
+        if stats.end_ns is None or log_time_ns > stats.end_ns:
             stats.end_ns = log_time_ns
-        if log_time_ns < stats.start_ns:
+        if stats.start_ns is None or log_time_ns < stats.start_ns:
             stats.start_ns = log_time_ns
 
     def final_stats(self) -> FileStats:
@@ -233,7 +226,7 @@ class Session:
     """The recording: files in one folder, rotation, the error state and its automatic retry."""
 
     def __init__(self, cfg: WriterConfig, provenance: dict[str, str], attachments: dict[str, bytes],
-                 report) -> None:
+                 report: Callable[[dict[str, Any]], None]) -> None:
         self.cfg = cfg
         self.provenance = provenance
         self.attachments = attachments
@@ -247,7 +240,15 @@ class Session:
         self.state = "recording"
         self.error: str | None = None
         self.warnings: list[str] = []
+        self.cut: list[Path] = []  # files cut by a write error, to be made whole once there is space
         self.max_duration_ns = int(cfg.max_duration_s * 1e9)
+
+    @property
+    def _open(self) -> OpenFile:
+        """The open file: there is one while the state is "recording" (and right after opening)."""
+        if self.file is None:
+            raise RuntimeError("no recording file is open")
+        return self.file
 
     # --------------------------------------------------------------- input
     def declare(self, topic_id: int, topic: Topic) -> None:
@@ -265,15 +266,16 @@ class Session:
             self.warnings.append(f"dropped a message of undeclared topic id {topic_id}")
             return
         try:
-            if log_time_ns - self.file.stats.start_ns >= self.max_duration_ns:
+            started = self._open.stats.start_ns
+            if started is not None and log_time_ns - started >= self.max_duration_ns:
                 self._rotate()
-            self.file.add(topic, data, log_time_ns, publish_time_ns)
+            self._open.add(topic, data, log_time_ns, publish_time_ns)
         except Exception as exc:  # noqa: BLE001 - an I/O error pauses the recording, says why
             self.lost += 1  # this message; the file's others are counted by what it really holds
             self._fail(exc)
             return
         self.messages += 1
-        if not self.messages % _SIZE_CHECK_EVERY and self.file.size() >= self.cfg.max_bytes:
+        if not self.messages % _SIZE_CHECK_EVERY and self._open.size() >= self.cfg.max_bytes:
             self._guarded(self._rotate)  # the size counts finished chunks; the open chunk is below chunk_size
 
     # --------------------------------------------------------------- periodic
@@ -281,6 +283,8 @@ class Session:
         """Once per flush period: flush (and rotate by size), or retry after an error."""
         if self.state == "recording":
             self._guarded(self._flush_and_maybe_rotate)
+            if self.cut:
+                self._repair_cut()
         elif self.state == "error":
             self._retry()
         self.send_status()
@@ -299,6 +303,8 @@ class Session:
             self._guarded(self._finish_file)
         if self.state == "recording":
             self.state = "stopped"
+        if self.cut:
+            self._repair_cut()
         if self.finished and self.cfg.folder.is_dir():
             try:
                 metadata_yaml.write(self.cfg.folder, self._bag_metadata())
@@ -320,7 +326,7 @@ class Session:
 
     # --------------------------------------------------------------- files
     def _flush_and_maybe_rotate(self) -> None:
-        current = self.file
+        current = self._open
         for topic in self.topics.values():  # topics declared but silent still appear in the file
             current.ensure_channel(topic)
         current.flush()
@@ -353,7 +359,7 @@ class Session:
         self.bytes_done += current.stats.path.stat().st_size
 
     # --------------------------------------------------------------- errors
-    def _guarded(self, fn, *args) -> None:
+    def _guarded(self, fn: Callable[..., Any], *args: Any) -> None:
         try:
             fn(*args)
         except Exception as exc:  # noqa: BLE001 - keep the process alive and say why
@@ -388,10 +394,26 @@ class Session:
         self.messages -= stats.messages - kept
         stats.messages = kept
         self.finished.append(stats)
+        self.cut.append(stats.path)
         try:
             self.bytes_done += stats.path.stat().st_size
         except OSError:
             pass
+
+    def _repair_cut(self) -> None:
+        """Make the files cut by a write error whole (`tyre bag repair`, in place), so that the
+        bag reads as one without a manual step. A repair that fails (the disk is still too full
+        for the copy) is tried again at the next flush period."""
+        from tyre_node.bag.repair import repair_file  # only after a write error
+
+        for path in list(self.cut):
+            try:
+                repair_file(path, keep_backup=False)
+            except Exception as exc:  # noqa: BLE001 - e.g. still no space: the file stays cut for now
+                self.warnings.append(f"{path.name} is still cut short, repair retried: {exc}")
+                continue
+            self.cut.remove(path)
+            self.warnings.append(f"{path.name}, cut by the write error, repaired")
 
     def _retry(self) -> None:
         try:
@@ -399,9 +421,10 @@ class Session:
             self._open_next_file()
         except Exception:  # noqa: BLE001 - still no space: try again next period
             return
-        self.warnings.append(f"recording resumed in {self.file.stats.path.name} "
+        self.warnings.append(f"recording resumed in {self._open.stats.path.name} "
                              f"({self.lost} messages lost so far)")
         self.state, self.error = "recording", None
+        self._repair_cut()
 
     # --------------------------------------------------------------- metadata
     def _bag_metadata(self) -> metadata_yaml.BagMetadata:
@@ -513,6 +536,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the end of the pipe is the stop signal
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
     return run(int(args[0]), int(args[1]))
 
 

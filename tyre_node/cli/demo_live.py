@@ -18,7 +18,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
-from tyre_node.ros.diagnostics import MODELS
+from tyre_node import contract
+from tyre_node.contract import MODELS
 
 CHANNELS: tuple[str, ...] = ("Fx", "Fy", "Mz")
 
@@ -86,7 +87,7 @@ def parse_diagnostics(msg: Any, node_fqn: str, wall_s: float) -> DiagSample | No
             node = values
         elif what.startswith("wheel "):
             wheels[what[len("wheel "):]] = WheelDiag(
-                rmse={m: {c: _float(values.get(f"rmse.{m}.{c}", "")) for c in CHANNELS} for m in MODELS},
+                rmse={m: {c: _float(values.get(contract.rmse_key(m, c), "")) for c in CHANNELS} for m in MODELS},
                 window=_int(values.get("rmse_window", "0")), pairs=_int(values.get("reference_pairs", "0")),
                 references=_int(values.get("references", "0")),
                 inputs=_int(values.get("inputs", "0")), dropped=_int(values.get("dropped", "0")),
@@ -127,7 +128,8 @@ class DemoMonitor:
         self.vehicle_wall_s = 0.0
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self._subs = [
-            self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, reliable),
+            self.node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, self._on_diagnostics,
+                                          reliable),
             self.node.create_subscription(JointState, f"{self.ns}/{VEHICLE_TOPIC}", self._on_vehicle, 10)]
         self._set = self.node.create_client(SetParameters, f"{self.target}/set_parameters")
         self._get = self.node.create_client(GetParameters, f"{self.target}/get_parameters")
@@ -139,7 +141,7 @@ class DemoMonitor:
     def _spin(self) -> None:
         try:
             self.executor.spin()
-        except Exception:  # noqa: BLE001 - the context was shut down while spinning
+        except Exception:  # noqa: BLE001, S110 — the context was shut down while spinning
             pass
 
     def _on_diagnostics(self, msg: Any) -> None:
@@ -150,7 +152,8 @@ class DemoMonitor:
 
     def _on_vehicle(self, msg: Any) -> None:
         with self._lock:
-            self.vehicle = dict(zip(msg.name, msg.position))
+            # a short message gives fewer channels, not a crash of the monitor
+            self.vehicle = dict(zip(msg.name, msg.position, strict=False))
             self.vehicle_wall_s = time.monotonic()
 
     # ------------------------------------------------------------------ queries
@@ -185,7 +188,7 @@ class DemoMonitor:
         from rcl_interfaces.srv import GetParameters
         from rclpy.parameter import parameter_value_to_python
         response = self._call(self._get, GetParameters.Request(names=list(names)), timeout)
-        return {n: parameter_value_to_python(v) for n, v in zip(names, response.values)}
+        return {n: parameter_value_to_python(v) for n, v in zip(names, response.values, strict=True)}
 
     def _call(self, client: Any, request: Any, timeout: float) -> Any:
         if not client.wait_for_service(timeout_sec=timeout):

@@ -3,31 +3,38 @@
 `NAME.safetensors` holds everything that determines the fused output: the MLP weights, the feature
 normalisation (`norm.center`, `norm.scale`), the tyre constants the features are relative to
 (`tyre.constants` = FNOMIN, R0, NOMPRES) and the guard bounds (`guard.bounds` = B_F, B_M); its
-header metadata names the format, the feature list, the outputs and the hidden sizes. So the file's
-sha256 (which bags record as provenance) pins the model completely.
+header metadata names the format, the feature list, the outputs, the hidden sizes and the outputs the
+training reference did not measure (`unmeasured`, a JSON list; absent in older files = none: the
+fused force is the Magic Formula's for those, `channels.py`). So the file's sha256 (which bags record
+as provenance) pins the model completely.
 
 `NAME.json` describes it: the weights' sha256, the feature list, the normalisation again (for
 people), training-bag hashes, metrics, seed, package/torch/numpy versions.
 
-Loading treats both files as untrusted: size limit, pickle/zip archives refused by their magic
-bytes before anything else looks at them (they are never unpickled), the safetensors header checked
-by hand before the safetensors library parses it, the sidecar's sha256 compared with the weights,
+Loading treats both files as untrusted: read without blocking and within a size limit
+(`tyre_node.files`), the safetensors header recognised by its structure and checked by hand before
+the safetensors library parses it, a file that is not structurally safetensors refused (named as a
+pickle or zip archive by its magic bytes; it is never unpickled), the sidecar's sha256 compared with the weights,
 the feature list compared with the one this code builds, every tensor's name, dtype and shape
 checked and every value finite. Any failure raises `CheckpointError` with the reason.
+
+Saving runs exactly these checks on the encoded bytes *before* anything is written, so a checkpoint
+the loader would refuse never reaches the disk; each file is then written to a temporary name,
+fsynced and renamed into place.
 """
 from __future__ import annotations
 
 import hashlib
 import json
 import os
-import stat
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from tyre_node.files import FileRefused, read_regular_file
 from tyre_node.fusion.features import FEATURES, NET_OUTPUTS, OUTPUTS
 
 FORMAT = "tyre_node.fusion/1"
@@ -57,6 +64,7 @@ class Checkpoint:
     hidden: tuple[int, ...]
     sha256: str
     info: dict[str, Any] = field(default_factory=dict)
+    unmeasured: tuple[str, ...] = ()  # outputs the training reference lacked: the fused force is the MF's
 
     @property
     def features(self) -> tuple[str, ...]:
@@ -71,15 +79,35 @@ def mlp_shapes(hidden: tuple[int, ...]) -> dict[str, tuple[int, ...]]:
     """Expected MLP tensor shapes (torch Linear layout: weight is (out, in))."""
     sizes = (len(FEATURES), *hidden, len(NET_OUTPUTS))
     shapes: dict[str, tuple[int, ...]] = {}
-    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
         shapes[f"mlp.{2 * i}.weight"] = (n_out, n_in)
         shapes[f"mlp.{2 * i}.bias"] = (n_out,)
     return shapes
 
 
 def save_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidden: tuple[int, ...],
-                    info: Mapping[str, Any]) -> Checkpoint:
-    """Write NAME.safetensors and NAME.json atomically; returns the checkpoint as `load_checkpoint` sees it."""
+                    info: Mapping[str, Any], unmeasured: tuple[str, ...] = ()) -> Checkpoint:
+    """Validate, then write NAME.safetensors and NAME.json; returns the checkpoint as `load_checkpoint`
+    sees it. Raises `CheckpointError`, and writes nothing, when the loader would refuse it."""
+    path = Path(path)
+    checkpoint, blob, sidecar = encode_checkpoint(path, tensors, hidden, info, unmeasured)
+    write_checkpoint(path, blob, sidecar)
+    return checkpoint
+
+
+def write_checkpoint(path: Path | str, blob: bytes, sidecar: bytes) -> None:
+    """Write the bytes `encode_checkpoint` validated: weights first, then the sidecar, each atomically
+    (a crash between the two leaves a pair whose hashes differ, which the loader refuses by name)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _write_atomic(path, blob)
+    _write_atomic(sidecar_path(path), sidecar)
+
+
+def encode_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidden: tuple[int, ...],
+                      info: Mapping[str, Any], unmeasured: tuple[str, ...] = ()) -> tuple[Checkpoint, bytes, bytes]:
+    """(checkpoint as the loader sees it, safetensors bytes, sidecar JSON bytes), validated by the loader's
+    own checks, nothing written. Raises `CheckpointError` with the reason the loader would give."""
     from safetensors.numpy import save
 
     path = Path(path)
@@ -91,93 +119,123 @@ def save_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidden:
     arrays = {k: np.ascontiguousarray(v, dtype=np.float32 if k.startswith("mlp.") else np.float64)
               for k, v in tensors.items()}
     metadata = {"format": FORMAT, "architecture": ARCHITECTURE, "features": json.dumps(list(FEATURES)),
-                "outputs": json.dumps(list(OUTPUTS)), "hidden": json.dumps(list(hidden))}
+                "outputs": json.dumps(list(OUTPUTS)), "hidden": json.dumps(list(hidden)),
+                "unmeasured": json.dumps(list(unmeasured))}
     blob = save(arrays, metadata=metadata)
     digest = hashlib.sha256(blob).hexdigest()
     sidecar = {"format": FORMAT, "weights_file": path.name, "weights_sha256": digest,
-               "features": list(FEATURES), "outputs": list(OUTPUTS), "hidden": list(hidden), **info}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    _write_atomic(path, blob)
-    _write_atomic(sidecar_path(path), (json.dumps(sidecar, indent=2, sort_keys=False) + "\n").encode())
-    return load_checkpoint(path)
+               "features": list(FEATURES), "outputs": list(OUTPUTS), "hidden": list(hidden),
+               "unmeasured": list(unmeasured), **info}
+    try:
+        text = (json.dumps(sidecar, indent=2, sort_keys=False, allow_nan=False) + "\n").encode()
+    except ValueError as err:  # NaN or inf: Python's json would read it back, but it is not JSON
+        raise CheckpointError(f"{sidecar_path(path)}: metadata holds a non-finite number ({err})") from None
+    checkpoint = _decode(path, blob, lambda d: _parse_sidecar(sidecar_path(path), text, d, path))
+    return checkpoint, blob, text
 
 
 def _write_atomic(path: Path, data: bytes) -> None:
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as stream:
+            stream.write(data)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def load_checkpoint(path: Path | str) -> Checkpoint:
     """Read and validate a checkpoint (module docstring); raises `CheckpointError` with the reason."""
     path = Path(path)
-    blob = _read_bounded(path)
+    blob = read_checkpoint_bytes(path)
+    return _decode(path, blob, lambda digest: _read_sidecar(path, digest))
+
+
+def _decode(path: Path, blob: bytes, sidecar: Callable[[str], dict[str, Any]]) -> Checkpoint:
+    """Validate a checkpoint's bytes; `sidecar(digest)` reads and validates its JSON."""
     header = _parse_header(path, blob)
     metadata = header.get("__metadata__")
     if not isinstance(metadata, dict):
         raise CheckpointError(f"{path}: no tyre_node metadata in the safetensors header")
     _check_metadata(path, metadata)
     hidden = _parse_hidden(path, metadata.get("hidden"))
+    unmeasured = _parse_unmeasured(path, metadata.get("unmeasured"))
     tensors = _load_tensors(path, blob)
     _check_tensors(path, tensors, hidden)
     digest = hashlib.sha256(blob).hexdigest()
-    info = _read_sidecar(path, digest)
-    return Checkpoint(path, {k: v.astype(np.float64) for k, v in tensors.items()}, hidden, digest, info)
+    info = sidecar(digest)
+    if info.get("unmeasured", []) != list(unmeasured):
+        raise CheckpointError(f"{sidecar_path(path)}: unmeasured channels {info.get('unmeasured')} differ from "
+                              f"the weights' {list(unmeasured)}")
+    return Checkpoint(path, {k: v.astype(np.float64) for k, v in tensors.items()}, hidden, digest, info, unmeasured)
 
 
-def _read_bounded(path: Path) -> bytes:
+def _parse_unmeasured(path: Path, text: Any) -> tuple[str, ...]:
+    """The header's `unmeasured` list: distinct names of OUTPUTS, at least one output left; absent = none."""
+    if text is None:
+        return ()
+    try:
+        names = json.loads(text)
+    except (TypeError, json.JSONDecodeError):
+        names = None
+    if (not isinstance(names, list) or not all(isinstance(n, str) and n in OUTPUTS for n in names)
+            or len(set(names)) != len(names) or len(names) >= len(OUTPUTS)):
+        raise CheckpointError(f"{path}: invalid unmeasured channels {text!r} (a list of at most "
+                              f"{len(OUTPUTS) - 1} of {list(OUTPUTS)})")
+    return tuple(ch for ch in OUTPUTS if ch in names)
+
+
+def read_checkpoint_bytes(path: Path) -> bytes:
+    """The bytes of a .safetensors file, read without blocking and within the size limit."""
     if path.suffix != ".safetensors":
         raise CheckpointError(f"{path}: not a .safetensors file (only safetensors checkpoints are loaded)")
-    blob = _read_regular_file(path, path)
-    if blob.startswith(_PICKLE_OR_ZIP):
-        raise CheckpointError(f"{path}: this is a pickle or zip archive (e.g. torch.save output) renamed to "
-                              ".safetensors; refused, it is never unpickled")
-    return blob
+    return _read_regular_file(path, path)
 
 
 def _read_regular_file(path: Path, what: Path) -> bytes:
-    """At most MAX_CHECKPOINT_BYTES of a regular file. Opened non-blocking and checked with fstat on
-    the open descriptor, so a FIFO or device (even behind a symlink) is refused at once, and the read
-    is bounded even if the file grows after the check."""
+    """At most MAX_CHECKPOINT_BYTES of a regular file, read without blocking (`tyre_node.files`)."""
     try:
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
-    except OSError as err:
-        raise CheckpointError(f"{what}: cannot read: {err.strerror or err}") from None
-    try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            raise CheckpointError(f"{what}: not a regular file (a FIFO, device or folder is never read)")
-        if st.st_size > MAX_CHECKPOINT_BYTES:
-            raise CheckpointError(f"{what}: {st.st_size} bytes is larger than the {MAX_CHECKPOINT_BYTES} byte limit")
-        with os.fdopen(fd, "rb", closefd=True) as stream:
-            fd = -1
-            blob = stream.read(MAX_CHECKPOINT_BYTES + 1)
-    except OSError as err:
-        raise CheckpointError(f"{what}: cannot read: {err.strerror or err}") from None
-    finally:
-        if fd >= 0:
-            os.close(fd)
-    if len(blob) > MAX_CHECKPOINT_BYTES:
-        raise CheckpointError(f"{what}: larger than the {MAX_CHECKPOINT_BYTES} byte limit")
-    return blob
+        return read_regular_file(path, MAX_CHECKPOINT_BYTES)
+    except FileRefused as err:
+        raise CheckpointError(f"{what}: {err}") from None
 
 
 def _parse_header(path: Path, blob: bytes) -> dict[str, Any]:
+    """The safetensors header, recognised by its structure: a little-endian u64 length that fits
+    the file, then that many bytes of a JSON object. Only a file that is not one is checked for
+    pickle or zip magic: a header length whose low byte is 0x80 (e.g. the header of
+    `--hidden 32,32,32,32`) starts the file like a pickle does."""
+    header, problem = _safetensors_header(blob)
+    if header is not None:
+        return header
+    if blob.startswith(_PICKLE_OR_ZIP):
+        raise CheckpointError(f"{path}: this is a pickle or zip archive (e.g. torch.save output) renamed to "
+                              ".safetensors; refused, it is never unpickled")
+    raise CheckpointError(f"{path}: {problem}")
+
+
+def _safetensors_header(blob: bytes) -> tuple[dict[str, Any] | None, str]:
+    """(header, "") of a structurally valid safetensors file, else (None, what is wrong)."""
     if len(blob) < 8:
-        raise CheckpointError(f"{path}: truncated ({len(blob)} bytes, no safetensors header)")
+        return None, f"truncated ({len(blob)} bytes, no safetensors header)"
     (n,) = struct.unpack("<Q", blob[:8])
     if n < 2 or n > MAX_HEADER_BYTES or 8 + n > len(blob):
-        raise CheckpointError(f"{path}: corrupt or truncated safetensors header (declares {n} bytes, "
-                              f"file has {len(blob)})")
+        return None, f"corrupt or truncated safetensors header (declares {n} bytes, file has {len(blob)})"
     try:
         header = json.loads(blob[8:8 + n].decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise CheckpointError(f"{path}: corrupt safetensors header: {err}") from None
+        return None, f"corrupt safetensors header: {type(err).__name__} at byte {_error_position(err)}"
     except RecursionError:
-        raise CheckpointError(f"{path}: corrupt safetensors header: JSON nested too deeply") from None
+        return None, "corrupt safetensors header: JSON nested too deeply"
     if not isinstance(header, dict):
-        raise CheckpointError(f"{path}: corrupt safetensors header (not a JSON object)")
-    return header
+        return None, "corrupt safetensors header (not a JSON object)"
+    return header, ""
+
+
+def _error_position(err: UnicodeDecodeError | json.JSONDecodeError) -> int:
+    return err.start if isinstance(err, UnicodeDecodeError) else err.pos
 
 
 def _check_metadata(path: Path, metadata: dict[str, Any]) -> None:
@@ -211,7 +269,7 @@ def _load_tensors(path: Path, blob: bytes) -> dict[str, np.ndarray]:
 
     try:
         return load(blob)
-    except Exception as err:  # the library raises several types for malformed files
+    except Exception as err:  # noqa: BLE001 — safetensors raises several types for malformed files
         raise CheckpointError(f"{path}: corrupt safetensors data: {err}") from None
 
 
@@ -239,6 +297,10 @@ def _read_sidecar(path: Path, digest: str) -> dict[str, Any]:
         blob = _read_regular_file(side, side)
     except CheckpointError as err:
         raise CheckpointError(f"{path}: its metadata {side.name} cannot be read: {err}") from None
+    return _parse_sidecar(side, blob, digest, path)
+
+
+def _parse_sidecar(side: Path, blob: bytes, digest: str, path: Path) -> dict[str, Any]:
     try:
         info = json.loads(blob.decode("utf-8"))
     except UnicodeDecodeError as err:

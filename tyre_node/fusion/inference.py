@@ -14,6 +14,10 @@ either (Fx, Fy, Fz, Mx, My, Mz) or (Fx, Fy, Mz); kappa_relaxed / alpha_relaxed a
 slip state the wheel evaluator carried to this sample (`WheelOutput.kappa_relaxed`, ...).
 The computation is exactly `network.FusionNet.forward` in float64 (same features, mirror average,
 guard); a test holds it equal to the torch forward.
+
+A channel the checkpoint marks unmeasured (`Checkpoint.unmeasured`, `channels.py`: the training
+reference lacked it) falls back to the Magic Formula: its correction and gain are zero (so the
+friction circle sees the MF's value for it) and its output is the MF's, exactly, unclamped.
 """
 from __future__ import annotations
 
@@ -24,9 +28,19 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from tyre_node.fusion.checkpoint import Checkpoint, CheckpointError, load_checkpoint
-from tyre_node.fusion.features import (FEATURE_SIGNS, FEATURES, FORCE_SCALE_FLOOR, MU_FLOOR, NET_OUTPUT_SIGNS,
-                                       SLIP_SCALE,
-                                       TyreConstants, build_features, force_scale)
+from tyre_node.fusion.features import (
+    FEATURE_SIGNS,
+    FEATURES,
+    FORCE_SCALE_FLOOR,
+    MU_FLOOR,
+    NET_OUTPUT_SIGNS,
+    NET_OUTPUTS,
+    OUTPUTS,
+    SLIP_SCALE,
+    TyreConstants,
+    build_features,
+    force_scale,
+)
 
 __all__ = ["CheckpointError", "LearnedFusion", "load_fusion"]
 
@@ -60,6 +74,12 @@ class LearnedFusion:
         n_layers = len(checkpoint.hidden) + 1
         self._weights = [np.ascontiguousarray(t[f"mlp.{2 * i}.weight"].T) for i in range(n_layers)]
         self._biases = [t[f"mlp.{2 * i}.bias"] for i in range(n_layers)]
+        self.unmeasured: tuple[str, ...] = checkpoint.unmeasured
+        self._measured = np.array([ch not in self.unmeasured for ch in OUTPUTS])
+        self._fallback = tuple(bool(f) for f in ~self._measured)  # per (Fx, Fy, Mz): serve the MF's value
+        keep = np.array([not any(name.endswith(ch) for ch in self.unmeasured) for name in NET_OUTPUTS])
+        self._weights[-1] = self._weights[-1] * keep
+        self._biases[-1] = self._biases[-1] * keep
         self._center = t["norm.center"]
         self._inv_scale = 1.0 / t["norm.scale"]
         fnomin, r0, nompres = (float(v) for v in t["tyre.constants"])
@@ -79,7 +99,7 @@ class LearnedFusion:
         z = (features - self._center) * self._inv_scale
         h = z[None, :, :] * self._feature_signs                      # (4, N, F)
         last = len(self._weights) - 1
-        for i, (w, b) in enumerate(zip(self._weights, self._biases)):
+        for i, (w, b) in enumerate(zip(self._weights, self._biases, strict=True)):
             h = h @ w + b
             if i < last:
                 h = np.tanh(h)
@@ -94,7 +114,8 @@ class LearnedFusion:
         magnitude = np.sqrt(Fx * Fx + Fy * Fy + MAGNITUDE_EPS ** 2)
         radial = np.minimum(self.force_bound * S / magnitude, 1.0)
         limit = self.moment_bound * S * r0
-        return np.stack([Fx * radial, Fy * radial, np.clip(Mz, -limit, limit)], axis=1)
+        fused = np.stack([Fx * radial, Fy * radial, np.clip(Mz, -limit, limit)], axis=1)
+        return np.where(self._measured, fused, pac)
 
     def fuse_batch(self, op: Mapping[str, np.ndarray], pacejka: np.ndarray, brush: np.ndarray,
                    relaxed: np.ndarray) -> np.ndarray:
@@ -122,7 +143,8 @@ class LearnedFusion:
         wake-up; the network's numpy calls then cost the same for 1 sample or 30)."""
         rows = [self._features(*sample) for sample in samples]
         corrections = self._folded.correction(np.array([features for features, _ in rows], dtype=float))
-        return [self._guarded_one(scales, correction) for (_, scales), correction in zip(rows, corrections)]
+        return [self._guarded_one(scales, correction)
+                for (_, scales), correction in zip(rows, corrections, strict=True)]
 
     def _features(self, inp: Any, pacejka: Sequence[float], brush: Sequence[float], kappa_relaxed: float,
                   alpha_relaxed: float) -> tuple[list[float], tuple[float, float, float, float, float]]:
@@ -160,6 +182,9 @@ class LearnedFusion:
         limit = self.moment_bound * ms
         Mz = -limit if -limit > Mz else Mz                                   # min(max(Mz, -limit), limit)
         Mz = limit if limit < Mz else Mz
+        if True in self._fallback:
+            fx, fy, fm = self._fallback
+            return (pfx if fx else Fx * radial), (pfy if fy else Fy * radial), (pmz if fm else Mz)
         return Fx * radial, Fy * radial, Mz
 
 
@@ -199,7 +224,7 @@ class _FoldedMirrorMLP:
         self.first = np.hstack([_affine(msd[:, None] * w_first, b_first - (msd * center) @ w_first, True)
                                 for msd in FEATURE_SIGNS * inv_scale])           # msd = diagonal of M_s D
         self.n_mirrors = len(FEATURE_SIGNS)
-        self.hidden = [_affine(w, b, True) for w, b in zip(weights[1:-1], biases[1:-1])]
+        self.hidden = [_affine(w, b, True) for w, b in zip(weights[1:-1], biases[1:-1], strict=True)]
         last = _affine(weights[-1], biases[-1], False)
         self.last = np.ascontiguousarray(np.vstack([last * (t / self.n_mirrors) for t in NET_OUTPUT_SIGNS]))
 

@@ -5,6 +5,7 @@ floats for the one-wheel hot path.
 """
 from __future__ import annotations
 
+from ._xp import all_, where
 from .contact import contact_patch
 from .forces import fx0, fy0, gxa, gyk, svyk
 from .inputs import basic_quantities, default_pressure, limit_inputs, non_negative_load, zero_speed_alpha
@@ -12,7 +13,6 @@ from .moments import mx, my, mz, mz_coefficients
 from .radius import effective_radius, loaded_radius_61, loaded_radius_62
 from .relaxation import relaxation
 from .turnslip import mz_zetas, spin, zeta1, zeta2_zeta3
-from ._xp import all_, where
 
 
 def solve(p, m, Fz, kappa, alpha, gamma, phit, Vx, P, omega_given, road_friction):
@@ -49,12 +49,13 @@ def solve(p, m, Fz, kappa, alpha, gamma, phit, Vx, P, omega_given, road_friction
 
     if m.turn_slip:
         z0 = 0.0
-        z5, z6, z7, z8 = mz_zetas(p, Fz_mz, dfz, gamma, phit, phi, muy, G_yk, eps_gamma)
+        z5, z6, z7, z7i, z8 = mz_zetas(p, Fz_mz, dfz, gamma, phit, phi, muy, G_yk, eps_gamma)
     else:
         z0 = z5 = z6 = z7 = z8 = 1.0
-    alpha_r, alpha_t, Kya_prime, Bt, Ct, Dt, Et, Br, Cr, Dr = mz_coefficients(
+        z7i = 0.0
+    alpha_r, alpha_t, Kya_prime, Bt, Ct, Dt, Et, Br, Cr, Ci, Dr = mz_coefficients(
         p, m.limits, Fz_mz, dfz, dpi, alpha_star, gamma_star, gamma, Vx, Kya, By, Cy, SHy, SVy,
-        LMUY_star, z0, z2, z5, z6, z7, z8)
+        LMUY_star, z0, z2, z5, z6, z7, z7i, z8)
     # Mz' uses the pure lateral force at zero camber (and, for MF 5.2, SVyk with that friction)
     if all_(gamma_star == 0.0):
         Fy0_g0, muy_g0 = Fy0, muy  # fy0 depends on camber only through gamma*
@@ -66,7 +67,7 @@ def solve(p, m, Fz, kappa, alpha, gamma, phit, Vx, P, omega_given, road_friction
     else:
         SVyk_g0 = 0.0
     Mz, t, Mzr = mz(p, kappa, gamma, dfz, cos_alpha_prime, alpha_r, alpha_t, Kxk, Kya_prime, Fy, Fx, Fy0_g0,
-                    G_yk, SVyk_g0, Bt, Ct, Dt, Et, Br, Cr, Dr, rs)
+                    G_yk, SVyk_g0, Bt, Ct, Dt, Et, Br, Cr, Ci, Dr, rs)
     Mx = mx(p, Fz, gamma, dpi, Fy)
     My = my(p, uFz, ukappa, gamma, uVx, P, Fx)
 
