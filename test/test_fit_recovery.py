@@ -11,13 +11,13 @@ import pytest
 
 pytest.importorskip("sensor_msgs.msg")
 
-from tyre_node.cli.main import main  # noqa: E402
-from tyre_node.cli.train import node_physics  # noqa: E402
-from tyre_node.fit.data import node_forces  # noqa: E402
-from tyre_node.fusion.dataset import fxfymz, load_bags  # noqa: E402
-from tyre_node.fusion.simbags import write_sim_bag  # noqa: E402
-from tyre_node.physics.tir import read_tir  # noqa: E402
-from tyre_node.sim.plant import PlantConfig  # noqa: E402
+from tyre_node.cli.main import main
+from tyre_node.cli.train import node_physics
+from tyre_node.fit.data import node_forces
+from tyre_node.fusion.dataset import fxfymz, load_bags
+from tyre_node.fusion.simbags import write_sim_bag
+from tyre_node.physics.tir import read_tir
+from tyre_node.sim.plant import PlantConfig
 
 pytestmark = pytest.mark.timeout(300)
 

@@ -32,7 +32,7 @@ def test_written_file_keeps_every_unfitted_line_and_round_trips(tmp_path):
     assert new_lines[:2] == [b"$ fitted by test", b"$ second line"]
     body = new_lines[2:]
     assert len(body) == len(old_lines)
-    changed = [i for i, (a, b) in enumerate(zip(old_lines, body)) if a != b]
+    changed = [i for i, (a, b) in enumerate(zip(old_lines, body, strict=True)) if a != b]
     assert len(changed) == 3
     for i in changed:  # the key, the '=' column and the comment survive; only the number differs
         key = old_lines[i].split(b"=")[0]

@@ -65,7 +65,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="node params file whose physics to replay through (default: config/tyre_node.yaml)")
     parser.add_argument("--checkpoint", type=Path, default=None, metavar="CK.safetensors",
                         help="a fusion checkpoint: the held-out table adds refit MF + this fusion")
-    parser.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the subsample and bootstrap (default 0)")
+    parser.add_argument("--seed", type=int, default=0, metavar="N",
+                        help="seed of the subsample and bootstrap (default 0)")
     parser.add_argument("--max-samples", type=int, default=100_000, metavar="N",
                         help="residual rows per stage (a seeded subsample beyond; default 100000)")
     parser.add_argument("--passes", type=int, default=2, metavar="N",
@@ -122,7 +123,8 @@ def _selection(text: str) -> str | list[str]:
 
 def _run(args: argparse.Namespace) -> int:
     from tyre_node import __version__
-    from tyre_node.cli.train import UserError as TrainError, node_physics
+    from tyre_node.cli.train import UserError as TrainError
+    from tyre_node.cli.train import node_physics
     from tyre_node.fit import params as fit_params
     from tyre_node.fit.data import FitDataError, fit_data, node_forces
     from tyre_node.fit.solve import FitConfig, fit, summary_rows
@@ -197,14 +199,15 @@ def _run(args: argparse.Namespace) -> int:
     _print_table(outcome, rmse)
     if held_out is not None:
         for name, per in held_out[0].items():
-            print(f"held-out {name:<13} Fx {per['Fx'].rmse:8.1f} N  Fy {per['Fy'].rmse:8.1f} N  Mz {per['Mz'].rmse:7.2f} N m")
+            print(f"held-out {name:<17} Fx {per['Fx'].rmse:8.1f} N  Fy {per['Fy'].rmse:8.1f} N  "
+                  f"Mz {per['Mz'].rmse:7.2f} N m")
     print(f"wrote {args.output}, {args.output.with_suffix('.json').name}" + (f", {report}" if report else ""))
     return 0 if outcome.converged else 3
 
 
 def _held_out(args: argparse.Namespace, model: Any, rules: Any, tyre: Any, written: Any) -> tuple[dict, Any, dict]:
     """Metrics on the --val bags of base MF, refit MF and (with --checkpoint) refit MF + fusion."""
-    from tyre_node.fit.data import fit_data, node_outputs, FitDataError
+    from tyre_node.fit.data import FitDataError, fit_data, node_outputs
     from tyre_node.fusion.dataset import fxfymz
     from tyre_node.fusion.metrics import compare_models
 
@@ -238,7 +241,8 @@ def _rmse(base: Any, refit: Any, samples: Any, steady: Any) -> dict[str, dict[st
     for name, pred in (("base", base), ("refit", refit)):
         for rows, suffix in ((steady, ""), (slice(None), " (all rows)")):
             err = pred[rows] - reference[rows]
-            out[name + suffix] = {ch: float(np.sqrt(np.mean(err[:, i] ** 2))) for i, ch in enumerate(("Fx", "Fy", "Mz"))}
+            out[name + suffix] = {ch: float(np.sqrt(np.mean(err[:, i] ** 2)))
+                                  for i, ch in enumerate(("Fx", "Fy", "Mz"))}
     return out
 
 
@@ -270,5 +274,5 @@ def _print_table(outcome: Any, rmse: dict) -> None:
         ci = f"[{p.ci[0]:.5g}, {p.ci[1]:.5g}]" if p.fitted else ""
         value = f"{p.value:.5g}" if p.fitted else "(base)"
         print(f"{p.name:<8} {p.stage:<10} {p.base:>10.5g} {value:>10} {ci:>23}  {p.status}")
-    print("training RMSE (fitted rows) base -> refit: " + ", ".join(f"{ch} {rmse['base'][ch]:.1f} -> {rmse['refit'][ch]:.1f}"
-                                                      for ch in rmse["base"]))
+    changes = ", ".join(f"{ch} {rmse['base'][ch]:.1f} -> {rmse['refit'][ch]:.1f}" for ch in rmse["base"])
+    print(f"training RMSE (fitted rows) base -> refit: {changes}")

@@ -76,22 +76,22 @@ def fit_data(samples: SampleSet, what: str = "training", min_speed: float = DEFA
                            f"least {MIN_SAMPLES}")
     reference = fxfymz(samples.reference)
     bad = ~np.isfinite(reference).all(axis=1)
-    for name, column in samples.op.items():
+    for column in samples.op.values():
         bad |= ~np.isfinite(column)
     if bad.any():
         first = int(np.flatnonzero(bad)[0])
-        raise FitDataError(f"{what} bags: {int(bad.sum())} samples hold NaN or inf (first in "
-                           f"{samples.streams[int(samples.stream[first])]} at stamp {int(samples.stamp_ns[first])} ns)")
+        where = f"{samples.streams[int(samples.stream[first])]} at stamp {int(samples.stamp_ns[first])} ns"
+        raise FitDataError(f"{what} bags: {int(bad.sum())} samples hold NaN or inf (first in {where})")
     scale = np.sqrt(np.mean(reference ** 2, axis=0))
     if not (scale > 0).all():
-        flat = [c for c, s in zip(CHANNELS, scale) if not s > 0]
+        flat = [c for c, s in zip(CHANNELS, scale, strict=True) if not s > 0]
         raise FitDataError(f"{what} bags: the reference {', '.join(flat)} is zero throughout")
     steady = steady_rows(samples, min_speed, transient_limit)
     if steady.sum() < MIN_SAMPLES:
         raise FitDataError(f"{what} bags: only {int(steady.sum())} of {n} samples are at |Vx| >= {min_speed:g} m/s "
                            f"and within {transient_limit:g} of steady slip; the fit needs at least {MIN_SAMPLES}")
-    return FitData(samples, reference, scale, _blocks(samples, samples.stream), _blocks(samples, samples.bag, CLUSTER_SECONDS),
-                   steady, min_speed, transient_limit)
+    return FitData(samples, reference, scale, _blocks(samples, samples.stream),
+                   _blocks(samples, samples.bag, CLUSTER_SECONDS), steady, min_speed, transient_limit)
 
 
 def steady_rows(samples: SampleSet, min_speed: float, transient_limit: float) -> np.ndarray:
@@ -175,7 +175,8 @@ def with_relaxed(data: FitData, relaxed: np.ndarray) -> FitData:
                                steady=steady_rows(samples, data.min_speed, data.transient_limit))
 
 
-def node_outputs(model: WheelModel, tyre: TyreProperties, samples: SampleSet) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def node_outputs(model: WheelModel, tyre: TyreProperties,
+                 samples: SampleSet) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(relaxed, pacejka, brush) the node computes for `tyre` with `pacejka.transient: true` (its own evaluator)."""
     return replayed(transient_model(model, MagicFormula(tyre, use_mode=model.use_mode)), samples)
 

@@ -21,6 +21,10 @@ STYLE = {"base MF": ("tab:blue", "--"), "refit MF": ("tab:red", "-"), "refit MF 
 MAX_POINTS = 6000
 
 
+CAMBER_NAMES = frozenset("LKYC LKZC PDX3 PDY3 PKY3 PKY5 PKY6 PKY7 PVY3 PVY4 PEY3 PEY4 PEY5 QBZ4 QBZ5 QDZ3 QDZ4 "
+                         "QDZ8 QDZ9 QHZ3 QHZ4".split())
+
+
 def _hint(name: str, stage: str, reach: dict[str, float]) -> str:
     """Which manoeuvre would excite `name`, with the data's reach."""
     k, a, g = reach["kappa"], reach["alpha_deg"], reach["gamma_deg"]
@@ -28,8 +32,7 @@ def _hint(name: str, stage: str, reach: dict[str, float]) -> str:
         return f"no data beyond |κ| {k:.2f}: braking/traction past the Fx peak would identify {name}"
     if name in ("LEY", "LCY") or name.startswith(("PEY", "PCY")):
         return f"no data beyond |α| {a:.1f}°: cornering past the Fy peak would identify {name}"
-    if name in ("LKYC", "LKZC") or name in ("PDX3", "PDY3", "PKY3", "PKY5", "PKY6", "PKY7", "PVY3", "PVY4", "PEY3",
-                                             "PEY4", "PEY5", "QBZ4", "QBZ5", "QDZ3", "QDZ4", "QDZ8", "QDZ9", "QHZ3", "QHZ4"):
+    if name in CAMBER_NAMES:
         return f"camber only up to |γ| {g:.1f}°: camber sweeps would identify {name}"
     if name.startswith(("LH", "LV", "PH", "PV")):
         return f"{name} scales a shift that is zero or tiny in the base file: small-slip sweeps at several loads"
@@ -53,8 +56,8 @@ def _parameter_table(summary: dict[str, Any]) -> str:
         ci = f"[{p['ci95'][0]:.6g}, {p['ci95'][1]:.6g}]" if fitted else "—"
         value = f"{p['value']:.6g}" if fitted else f"{p['base']:.6g} (base)"
         status = p["status"] + (", at a bound" if p["at_bound"] else "")
-        lines.append(f"| {p['name']} | {p['stage']} | {p['base']:.6g} | {value} | {ci} | {p['method'] if fitted else '—'} "
-                     f"| {status} |")
+        method = p["method"] if fitted else "—"
+        lines.append(f"| {p['name']} | {p['stage']} | {p['base']:.6g} | {value} | {ci} | {method} | {status} |")
     return "\n".join(lines)
 
 
@@ -87,16 +90,17 @@ def _plot_slip(path: Path, samples: Any, reference: np.ndarray, base: MagicFormu
         if rows.size == 0:
             ax.set_title("no pure-slip data")
             continue
-        for (lo, hi), colour in zip(_load_bins(samples.op["Fz"][rows]), ("0.2", "0.45", "0.7")):
+        for (lo, hi), colour in zip(_load_bins(samples.op["Fz"][rows]), ("0.2", "0.45", "0.7"), strict=True):
             sel = rows[(samples.op["Fz"][rows] >= lo) & (samples.op["Fz"][rows] <= hi)][:MAX_POINTS]
             x = slip[sel] if ch == 0 else np.degrees(slip[sel])
             ax.scatter(x, reference[sel, ch], s=3, color=colour, alpha=0.5, label=f"data Fz {lo:.0f}-{hi:.0f} N")
             span = np.linspace(slip[rows].min(), slip[rows].max(), 200)
             fz = np.full_like(span, 0.5 * (lo + hi))
-            args = (span, 0.0) if ch == 0 else (0.0, span)
+            kappa_s, alpha_s = (span, 0.0) if ch == 0 else (0.0, span)
             xs = span if ch == 0 else np.degrees(span)
+            vx = float(np.median(samples.op["Vx"][rows]))
             for name, mf in (("base MF", base), ("refit MF", refit)):
-                r = mf.evaluate(fz, *args, 0.0, 0.0, float(np.median(samples.op["Vx"][rows])), None, None, common)
+                r = mf.evaluate(fz, kappa_s, alpha_s, Vx=vx, road_friction=common)
                 c, ls = STYLE[name]
                 ax.plot(xs, r.Fx if ch == 0 else r.Fy, color=c, ls=ls, lw=1.2,
                         label=name if lo == _load_bins(samples.op["Fz"][rows])[0][0] else None)
@@ -114,13 +118,14 @@ def _plot_residuals(path: Path, reference: np.ndarray, predictions: dict[str, np
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-    for i, (ax, ch) in enumerate(zip(axes, CHANNELS)):
+    for i, (ax, ch) in enumerate(zip(axes, CHANNELS, strict=True)):
         errors = {n: p[:, i] - reference[:, i] for n, p in predictions.items()}
         span = np.quantile(np.abs(np.concatenate(list(errors.values()))), 0.995)
         bins = np.linspace(-span, span, 80)
         for name, e in errors.items():
             c, _ = STYLE[name]
-            ax.hist(e, bins=bins, histtype="step", color=c, lw=1.3, label=f"{name} (RMSE {np.sqrt(np.mean(e ** 2)):.1f})")
+            label = f"{name} (RMSE {np.sqrt(np.mean(e ** 2)):.1f})"
+            ax.hist(e, bins=bins, histtype="step", color=c, lw=1.3, label=label)
         ax.set_xlabel(f"{ch} error ({UNITS[ch]})")
         ax.set_yscale("log")
         ax.legend(fontsize=7)
@@ -189,7 +194,8 @@ def write_report(output: Path, summary: dict[str, Any], outcome: Any, train: Any
              "\n".join(f"- **{p['name']}** ({p['status']}): {_hint(p['name'], p['stage'], reach)}" for p in held)
              or "everything asked for was identified", "",
              f"## Accuracy on the {where}", "", _metrics_table(metrics), "",
-             "All models through the node's evaluator (`physics.wheel.replay`, Magic Formula at the relaxed slips).", "",
+             "All models through the node's evaluator (`physics.wheel.replay`, Magic Formula at the relaxed "
+             "slips).", "",
              f"![force vs slip]({stem.name}_slip.png)", "", f"![residuals]({stem.name}_residuals.png)", "",
              f"![friction ellipse]({stem.name}_ellipse.png)", ""]
     report.write_text("\n".join(lines), encoding="utf-8")

@@ -15,14 +15,23 @@ for a seed (subsample, bootstrap draws; least_squares itself is deterministic).
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
 from scipy.optimize import least_squares
 
-from tyre_node.fit.data import (CHANNELS, FitData, VariedMF, mf_forces, replayed, subsample, transient_model,
-                                with_relaxed)
+from tyre_node.fit.data import (
+    CHANNELS,
+    FitData,
+    VariedMF,
+    mf_forces,
+    replayed,
+    subsample,
+    transient_model,
+    with_relaxed,
+)
 from tyre_node.fit.params import STAGES, FitParameter, Stage, by_stage
 from tyre_node.fit.uncertainty import Z95, analyse, block_resample, classify, jacobian, strong_pairs, to_freeze
 from tyre_node.physics.mf import MagicFormula
@@ -133,17 +142,17 @@ class _StageJob:
         self.clusters = np.repeat(data.cluster[rows], len(self.columns))
 
     def forces(self, values: dict[str, float]) -> np.ndarray:
-        if self.stage.replay:
+        if self.samples is not None:
             wrench = replayed(transient_model(self.model, VariedMF(self.mf, values)), self.samples)[1]
             return wrench[:, [0, 1, 5]][:, self.columns]
         return mf_forces(self.mf, values, self.inputs, self.stage.channels)
 
     def residual_function(self, held: dict[str, float], names: list[str],
-                          tick: Callable[[], None] | None = None) -> Callable[[np.ndarray], np.ndarray]:
+                          tick: Callable[[], object] | None = None) -> Callable[[np.ndarray], np.ndarray]:
         def residual(x: np.ndarray) -> np.ndarray:
             if tick is not None:
                 tick()
-            values = {**held, **dict(zip(names, (float(v) for v in x)))}
+            values = {**held, **{n: float(v) for n, v in zip(names, x, strict=True)}}
             return ((self.forces(values) - self.reference) / self.scale).ravel()
         return residual
 
@@ -160,7 +169,7 @@ class _StageJob:
                   disable=not self.config.progress, leave=False) as bar:
             while free:
                 names = [p.name for p in free]
-                fun = self.residual_function(held, names, lambda: bar.update(1))
+                fun = self.residual_function(held, names, functools.partial(bar.update, 1))
                 x, ok, message, nfev = self._least_squares(fun, free, start)
                 report.nfev += nfev
                 report.success, report.message = ok, message
@@ -177,12 +186,12 @@ class _StageJob:
                     break
                 if self.config.force:
                     base = np.array([p.base for p in free])
-                    for f, status in zip(fits, classify(analysis, x, base, typical)):
+                    for f, status in zip(fits, classify(analysis, x, base, typical), strict=True):
                         f.status = "fitted" if status == "fitted" else f"forced ({status})"
                     break
                 p = free.pop(j)
                 frozen[p.name] = _parameter_fit(p, p.base, float(analysis.std[j]), float(analysis.sensitivity[j]), why)
-                start = {**start, **dict(zip(names, x))}
+                start = {**start, **dict(zip(names, x, strict=True))}
                 start[p.name] = p.base
                 held[p.name] = p.base
         return report, fits + list(frozen.values())
@@ -245,7 +254,7 @@ def _bootstrap(parameters: list[ParameterFit], chosen: list[FitParameter], data:
             names = [p.name for p in params]
             fun = job.residual_function({k: v for k, v in trial.items() if k not in names}, names)
             x, _, _, _ = job._least_squares(fun, params, trial)
-            trial.update(zip(names, map(float, x)))
+            trial.update(zip(names, map(float, x), strict=True))
         for name in draws:
             draws[name].append(trial[name])
     for p in parameters:

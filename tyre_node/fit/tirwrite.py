@@ -72,7 +72,8 @@ def _dominant_end(lines: list[tuple[bytes, bytes]]) -> bytes:
 
 def _replace_value(content: bytes, text: bytes) -> bytes:
     m = _KEY_LINE.match(content)
-    assert m is not None
+    if m is None:
+        raise TirWriteError(f"not a KEY = value line: {content[:60]!r}")
     old = m.group("value")
     rest = content[m.end():]
     if len(text) < len(old):

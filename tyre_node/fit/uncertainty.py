@@ -73,10 +73,10 @@ def analyse(J: np.ndarray, residual: np.ndarray, typical: np.ndarray, clusters: 
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     with np.errstate(divide="ignore", invalid="ignore"):
         correlation = cov / np.outer(std, std)
+        ratio = np.diag(cov) / classical
     if x is not None:
         floor = RESOLUTION * np.maximum(np.abs(x), 10.0 * typical)
         std = np.sqrt(std ** 2 + floor ** 2)
-        ratio = np.diag(cov) / classical
     correlation = np.nan_to_num(correlation)
     np.fill_diagonal(correlation, 1.0)
     sensitivity = np.sqrt(np.mean(J ** 2, axis=0)) * typical

@@ -218,15 +218,13 @@ def load_bag(path: Path | str, model: Any, rules: StateRules, bag_index: int = 0
     return (SampleSet.concat(parts) if parts else None), stats
 
 
-_WORKER_PHYSICS: dict[bytes, tuple[Any, StateRules]] = {}  # per worker process: built once per physics
+_WORKER_PHYSICS: dict[str, tuple[Any, StateRules]] = {}  # per worker process: built once per physics
 
 
 def _load_in_worker(job: tuple[Callable[[], tuple[Any, StateRules]], Path, int]
                     ) -> tuple[SampleSet | None, ReplayStats, dict[str, Any]]:
-    import pickle  # our own callable, pickled by pool.map a moment ago: its bytes are the cache key
-
     physics, path, index = job
-    key = pickle.dumps(physics)
+    key = repr(physics)  # e.g. functools.partial(<function>, profile, tir): equal for equal jobs in a worker
     if key not in _WORKER_PHYSICS:
         _WORKER_PHYSICS[key] = physics()
     model, rules = _WORKER_PHYSICS[key]

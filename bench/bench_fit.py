@@ -1,0 +1,86 @@
+"""`tyre fit` on 1 M samples with the `scaling` preset: goal <= 2 minutes on this 2-core machine (issue 15).
+
+The bags: simulator runs (the default plant mismatch, relaxation, sensor noise) recorded at 1 kHz,
+4 wheels, 250 s in all = 1 M paired states, written once into bags/bench_fit/ (git-ignored) and
+reused. Timed: the whole command (`tyre_node.cli.main.main(["fit", ...])`: replay of every bag in
+2 processes, the staged fit on its 100 k-row subsamples, the RMSE of all rows before and after,
+writing the .tir and its JSON; no report, which is plotting), its phases from the progress log,
+and two floors measured in the same run: one MF pass (Fx, Fy, Mz) over the 1 M rows, and reading
+the bags alone. `python -m bench fit`; FIT_BENCH_REPEATS=3 for a median of three runs.
+"""
+from __future__ import annotations
+
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+N_TARGET = 1_000_000
+RATE_HZ = 1000.0
+# (manoeuvre, seconds, seed, road): 250 s at 1 kHz x 4 wheels = 1 M states
+RUNS = (("random", 120.0, 1, "dry"), ("random", 60.0, 2, "snow"), ("slalom", 30.0, 3, "dry"),
+        ("braking", 10.0, 4, "dry"), ("acceleration", 10.0, 5, "dry"), ("step_steer", 10.0, 6, "dry"),
+        ("braking", 10.0, 7, "snow"))
+BAG_DIR = Path(__file__).resolve().parents[1] / "bags" / "bench_fit"
+
+
+def _bags() -> list[Path]:
+    from tyre_node.fusion.simbags import write_sim_bag
+
+    done = BAG_DIR / "complete"
+    if done.exists():
+        return sorted(p for p in BAG_DIR.iterdir() if p.is_dir())
+    BAG_DIR.mkdir(parents=True, exist_ok=True)
+    t = time.perf_counter()
+    paths = [write_sim_bag(BAG_DIR, m, d, s, r, rate=RATE_HZ) for m, d, s, r in RUNS]
+    done.write_text("\n".join(p.name for p in paths) + "\n")
+    print(f"(wrote the bench bags once, {time.perf_counter() - t:.0f} s, into {BAG_DIR})")
+    return paths
+
+
+def _floors(paths: list[Path]) -> tuple[float, float, int]:
+    import numpy as np
+
+    from tyre_node.cli.train import node_physics
+    from tyre_node.fusion.dataset import load_bags
+
+    model, rules, _, _ = node_physics(None)
+    t = time.perf_counter()
+    samples, _, _ = load_bags(paths, model, rules, jobs=1)
+    read = time.perf_counter() - t
+    op = samples.op
+    t = time.perf_counter()
+    model.mf.evaluate_with({"LMUX": 1.0}, ("Fx", "Fy", "Mz"), op["Fz"], samples.relaxed[:, 0],
+                           samples.relaxed[:, 1], op["gamma"], op["phit"], op["Vx"], op["P"], None,
+                           op["road_friction"])
+    mf_pass = time.perf_counter() - t
+    assert np.isfinite(samples.reference).all()
+    return read, mf_pass, len(samples)
+
+
+def main() -> None:
+    from tyre_node.cli.main import main as tyre
+
+    paths = _bags()
+    repeats = int(os.environ.get("FIT_BENCH_REPEATS", "1"))
+    times = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(repeats):
+            out = Path(tmp) / f"fitted{i}.tir"
+            t = time.perf_counter()
+            code = tyre(["fit", *map(str, paths), "-o", str(out), "--params", "scaling", "--no-report", "--quiet"])
+            times.append(time.perf_counter() - t)
+            if code != 0:
+                raise SystemExit(f"tyre fit exited {code}")
+    read, mf_pass, n = _floors(paths)
+    median = statistics.median(times)
+    print(f"tyre fit --params scaling: {median:.1f} s for {n} samples (median of {repeats}; "
+          f"{', '.join(f'{t:.1f}' for t in times)} s); goal <= 120 s on 2 cores "
+          f"{'PASS' if median <= 120 and n >= N_TARGET * 0.99 else 'FAIL'}; "
+          f"floors: reading + replaying the bags in 1 process {read:.1f} s, one MF pass (Fx, Fy, Mz) over all rows "
+          f"{mf_pass:.1f} s ({n / mf_pass / 1e6:.2f} M rows/s)")
+
+
+if __name__ == "__main__":
+    main()
