@@ -148,8 +148,8 @@ def _run(args: argparse.Namespace) -> int:
     except ValueError as err:
         raise UserError(str(err)) from None
     if unused and not isinstance(_selection(args.params), str):
-        raise UserError(f"{tyre.name} (FITTYP {tyre.fittyp}, MF {tyre.mf_version}) does not use "
-                        f"{', '.join(unused)} for Fx, Fy or Mz: they cannot be fitted in this file")
+        raise UserError(f"{', '.join(unused)} change nothing in {tyre.name} (FITTYP {tyre.fittyp}, "
+                        f"MF {tyre.mf_version}: not in its equations, or scaling a coefficient that is zero)")
     if not chosen:
         raise UserError(f"nothing to fit: {args.params} has no name that MF {tyre.mf_version} uses")
 
@@ -184,7 +184,7 @@ def _run(args: argparse.Namespace) -> int:
         held_out = _held_out(args, model, rules, tyre, written)
     summary = {"tool": f"tyre fit (tyre_node {__version__})", "date": _now(), "base": tyre.path,
                "base_sha256": tyre.sha256, "output": str(args.output), "fittyp": tyre.fittyp,
-               "params": args.params, "not_in_this_fittyp": unused, "profile": profile,
+               "params": args.params, "without_effect": unused, "profile": profile,
                "converged": outcome.converged, "bags": hashes, "replay": stats.as_dict(),
                "rows": {"all": len(data), "fitted": int(data.steady.sum()), "min_speed": args.min_speed,
                         "transient_limit": args.transient_limit},

@@ -3,16 +3,18 @@
 Stages run in the order tyre engineers fit (Pacejka, TVD 3rd ed., 4.3; MF-Tool's work flow): the
 pure-slip forces first (Fx on Fx, Fy on Fy), then the combined-slip weighting functions on Fx and
 Fy together, then the aligning moment Mz (whose equations use the forces already fitted), and last
-the relaxation (which needs the transient replay). A name is fitted only if the base file's MF
-version reads it for its stage's channels (`MagicFormula.parameters_read`: the equations decide,
-not a table), so an MF 5.2 file never gets PKY6 and an MF 6.1 file never gets PHY3.
+the relaxation (which needs the transient replay). A name is fitted only if it has an effect in
+the base file: `effective_names` changes it on a probe grid over the file's load, slip, camber and
+pressure ranges and keeps it if its stage's channels move. So the equations decide, not a table:
+an MF 5.2 file never gets PKY6, an MF 6.1 file never gets PHY3, and a scaling factor of a
+coefficient that is zero in the file (LHX when PHX1 = PHX2 = 0) is reported as without effect.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
-from tyre_node.physics.mf import MagicFormula
+from tyre_node.physics.mf import DERIVED_INPUTS, MagicFormula
 
 
 @dataclass(frozen=True)
@@ -117,9 +119,30 @@ def stage_of(name: str) -> Stage:
     return _STAGE[STAGE_OF[name]]
 
 
+def effective_names(mf: MagicFormula, outputs: Sequence[str], candidates: Iterable[str]) -> set[str]:
+    """The candidates whose change (10 %, or 0.1 from zero) moves any of `outputs` somewhere on a probe
+    grid: loads 0.5-1.5 FNOMIN, kappa and alpha to +-0.3 / +-0.2, camber +-0.05 rad, pressure +-10 %."""
+    import numpy as np
+
+    tp = mf.tp
+    grid = np.meshgrid([0.5, 1.0, 1.5], [-0.3, -0.05, 0.0, 0.05, 0.3], [-0.2, -0.03, 0.0, 0.03, 0.2],
+                       [-0.05, 0.0, 0.05], [0.9, 1.0, 1.1], indexing="ij")
+    fz, kappa, alpha, gamma, pressure = (g.ravel() for g in grid)
+    args = (fz * tp["FNOMIN"], kappa, alpha, gamma, 0.0, tp["LONGVL"], pressure * tp["NOMPRES"])
+    names = [n for n in candidates if n in tp and n not in DERIVED_INPUTS]
+    reference = mf.evaluate_with({}, tuple(outputs), *args)
+    used = set()
+    for name in names:
+        base = float(tp[name])
+        trial = mf.evaluate_with({name: base * 1.1 if base else 0.1}, tuple(outputs), *args)
+        if any(not np.array_equal(a, b, equal_nan=True) for a, b in zip(reference, trial, strict=True)):
+            used.add(name)
+    return used
+
+
 def resolve(selection: str | Sequence[str], mf: MagicFormula) -> tuple[list[FitParameter], list[str]]:
-    """The names of a preset (or an explicit list) the base file's FITTYP uses, as FitParameters in
-    stage order, and the requested names that its MF version does not read (reported, not fitted).
+    """The names of a preset (or an explicit list) that have an effect in the base file, as
+    FitParameters in stage order, and the requested names without effect (reported, not fitted).
 
     Raises ValueError for an unknown preset or name."""
     if isinstance(selection, str):
@@ -138,7 +161,7 @@ def resolve(selection: str | Sequence[str], mf: MagicFormula) -> tuple[list[FitP
         if not in_stage:
             continue
         outputs = ("Fx", "Fy", "sigmax", "sigmay") if stage.replay else stage.channels
-        read = mf.parameters_read(outputs, in_stage)
+        read = effective_names(mf, outputs, in_stage)
         for n in in_stage:
             if n not in read:
                 unused.append(n)

@@ -191,6 +191,9 @@ def write_report(output: Path, summary: dict[str, Any], outcome: Any, train: Any
              "CI: cluster-robust Jacobian covariance over 1 s blocks (`jacobian`) or the block bootstrap.", "",
              "## Correlations above 0.95", "", "\n".join(pairs) or "none among the fitted values", "",
              "## What would identify the rest", "",
+             (f"Without effect in this file (not in its MF version's equations, or scaling a coefficient that "
+              f"is zero in it), so not fitted: {', '.join(summary['without_effect'])}.\n"
+              if summary["without_effect"] else ""),
              "\n".join(f"- **{p['name']}** ({p['status']}): {_hint(p['name'], p['stage'], reach)}" for p in held)
              or "everything asked for was identified", "",
              f"## Accuracy on the {where}", "", _metrics_table(metrics), "",
