@@ -20,6 +20,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "bag": ("tyre_node.cli.bag", "inspect, export and repair recorded MCAP bags"),
     "train": ("tyre_node.cli.train", "train the fusion network from recorded bags"),
     "eval": ("tyre_node.cli.eval", "cross-validate the fusion on plants, manoeuvres and roads it has not seen"),
+    "fit": ("tyre_node.cli.fit", "refit the Magic Formula from recorded bags and write a .tir"),
     "demo": ("tyre_node.cli.demo", "run the main job on the embedded default"),
 }
 
