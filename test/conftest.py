@@ -5,6 +5,16 @@ import subprocess
 import pytest
 
 
+def pytest_sessionstart(session):
+    """Compile the Magic Formula's numba point path once, into its on-disk cache, before any test
+    starts a node or a CLI in a child process: on a fresh clone the first compile takes 10-30 s,
+    which a child's start-up timeout should not have to absorb (later loads take ~0.5 s)."""
+    from tyre_node.physics.mf import MagicFormula
+    from tyre_node.physics.tir import read_tir
+    from tyre_node.resources import default_tir_path
+    MagicFormula(read_tir(default_tir_path()), 111).warm_up()
+
+
 @pytest.fixture
 def small_tmpfs(tmp_path):
     """A real 2 MiB file system (needs root), unmounted afterwards."""

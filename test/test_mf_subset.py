@@ -157,3 +157,17 @@ def test_negative_pressure_gives_numpy_values_on_the_point_path():
         array = mf.evaluate(4000.0, 0.05, 0.02, 0.0, 0.0, 20.0, -1.0, outputs=WHEEL_OUTPUTS)
     assert all(_close(float(a), b) for a, b in zip(array[:-1], point[:-1], strict=True))
     assert isinstance(point.limited, bool) and point.limited == bool(array.limited)
+
+
+def test_every_tyre_file_gives_the_same_compiled_record_type():
+    """One compile of kernel.point serves every file: the record's fields do not depend on the file."""
+    from tyre_node.physics.mf import _Params
+    from tyre_node.physics.tir import MFEVAL_DEFAULTS
+    dtypes = set()
+    for tyre in FILES:
+        mf = _MODELS[(tyre.name, 111)]
+        computed = set(vars(mf._p)) - set(mf.tp.params)
+        assert computed <= set(_Params.DERIVED), computed - set(_Params.DERIVED)
+        dtypes.add(mf._record.dtype)
+    assert len(dtypes) == 1
+    assert set(MFEVAL_DEFAULTS) <= set(next(iter(dtypes)).names)

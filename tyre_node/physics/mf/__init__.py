@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from tyre_node.physics.tir import TyreProperties
+from tyre_node.physics.tir import MFEVAL_DEFAULTS, TyreProperties
 
 from . import kernel
 from .inputs import EPSILON
@@ -112,6 +112,12 @@ DERIVED_INPUTS = frozenset({"LFZO", "FNOMIN", "VXLOW", "FZMIN", "PTY2", "VERTICA
 class _Params:
     """The .tir parameters as attributes, plus the parameter-only quantities the equations need."""
 
+    DERIVED = ("is_mf52", "is_mf61", "is_mf62", "Fz0_prime", "EPSILON_X", "EPSILON_K", "EPSILON_Y", "inv_VXLOW",
+               "inv_FZMIN", "inv_PTYfzn", "Q_FZ1", "Q_A1_eff", "Q_A2_eff")
+    """What __init__ computes beyond the file's values (test_mf_subset keeps this list complete)."""
+    RECORD_FIELDS = tuple(sorted(set(MFEVAL_DEFAULTS) | set(DERIVED)))
+    """What the compiled point path reads (kernel.params_record): the same for every file."""
+
     if TYPE_CHECKING:  # the .tir coefficients (PCX1, FNOMIN, ...) are set by name from the file
         def __getattr__(self, name: str) -> float: ...
 
@@ -155,7 +161,7 @@ class MagicFormula:
             # read_tir's SANE_RANGES exclude this; a hand-built TyreProperties may not
             raise ValueError(f"{tp.name}: parameter magnitudes overflow the model's derived constants "
                              "(FNOMIN, UNLOADED_RADIUS, VERTICAL_STIFFNESS: see tir.SANE_RANGES)") from None
-        self._record = kernel.params_record(self._p, self.modes)  # what the compiled point path reads
+        self._record = kernel.params_record(self._p, self.modes, _Params.RECORD_FIELDS)  # the compiled path's
         self._points: dict[tuple[str, ...], Callable[..., Any]] = {}
         self._last_outputs: Any = None  # identity cache of the last `outputs` argument
         self._last_point: Any = None

@@ -12,6 +12,7 @@ what it is; numba compiles it where jitted code calls it) and `point` is the one
   reads ``p.PCX1`` as a struct field. Measured (issue 17): passing a 330-field namedtuple, numpy
   record or object costs about 60 us per call (numba types it afresh each time), the array about
   1 us. The record also serves as ``m``: it carries ``limits``, ``alpha_star`` and ``turn_slip``.
+  Its fields are the same for every .tir file (`params_record`), so `point` compiles once.
 
 numba's on-disk cache (``cache=True``) is keyed by this file's time stamp and the argument types,
 not by the equation modules it pulls in. So the record's dtype carries a field named after a digest
@@ -29,7 +30,7 @@ import hashlib
 import inspect
 import types
 from functools import lru_cache
-from typing import Any
+from typing import Any, Iterable
 
 import numpy as np
 from numba import njit
@@ -74,9 +75,14 @@ def equations_digest() -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def params_record(params: Any, modes: Any) -> np.ndarray:
-    """The float and bool attributes of `params` and the mode flags as a one-element structured array."""
-    values = {k: v for k, v in sorted(vars(params).items()) if isinstance(v, (bool, float))}
+def params_record(params: Any, modes: Any, fields: Iterable[str]) -> np.ndarray:
+    """`params`' attributes named in `fields` and the mode flags as a one-element structured array.
+
+    `fields` is the same for every .tir file (MagicFormula passes MFEVAL_DEFAULTS' names and the
+    derived constants), so that every file gives the same record type and `point` compiles once,
+    not once per set of extra keys a file happens to carry.
+    """
+    values = {k: getattr(params, k) for k in sorted(fields)}
     values.update({flag: bool(getattr(modes, flag)) for flag in MODE_FLAGS})
     values[f"equations_{equations_digest()}"] = True
     dtype = np.dtype([(k, np.bool_ if isinstance(v, bool) else np.float64) for k, v in values.items()])
