@@ -89,7 +89,7 @@ def test_bad_tir_and_use_mode(tmp_path):
     broken = tmp_path / "broken.tir"
     broken.write_text("[MODEL]\nFITTYP = 61\nLONGVL = fast\n")
     for args, message in ((["--tir", str(broken)], "broken.tir:3: LONGVL: 'fast' is not a number"),
-                          (["--tir", str(tmp_path / "none.tir")], "cannot read file"),
+                          (["--tir", str(tmp_path / "none.tir")], "none.tir: cannot read:"),
                           (["--tir", str(TYRE), "--use-mode", "131"], "invalid use_mode 131")):
         done = _tyre("mf", *args, str(points), "-o", str(tmp_path / "o.csv"))
         assert done.returncode == 2 and message in done.stderr and "Traceback" not in done.stderr, done.stderr
