@@ -156,6 +156,20 @@ def _replay_rates(tp) -> tuple[float, float]:
     return rates[0], rates[1]
 
 
+AST_KERNEL_REVISION = "5a9fcdc"  # the last main commit with the AST-rewriting kernel (issue 17)
+
+
+def _with_the_ast_kernel() -> None:
+    """The three engines side by side (bench/compare_engines.py), where git still has that commit."""
+    from bench import compare_engines
+    found = subprocess.run(["git", "-C", str(REPO), "cat-file", "-e", f"{AST_KERNEL_REVISION}^{{commit}}"],
+                           capture_output=True).returncode == 0
+    if not found:
+        print(f"  (no git commit {AST_KERNEL_REVISION} here: the AST-kernel comparison is skipped)")
+        return
+    compare_engines.main(AST_KERNEL_REVISION)
+
+
 def main() -> None:
     tp = read_tir(TYRE)
     mf = MagicFormula(tp, 111)
@@ -202,6 +216,7 @@ def main() -> None:
     print(f"  (machine check: math.sin call {_median_time(lambda: math.sin(0.3), number=5000) * 1e9:.0f} ns)")
 
     engine_comparison(tp)
+    _with_the_ast_kernel()
     costs = start_up()
     print(f"  start-up, fresh interpreter: import tyre_node.physics.mf {costs['import']:.2f} s (numba included); "
           f"first call {costs['first call, cold']:.1f} s with an empty numba cache (compiling), "

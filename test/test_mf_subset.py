@@ -171,3 +171,16 @@ def test_every_tyre_file_gives_the_same_compiled_record_type():
         dtypes.add(mf._record.dtype)
     assert len(dtypes) == 1
     assert set(MFEVAL_DEFAULTS) <= set(next(iter(dtypes)).names)
+
+
+def test_every_equation_module_is_compiled_and_in_the_cache_digest():
+    """kernel.EQUATION_MODULES registers the functions with numba and digests their source for the
+    cache key: a new equation module left out of it would neither compile nor invalidate the cache."""
+    from pathlib import Path
+
+    from tyre_node.physics.mf import kernel
+    folder = Path(kernel.__file__).parent
+    equations = {f.stem for f in folder.glob("*.py")} - {"__init__", "kernel", "modes"}
+    assert {m.__name__.rsplit(".", 1)[1] for m in kernel.EQUATION_MODULES} == equations
+    record = _MODELS[("PacejkaBook_Defaults.tir", 111)]._record
+    assert f"equations_{kernel.equations_digest()}" in record.dtype.names
