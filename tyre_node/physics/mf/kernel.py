@@ -85,11 +85,18 @@ def params_record(params: Any, modes: Any, fields: Iterable[str]) -> np.ndarray:
     values = {k: getattr(params, k) for k in sorted(fields)}
     values.update({flag: bool(getattr(modes, flag)) for flag in MODE_FLAGS})
     values[f"equations_{equations_digest()}"] = True
-    dtype = np.dtype([(k, np.bool_ if isinstance(v, bool) else np.float64) for k, v in values.items()])
-    record = np.zeros(1, dtype=dtype)
+    record = np.zeros(1, dtype=_record_dtype(tuple((k, isinstance(v, bool)) for k, v in values.items())))
     for key, value in values.items():
         record[key] = value
     return record
+
+
+@lru_cache(maxsize=8)
+def _record_dtype(fields: tuple[tuple[str, bool], ...]) -> np.dtype:
+    """One dtype object per field list, shared by every record: numba's dispatcher types an argument
+    of a dtype it has seen fast (~1 us) and a new, merely equal dtype object slowly (~12 us, measured:
+    a second MagicFormula's point calls were 14 us instead of 2 us)."""
+    return np.dtype([(name, np.bool_ if is_flag else np.float64) for name, is_flag in fields])
 
 
 @njit(cache=True, error_model="numpy")
