@@ -205,7 +205,9 @@ def test_disk_full_pauses_with_error_then_resumes_in_a_new_file(small_tmpfs):
     assert sorted(p.name for p in folder.glob("*.mcap")) == ["tyre_node_0.mcap", "tyre_node_1.mcap"]
     reader = BagReader(folder)
     first, second = reader.reports
-    assert not first.closed_cleanly and second.closed_cleanly
+    # the file cut by the error is repaired in place once space returns, so the bag reads whole
+    assert first.closed_cleanly and second.closed_cleanly
+    assert any("tyre_node_0.mcap, cut by the write error, repaired" in w for w in rec.warnings()), rec.warnings()
     values = [int(m.msg.wrench.force.x) for m in reader.messages()]
     before = [v for v in values if v < 10**6]
     assert len(before) > 1000 and before == accepted[:len(before)]  # what reached the disk, in order
