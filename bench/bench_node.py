@@ -19,9 +19,13 @@ import sys
 import tempfile
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # DDS must never leave loopback
 os.environ.setdefault("ROS_DOMAIN_ID", "14")
+_TOOLS = str(Path(__file__).resolve().parents[1] / "tools")
+if _TOOLS not in sys.path:
+    sys.path.insert(0, _TOOLS)  # the load generator: tools/testing/harness.py (test tooling, not the product)
 
 from tyre_node import contract  # noqa: E402
 from tyre_node.contract import WHEELS  # noqa: E402
@@ -98,7 +102,7 @@ class Driver:
     node's CPU measured over each run."""
 
     def __init__(self) -> None:
-        from tyre_node.ros.harness import LoadDriver
+        from testing.harness import LoadDriver
         self.load = LoadDriver(WHEELS, depth=DEPTH)
 
     def wait_matched(self, timeout: float = 20.0) -> None:

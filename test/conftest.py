@@ -1,8 +1,14 @@
-"""Fixtures shared by several test files."""
+"""Fixtures shared by several test files; `tools/` on sys.path for the test tooling (`testing`)."""
 import os
 import subprocess
+import sys
+from pathlib import Path
 
 import pytest
+
+_TOOLS = str(Path(__file__).resolve().parents[1] / "tools")
+if _TOOLS not in sys.path:
+    sys.path.insert(0, _TOOLS)  # test tooling lives in tools/testing/, outside the product
 
 
 @pytest.fixture

@@ -17,12 +17,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tyre_node.cli import demo, demo_drive
-from tyre_node.cli.demo_live import DiagSample, WheelDiag, parse_diagnostics, summary_line
-from tyre_node.cli.demo_procs import ChildFailed, ChildProcess, Children
+from tyre_node.demo import drive as demo_drive
+from tyre_node.demo import main as demo
+from tyre_node.demo.live import DiagSample, WheelDiag, parse_diagnostics, summary_line
+from tyre_node.demo.procs import ChildFailed, ChildProcess, Children
 
 REPO = Path(__file__).resolve().parents[1]
-LEARNED_MISSING = "fusion.method=learned is not available"
 
 
 def _env() -> dict[str, str]:
@@ -175,9 +175,6 @@ def test_quick_demo_end_to_end_leaves_no_process_behind(tmp_path: Path) -> None:
     assert "recorded 6400 of 6400 published wheel states (0 missing)" in text, summary
     assert (out / "fusion" / "demo_fusion.safetensors").exists() and (out / "fusion" / "report.md").exists()
     assert (out / "live_error_training.png").stat().st_size > 10_000
-    if LEARNED_MISSING in text:
-        assert result.returncode == 1 and "FAILED in stage deploy" in text
-        pytest.xfail("the node's learned fusion mode has not landed: the demo stops at the deploy stage")
     assert result.returncode == 0, summary
     assert "switched at run time: fusion.method = learned" in text
     assert "/diagnostics confirm: fusion_method = learned" in text

@@ -31,7 +31,7 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # DDS must never leav
 import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 
-from tyre_node.ros.harness import ForceClient, NodeProcess
+from testing.harness import ForceClient, NodeProcess
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tools"))
@@ -53,7 +53,7 @@ def publish_paced(client: ForceClient, wheels, seconds: float, rate_hz: float = 
                   stamp_of=lambda wheel, i: T0 + i * 1_000_000, stop=None) -> tuple[int, list[int]]:
     """Publish one state per wheel per tick at `rate_hz` (catching up in bursts when late).
     Returns (ticks published, wall-clock ns of each tick)."""
-    from tyre_node.ros.harness import run_paced
+    from testing.harness import run_paced
     walls: list[int] = []
 
     def tick(i: int) -> None:
@@ -95,7 +95,7 @@ def test_kill_9_while_recording_loses_at_most_the_last_flush_period(tmp_path):
     >= 99.9 % of those must be in the bag. The node's /diagnostics input counts are printed too:
     with reliable in-order delivery and no loss in DDS they give the same set."""
     from tyre_node.bag.reader import BagReader
-    from tyre_node.ros.harness import LoadDriver
+    from testing.harness import LoadDriver
 
     bags = tmp_path / "bags"
     with NodeProcess(record_args(bags)) as proc:
@@ -287,7 +287,8 @@ def test_a_zero_byte_payload_does_not_stall_the_stream(fuzz_run):
 # ------------------------------------------------------------------- vanishing, backwards, silent
 CHILD_PUBLISHER = textwrap.dedent("""
     import sys, time
-    from tyre_node.ros.harness import ForceClient
+    sys.path.insert(0, %r)  # the test tooling (tools/testing/)
+    from testing.harness import ForceClient
     client = ForceClient(["fl"], depth=1000)
     client.wait_until(lambda: client.state_pubs["fl"].get_subscription_count() > 0, 20.0)
     print("ready", flush=True)
@@ -298,7 +299,7 @@ CHILD_PUBLISHER = textwrap.dedent("""
         client.publish_state("fl", {"slip_ratio": 0.03, "slip_angle": 0.02, "vertical_load": 4000.0},
                              stamp_ns=%d + i * 1_000_000)
         time.sleep(max(0.0, t0 + i / %d - time.monotonic()))
-""" % (T0, RATE))
+""" % (str(REPO / "tools"), T0, RATE))
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,8 @@ Statically, from every import statement of `tyre_node/` (module level and inside
   front ends (`cli/node`, `cli/sim`, the demo, `sim/publisher`) and the two paths that really
   serialise messages (`bag/recorder.serialize_exact`, `fusion/simbags`);
 - the module-level imports form no cycle;
-- no module but `contract.py` spells a `wheels/` topic in a string.
+- no module but `contract.py` spells a `wheels/` topic in a string;
+- the product never imports the test tooling (`tools/testing/`), and has no hidden entry point.
 
 Dynamically, in a fresh interpreter: the core's model builder (no torch either), `tyre train`, `tyre mf`, `tyre bag`, `tyre sim --list`, the
 simulator's offline path run for real and leave no rclpy and no ROS
@@ -35,10 +36,7 @@ ROS_IMPORTERS = {
     "tyre_node.ros": "the ROS adapter",
     "tyre_node.cli.node": "`tyre node`",
     "tyre_node.cli.sim": "`tyre sim` publishes on ROS",
-    "tyre_node.cli.demo": "the demo drives the running node",
-    "tyre_node.cli.demo_drive": "the demo drives the running node",
-    "tyre_node.cli.demo_live": "the demo drives the running node",
-    "tyre_node.demo": "the demo drives the running node",
+    "tyre_node.demo": "`tyre demo` drives the running node",
     "tyre_node.sim.publisher": "the simulator's ROS publisher",
     "tyre_node.bag.recorder": "serialize_exact: rclpy message objects -> CDR",
     "tyre_node.fusion.simbags": "writes simulator bags of real JointState/WrenchStamped messages",
@@ -133,6 +131,29 @@ def test_rclpy_only_where_ros_is_served_or_messages_serialised():
         if _is_ros(imported) and not any(_within(module, allowed) for allowed in ROS_IMPORTERS):
             return "only the ROS adapter and the message-writing paths import ROS"
     assert _violations(rule) == []
+
+
+def test_the_product_never_imports_the_test_tooling():
+    def rule(module, imported):
+        if imported.split(".")[0] == "testing":
+            return "tools/testing/ is test tooling, not on the product's import path"
+    assert _violations(rule) == []
+
+
+# `if __name__ == "__main__"` only where a process really starts, and why
+ENTRY_POINTS = {
+    "tyre_node/cli/main.py": "`tyre` (also `python -m tyre_node`, via __main__.py)",
+    "tyre_node/bag/writer_process.py": "the recorder's writer process, spawned by Recorder.start()",
+}
+
+
+def test_no_hidden_entry_point():
+    found = set()
+    for path in PACKAGE.rglob("*.py"):
+        for node in ast.parse(path.read_text(encoding="utf-8")).body:
+            if isinstance(node, ast.If) and "__main__" in ast.unparse(node.test):
+                found.add(str(path.relative_to(ROOT)))
+    assert found == set(ENTRY_POINTS)
 
 
 def test_no_import_cycle():

@@ -150,7 +150,7 @@ BATCH = 10  # messages per hypothesis example
 
 @pytest.fixture(scope="module")
 def running_node():
-    from tyre_node.ros.harness import ForceClient, NodeProcess
+    from testing.harness import ForceClient, NodeProcess
     with NodeProcess(["-p", "wheels:=[fl, fr]", "-p", "qos.depth:=10000",
                       "-p", "diagnostics.period:=0.25", "-p", "diagnostics.log_throttle:=1.0"]) as proc:
         client = ForceClient(WHEELS, depth=10000)
@@ -163,7 +163,7 @@ def running_node():
 
 @pytest.mark.timeout(120)
 def test_fuzz_bad_input(running_node):
-    from tyre_node.ros.harness import diagnostics_values
+    from testing.harness import diagnostics_values
     proc, client = running_node
     expected = {w: Counter() for w in WHEELS}
     valid = Counter()

@@ -26,7 +26,7 @@ DT_NS = 1_000_000  # 1 ms: shorter than transient.max_gap, so the brush slip sta
 
 @pytest.fixture(scope="module")
 def node():
-    from tyre_node.ros.harness import ForceClient, NodeProcess
+    from testing.harness import ForceClient, NodeProcess
     with NodeProcess(["-r", f"__ns:={NS}", "-p", f"pacejka.tir_file:={TIR}",
                       "-p", "fusion.method:=linear", "-p", "fusion.linear.w:=0.3",
                       "-p", "qos.depth:=1000"]) as proc:

@@ -31,7 +31,7 @@ DT_NS = 1_000_000
 
 @pytest.fixture(scope="module")
 def node():
-    from tyre_node.ros.harness import ForceClient, NodeProcess
+    from testing.harness import ForceClient, NodeProcess
     with NodeProcess(["-p", "wheels:=[fl, rr]", "-p", f"pacejka.tir_file:={TIR}",
                       "-p", "fusion.method:=learned", "-p", f"fusion.checkpoint:={CHECKPOINT}",
                       "-p", "qos.depth:=1000", "-p", "diagnostics.period:=0.2"]) as proc:
@@ -107,7 +107,7 @@ def _publish_and_check(proc, client, seed: int, base_ns: int) -> None:
 
 
 def _node_status(client) -> dict[str, str]:
-    from tyre_node.ros.harness import diagnostics_values
+    from testing.harness import diagnostics_values
     msg = client.latest_diagnostics(after_ns=time.time_ns(), timeout=5)
     return diagnostics_values(msg)["/tyre_node: node"]
 

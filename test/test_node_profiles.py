@@ -33,7 +33,7 @@ MODELS = ("pacejka", "brush", "fused")
 
 
 def started(ros_args, wheels=WHEELS, cwd=None):
-    from tyre_node.ros.harness import ForceClient, NodeProcess
+    from testing.harness import ForceClient, NodeProcess
     proc = NodeProcess(ros_args, cwd=cwd).start()
     client = ForceClient(wheels)
     try:
@@ -97,7 +97,7 @@ def test_built_in_defaults_are_the_default_profile():
 
 @pytest.mark.timeout(60)
 def test_default_profile_and_diagnostics_content():
-    from tyre_node.ros.harness import diagnostics_values
+    from testing.harness import diagnostics_values
     proc, client = started(["--params-file", str(CONFIG / "tyre_node.yaml"),
                             "-p", "diagnostics.period:=0.3"])
     try:
@@ -173,7 +173,7 @@ def test_default_profile_and_diagnostics_content():
 def test_no_params_file_serves_the_default_checkpoint_from_any_folder(tmp_path):
     """No params file, started elsewhere: the checkpoint and .tir resolve via the package share,
     not the working directory, and recording goes to record.dir under the working directory."""
-    from tyre_node.ros.harness import diagnostics_values
+    from testing.harness import diagnostics_values
     proc, client = started(["-p", "wheels:=[fl]", "-p", "record.dir:=bags",
                             "-p", "diagnostics.period:=0.3"], wheels=("fl",), cwd=str(tmp_path))
     try:
@@ -208,7 +208,7 @@ def test_no_params_file_serves_the_default_checkpoint_from_any_folder(tmp_path):
     ("profiles/mf61_tyre.yaml", MF61, "sigmoid", 1.0),
 ])
 def test_profiles_load_and_serve(profile, tir, method, mu):
-    from tyre_node.ros.harness import diagnostics_values
+    from testing.harness import diagnostics_values
     proc, client = started(["--params-file", str(CONFIG / profile), "-p", "diagnostics.period:=0.3"],
                            cwd="/")  # relative paths must not depend on the working directory
     try:
@@ -233,7 +233,7 @@ def test_profiles_load_and_serve(profile, tir, method, mu):
 
 @pytest.mark.timeout(60)
 def test_relative_paths_resolve_against_the_profile_folder(tmp_path):
-    from tyre_node.ros.harness import diagnostics_values
+    from testing.harness import diagnostics_values
     folder = tmp_path / "my_profiles"
     folder.mkdir()
     shutil.copy(MF61, folder / "my_tyre.tir")

@@ -119,7 +119,7 @@ def operating_points(n: int = 40) -> list[dict]:
 
 @pytest.fixture(scope="module")
 def node():
-    from tyre_node.ros.harness import ForceClient, NodeProcess
+    from testing.harness import ForceClient, NodeProcess
     # starts in BASE: linear, not the default profile's learned fusion (its .tir is the default)
     with NodeProcess(["-p", "wheels:=[fl, fr]", "-p", "qos.depth:=10000",
                       "-p", "fusion.method:=linear", "-p", "diagnostics.period:=0.5"]) as proc:
@@ -133,7 +133,7 @@ def node():
 
 @pytest.mark.timeout(120)
 def test_switching_under_load(node):
-    from tyre_node.ros.harness import diagnostics_values
+    from testing.harness import diagnostics_values
     proc, client = node
     configs = configurations()
     points = operating_points()

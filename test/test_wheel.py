@@ -202,7 +202,7 @@ def test_step_equals_replay_with_omega_and_turn_slip(mf: MagicFormula) -> None:
 
 
 def test_physics_demo_writes_its_plots(tmp_path, capsys) -> None:
-    from tyre_node.cli.demo_physics import run_physics_demo, step_steer
+    from tyre_node.demo.physics import run_physics_demo, step_steer
 
     folder = run_physics_demo(tmp_path / "demo")
     names = sorted(p.name for p in folder.iterdir())

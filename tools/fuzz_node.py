@@ -176,7 +176,7 @@ def fuzz(n_messages: int, seed: int = 0, raw_share: float = 0.2, progress: bool 
 
     from soak import diag_counters
 
-    from tyre_node.ros.harness import LoadDriver, NodeProcess, wait_for_count
+    from testing.harness import LoadDriver, NodeProcess, wait_for_count
     from tyre_node.ros.node import reliable_qos
     from tyre_node.physics.state import DROP_REASONS, ChannelDefaults, InputLimits, parse_state
 
@@ -272,7 +272,7 @@ def _fresh_diagnostics(driver, after_ns: int, timeout_s: float = 10.0):
 def _probe_empty_payload(driver, valid_bytes: bytes, proc, diag_counters) -> tuple[int, int]:
     """Publish one 0-byte payload and then EMPTY_PROBE_STATES valid states on wheel fl; return
     (valid states sent after it, node inputs gained on fl, the empty payload included)."""
-    from tyre_node.ros.harness import wait_for_count
+    from testing.harness import wait_for_count
     before = _node_inputs(driver, diag_counters).get("fl", 0)
     driver.pubs["fl"].publish(b"")
     for _ in range(EMPTY_PROBE_STATES):

@@ -33,7 +33,7 @@ compact chunk indexes; the load generator costs ~45 % of a core at 1 kHz, the wr
   headroom: any CPU the machine takes away backs it up.
 `make soak` keeps the issue's 1 kHz; `SOAK_RATE=<Hz>` runs another rate.
 
-The load generator is `tyre_node.ros.harness.LoadDriver` (also used by tools/fuzz_node.py,
+The load generator is `testing.harness.LoadDriver` (also used by tools/fuzz_node.py,
 test/test_faults_node.py and bench/bench_node.py).
 """
 from __future__ import annotations
@@ -51,10 +51,11 @@ from pathlib import Path
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # DDS must never leave loopback
 
 REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
+for _path in (str(REPO), str(REPO / "tools")):
+    if _path not in sys.path:
+        sys.path.insert(0, _path)
 
-from tyre_node.ros.harness import WHEELS  # noqa: E402 - after the path set-up
+from testing.harness import WHEELS  # noqa: E402 - after the path set-up
 
 P99_FLOOR_S = 0.002
 RSS_GROWTH_LIMIT = 0.05
@@ -149,7 +150,7 @@ def soak(seconds: float, window_s: float = 60.0, rate_hz: float = 1000.0, warmup
     """Run the node under load for `seconds`; returns the per-window figures."""
     import psutil
 
-    from tyre_node.ros.harness import LoadDriver, NodeProcess, wait_for_count
+    from testing.harness import LoadDriver, NodeProcess, wait_for_count
 
     record_dir = Path(record_dir or tempfile.mkdtemp(prefix="tyre_soak_"))  # a library caller's to delete
     args = ["-p", "record.enabled:=true", "-p", f"record.dir:={record_dir}", "-p", "record.flush_period:=0.5",

@@ -1,4 +1,4 @@
-"""The `tyre` command: one subcommand per module in this package.
+"""The `tyre` command: one subcommand per module in this package (the demo's is `tyre_node.demo.main`).
 
 Each subcommand module defines `HELP` (one line), `add_arguments(parser)` and
 `run(args) -> int`. Modules are imported only when their subcommand runs.
@@ -19,7 +19,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("tyre_node.cli.sim", "run the embedded vehicle simulator (publishes wheel states and reference forces)"),
     "bag": ("tyre_node.cli.bag", "inspect, export and repair recorded MCAP bags"),
     "train": ("tyre_node.cli.train", "train the fusion network from recorded bags"),
-    "demo": ("tyre_node.cli.demo", "run the main job on the embedded default"),
+    "demo": ("tyre_node.demo.main", "run the main job on the embedded default"),
 }
 
 

@@ -139,7 +139,7 @@ def wheel_status(node_name: str, wheel: str, frame_id: str, stats: WheelStats,
         level, message = DiagnosticStatus.STALE, "no input"
     else:
         level, message = DiagnosticStatus.OK, f"{rate:.0f} Hz"
-    return DiagnosticStatus(level=level, name=f"{node_name}: wheel {wheel}", message=message,
+    return DiagnosticStatus(level=level, name=wheel_status_name(node_name, wheel), message=message,
                             hardware_id=frame_id, values=values)
 
 
@@ -170,8 +170,30 @@ def node_status(node_name: str, model: ModelInfo, switches: int, last_switch: st
             level, message = DiagnosticStatus.ERROR, f"recorder error: {recorder.get('error')}"
         elif int(recorder.get("dropped", 0) or 0) > 0:
             level, message = DiagnosticStatus.WARN, f"recorder dropped {recorder['dropped']} messages"
-    return DiagnosticStatus(level=level, name=f"{node_name}: node", message=message,
+    return DiagnosticStatus(level=level, name=node_status_name(node_name), message=message,
                             hardware_id=node_name, values=values)
+
+
+def wheel_status_name(node_name: str, wheel: str) -> str:
+    return f"{node_name}: wheel {wheel}"
+
+
+def node_status_name(node_name: str) -> str:
+    return f"{node_name}: node"
+
+
+def status_values(msg: DiagnosticArray) -> dict[str, dict[str, str]]:
+    """{status name: {key: value}} of one DiagnosticArray: the one parser of what this module
+    publishes (the demo's live summary and the tests read the node's health through it)."""
+    return {s.name: {kv.key: kv.value for kv in s.values} for s in msg.status}
+
+
+def node_statuses(msg: DiagnosticArray, node_name: str) -> tuple[dict[str, str] | None, dict[str, dict[str, str]]]:
+    """(the node status's values or None, {wheel: its status's values}) of the node `node_name`."""
+    statuses = status_values(msg)
+    prefix = wheel_status_name(node_name, "")
+    wheels = {name[len(prefix):]: values for name, values in statuses.items() if name.startswith(prefix)}
+    return statuses.get(node_status_name(node_name)), wheels
 
 
 def diagnostic_array(stamp, statuses: Sequence[DiagnosticStatus]) -> DiagnosticArray:

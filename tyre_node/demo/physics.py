@@ -7,39 +7,14 @@ plots and in the table; everything else SI.
 """
 from __future__ import annotations
 
-import argparse
 import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-HELP = "plot Magic Formula vs brush forces and a step-steer transient for the default tyre"
-
 LOAD_FACTORS = (0.5, 1.0, 1.5)
 COLOURS = ("tab:blue", "tab:orange", "tab:green")
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", type=Path, default=Path("out/physics_demo"),
-                        help="folder for the PNG plots (created; default: %(default)s)")
-    parser.add_argument("--tir", type=Path, default=None,
-                        help="tyre property file (default: the package's PacejkaBook_Defaults.tir)")
-    parser.add_argument("--use-mode", type=int, default=111, help="MFeval useMode (default: %(default)s)")
-
-
-def run(args: argparse.Namespace) -> int:
-    import sys
-
-    from tyre_node.physics.tir import TirError
-    from tyre_node.resources import ResourceNotFound
-    try:
-        folder = run_physics_demo(args.out, tir=args.tir, use_mode=args.use_mode)
-    except (TirError, ResourceNotFound, ValueError, OSError) as err:
-        print(f"tyre demo_physics: error: {err}", file=sys.stderr)
-        return 1
-    print(f"plots written to {folder}")
-    return 0
 
 
 def _setup(tir: Path | None, use_mode: int) -> tuple[Any, Any]:

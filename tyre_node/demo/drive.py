@@ -1,10 +1,11 @@
 """The demo's driver: the embedded simulator running a plan of manoeuvres back to back, on ROS 2.
 
-    python -m tyre_node.cli.demo_drive --leg random:dry:30:1 --leg braking:snow::4 \\
-        --rate 200 --realtime-factor 2 --summary out/drive.json --ros-args -r __ns:=/vehicle
+    run = DriveRun([parse_leg("random:dry:30:1"), parse_leg("braking:snow::4")], rate=200.0,
+                   realtime_factor=2.0, namespace="/vehicle").start()
+    ... run.summary (set once the plan is published) ...; run.stop()
 
-One process, one rclpy node ("tyre_demo_drive"), one set of publishers for the whole plan, so
-discovery happens once. It publishes exactly what `tyre sim` publishes (per wheel
+A thread of the demo's process with its own rclpy context and one node ("tyre_demo_drive"), one
+set of publishers for the whole plan, so discovery happens once. It publishes exactly what `tyre sim` publishes (per wheel
 `wheels/<w>/state` and `wheels/<w>/force/reference` with identical stamps, and `/clock`), plus a
 demo-only record `sim/vehicle` (sensor_msgs/JointState, named record of the body signals, 10 Hz
 wall) that the demo's live summary shows.
@@ -13,27 +14,22 @@ Simulation time runs on across the legs: leg k starts `gap` seconds after leg k-
 stamp in a recording is unique (the trainer pairs states with references by stamp) and the gap
 (longer than the node's `transient.max_gap`) restarts the node's transient slip state where the
 vehicle is reset. After the last leg `/clock` keeps ticking for `tail` simulated seconds (or until
-SIGINT), so the node's /diagnostics (timed on sim time) go on until it has caught up with every
+`stop()`), so the node's /diagnostics (timed on sim time) go on until it has caught up with every
 sample sent.
 
-With `--max-lag S` the driver never runs more than S simulated seconds ahead of the node's
+With `max_lag_s` > 0 the driver never runs more than that many simulated seconds ahead of the node's
 `force/fused` outputs (see `Backpressure`): on a loaded machine the run slows down instead of
 overflowing the node's reliable queues, so the recording stays complete.
 
-The summary (JSON: samples published per leg, how late the pacing was) is printed and written to
-`--summary` as soon as the plan is done, before the tail: the demo waits for that file.
+The summary (samples published per leg, how late the pacing was) is set as soon as the plan is
+done, before the tail: the demo waits for it, and writes it to its logs.
 """
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import signal
-import sys
 import threading
 import time
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Callable, Sequence
 
 from tyre_node import contract
@@ -43,15 +39,6 @@ VEHICLE_TOPIC = "sim/vehicle"
 VEHICLE_PERIOD_S = 0.1   # wall seconds between sim/vehicle records
 PUBLISHER_DEPTH = 1000   # reliable keep-last history: a subscriber may fall this far behind (5 s at 200 Hz)
 TICK_HZ = 50.0           # /clock rate during gaps and the tail
-
-
-_STOP = threading.Event()
-
-
-def running() -> bool:
-    """False once SIGINT / SIGTERM arrived (or rclpy was shut down)."""
-    import rclpy
-    return not _STOP.is_set() and rclpy.ok()
 
 
 @dataclass(frozen=True)
@@ -122,10 +109,11 @@ class Backpressure:
     time t goes out, the node's latest `wheels/<w>/force/fused` stamp must be >= t - max_lag_s.
     """
 
-    def __init__(self, node, wheel: str, max_lag_s: float, stall_s: float = 20.0) -> None:
+    def __init__(self, node, wheel: str, max_lag_s: float, running: Callable[[], bool],
+                 stall_s: float = 20.0) -> None:
         from geometry_msgs.msg import WrenchStamped
         from rclpy.qos import QoSProfile, ReliabilityPolicy
-        self.max_lag_s, self.stall_s = max_lag_s, stall_s
+        self.max_lag_s, self.stall_s, self.running = max_lag_s, stall_s, running
         self.latest_s = -math.inf
         self.waited_s = 0.0
         self._sub = node.create_subscription(WrenchStamped, contract.force_topic(wheel, contract.FUSED),
@@ -144,7 +132,7 @@ class Backpressure:
         if need < leg_start_s or self.latest_s >= need:
             return
         start = time.monotonic()
-        while self.latest_s < need and running():
+        while self.latest_s < need and self.running():
             if time.monotonic() - start > self.stall_s:
                 raise RuntimeError(f"the node's outputs stalled at t = {self.latest_s:.3f} s "
                                    f"(the driver is at t = {t:.3f} s) for {self.stall_s:.0f} s")
@@ -192,7 +180,7 @@ def _vehicle_record(sample, leg_index: int):
 
 
 def drive(node, legs: Sequence[Leg], rate: float, realtime_factor: float, gap_s: float, tail_s: float,
-          wait_s: float, internal_rate: float = 1000.0,
+          wait_s: float, running: Callable[[], bool], internal_rate: float = 1000.0,
           on_plan_done: Callable[[list[LegResult], float], None] | None = None,
           backpressure: "Backpressure | None" = None) -> list[LegResult]:
     """Publish the whole plan on `node` (rclpy initialised), call `on_plan_done(results, wall seconds
@@ -206,22 +194,23 @@ def drive(node, legs: Sequence[Leg], rate: float, realtime_factor: float, gap_s:
     from tyre_node.sim.maneuvers import make_maneuver
     from tyre_node.sim.publisher import SimPublisher, stamp_of
 
+    log = node.get_logger()
     plan = schedule(legs, rate, gap_s)
     sims = [Simulator(make_maneuver(s.leg.maneuver), seed=s.leg.seed, rate=rate, road_name=s.leg.road,
                       internal_rate=internal_rate, start_time=s.start_s) for s in plan]
     pub = SimPublisher(node, sims[0].channels, depth=PUBLISHER_DEPTH)
     vehicle_pub = node.create_publisher(JointState, VEHICLE_TOPIC, 10)
-    if wait_s > 0 and not _wait_for_node(node, pub, wait_s):
+    if wait_s > 0 and not _wait_for_node(node, pub, wait_s, running):
         raise RuntimeError(f"the node did not subscribe to every wheel's state and reference topics "
                            f"within {wait_s:.0f} s (is it up?)")
     pacer, results, last_vehicle = _Pacer(realtime_factor), [], 0.0
     for i, (item, sim) in enumerate(zip(plan, sims)):
         result = LegResult(item.leg.label, item.start_s, item.samples, 0, 0)
         results.append(result)
-        node.get_logger().info(f"leg {i + 1}/{len(plan)}: {item.leg.label} seed {item.leg.seed}, "
+        log.info(f"leg {i + 1}/{len(plan)}: {item.leg.label} seed {item.leg.seed}, "
                                f"{item.samples} samples from t = {item.start_s:.2f} s")
         if i > 0:  # /clock through the gap, so the node's sim-time timers keep running
-            _tick_range(pub.clock, Clock, stamp_of, pacer, plan[i - 1].end_s(rate), item.start_s)
+            _tick_range(pub.clock, Clock, stamp_of, pacer, plan[i - 1].end_s(rate), item.start_s, running)
         for _ in range(item.samples):
             if not running():
                 return results
@@ -239,11 +228,11 @@ def drive(node, legs: Sequence[Leg], rate: float, realtime_factor: float, gap_s:
     if on_plan_done is not None:
         on_plan_done(results, time.monotonic() - pacer.wall0)
     end = plan[-1].end_s(rate)
-    _tick_range(pub.clock, Clock, stamp_of, pacer, end, end + tail_s)
+    _tick_range(pub.clock, Clock, stamp_of, pacer, end, end + tail_s, running)
     return results
 
 
-def _wait_for_node(node, pub, timeout: float) -> bool:
+def _wait_for_node(node, pub, timeout: float, running: Callable[[], bool]) -> bool:
     """Every state and reference topic matched by a subscriber (the node); /clock too if the node
     uses sim time (waited for a second at most: a node on wall time does not subscribe to it)."""
     deadline = time.monotonic() + timeout
@@ -259,7 +248,8 @@ def _wait_for_node(node, pub, timeout: float) -> bool:
     return True
 
 
-def _tick_range(clock_pub, Clock, stamp_of, pacer, t_from: float, t_to: float) -> None:
+def _tick_range(clock_pub, Clock, stamp_of, pacer, t_from: float, t_to: float,
+                running: Callable[[], bool]) -> None:
     n = int(math.floor((t_to - t_from) * TICK_HZ))
     for k in range(1, n + 1):
         if not running():
@@ -269,79 +259,88 @@ def _tick_range(clock_pub, Clock, stamp_of, pacer, t_from: float, t_to: float) -
         clock_pub.publish(Clock(clock=stamp_of(t)))
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m tyre_node.cli.demo_drive", description=__doc__.splitlines()[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--leg", action="append", type=parse_leg, required=True, metavar="MANEUVER:ROAD[:S[:SEED]]",
-                   help="a manoeuvre of the plan (repeatable, driven in order)")
-    p.add_argument("--rate", type=float, default=200.0, help="samples per second (default: %(default)s)")
-    p.add_argument("--internal-rate", type=float, default=1000.0, help="integration rate (default: %(default)s)")
-    p.add_argument("--realtime-factor", type=float, default=1.0, help="sim seconds per wall second (0: max)")
-    p.add_argument("--gap", type=float, default=1.0, help="sim seconds between legs (default: %(default)s)")
-    p.add_argument("--tail", type=float, default=1.5,
-                   help="sim seconds of /clock after the plan, or until SIGINT (default: %(default)s)")
-    p.add_argument("--wait", type=float, default=30.0, help="seconds to wait for the node's subscriptions")
-    p.add_argument("--summary", type=Path, default=None, help="write the per-leg result as JSON here")
-    p.add_argument("--max-lag", type=float, default=0.0, metavar="S",
-                   help="never run more than S sim seconds ahead of the node's force/fused outputs "
-                        "(0: do not wait for the node, like a real vehicle sim; default)")
-    return p
+class DriveRun:
+    """The plan driven on a thread of this process (`start()`): its own rclpy context, node and
+    executor thread, so it shares nothing with the demo's monitor. `summary` is set once the plan
+    is published; `stop()` ends the /clock tail (or an unfinished plan) and shuts the context down."""
 
+    def __init__(self, legs: Sequence[Leg], rate: float, realtime_factor: float, namespace: str,
+                 gap_s: float = 1.0, tail_s: float = 1.5, wait_s: float = 30.0, max_lag_s: float = 0.0,
+                 internal_rate: float = 1000.0) -> None:
+        if not (rate > 0 and realtime_factor >= 0 and gap_s >= 0 and tail_s >= 0):
+            raise ValueError("the rate must be > 0 and the real-time factor, gap and tail >= 0")
+        schedule(legs, rate, gap_s)  # ValueError / KeyError for a bad leg, before ROS starts
+        self.legs, self.rate, self.realtime_factor = list(legs), rate, realtime_factor
+        self.namespace, self.gap_s, self.tail_s, self.wait_s = namespace, gap_s, tail_s, wait_s
+        self.max_lag_s, self.internal_rate = max_lag_s, internal_rate
+        self.summary: dict | None = None
+        self.error: str | None = None
+        self._stop = threading.Event()
+        self._context = None
+        self._thread: threading.Thread | None = None
 
-def main(argv: Sequence[str] | None = None) -> int:
-    from tyre_node.cli.main import split_ros_args
-    own, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(own)
-    if not (args.rate > 0 and args.realtime_factor >= 0 and args.gap >= 0 and args.tail >= 0):
-        print("demo_drive: error: --rate must be > 0 and --realtime-factor, --gap, --tail >= 0", file=sys.stderr)
-        return 2
-    try:
-        schedule(args.leg, args.rate, args.gap)
-    except (ValueError, KeyError) as exc:
-        print(f"demo_drive: error: {exc}", file=sys.stderr)
-        return 2
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
-    # SIGINT / SIGTERM end the run between two messages (rclpy's own handlers would invalidate the
-    # context under a publish in progress)
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: _STOP.set())
-    rclpy.init(args=[NODE_NAME, *ros_args], signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node(NODE_NAME)
-    backpressure = Backpressure(node, "fl", args.max_lag) if args.max_lag > 0 else None
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    spinner = threading.Thread(target=_spin, args=(executor,), name="drive-spin", daemon=True)
-    spinner.start()
-    done: dict = {}
+    def start(self) -> "DriveRun":
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.signals import SignalHandlerOptions
 
-    def plan_done(results: list[LegResult], wall_s: float) -> None:
-        done.update(_summary(results, args, wall_s,
-                             backpressure.waited_s if backpressure is not None else 0.0))
-        if args.summary is not None:  # written atomically: the demo polls for it
-            tmp = args.summary.with_suffix(".tmp")
-            tmp.write_text(json.dumps(done, indent=1), encoding="utf-8")
-            tmp.replace(args.summary)
-        print(json.dumps(done), flush=True)
+        self._context = Context()
+        rclpy.init(context=self._context, signal_handler_options=SignalHandlerOptions.NO)
+        self._thread = threading.Thread(target=self._run, name="demo-drive", daemon=True)
+        self._thread.start()
+        return self
 
-    results: list[LegResult] = []
-    try:
-        results = drive(node, args.leg, args.rate, args.realtime_factor, args.gap, args.tail, args.wait,
-                        args.internal_rate, on_plan_done=plan_done, backpressure=backpressure)
-    except KeyboardInterrupt:  # SIGINT: the end of the tail, or an interrupted plan
-        pass
-    except RuntimeError as exc:
-        print(f"demo_drive: error: {exc}", file=sys.stderr)
-        return 1
-    finally:
-        executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
-        spinner.join(timeout=2.0)
-    if not done:  # interrupted during the plan
-        return 130
-    return 0 if done["complete"] else 130
+    def running(self) -> bool:
+        return not self._stop.is_set() and self._context is not None and self._context.ok()
+
+    def alive(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def check_alive(self) -> None:
+        """ChildFailed with the reason if the driver ended before publishing its plan."""
+        from tyre_node.demo.procs import ChildFailed
+
+        if self.error is not None:
+            raise ChildFailed(f"the simulator driver failed: {self.error}")
+        if self._thread is not None and not self._thread.is_alive() and self.summary is None:
+            raise ChildFailed("the simulator driver ended before its plan was published")
+
+    def stop(self, timeout: float = 10.0) -> None:
+        import rclpy
+
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=timeout)
+        if self._context is not None:
+            rclpy.try_shutdown(context=self._context)
+
+    def _run(self) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+
+        node = Node(NODE_NAME, namespace=self.namespace or "/", context=self._context)
+        backpressure = Backpressure(node, "fl", self.max_lag_s, self.running) if self.max_lag_s > 0 else None
+        executor = SingleThreadedExecutor(context=self._context)
+        executor.add_node(node)
+        spinner = threading.Thread(target=_spin, args=(executor,), name="demo-drive-spin", daemon=True)
+        spinner.start()
+
+        def plan_done(results: list[LegResult], wall_s: float) -> None:
+            waited = backpressure.waited_s if backpressure is not None else 0.0
+            complete = len(results) == len(self.legs) and all(r.published == r.samples for r in results)
+            self.summary = {"complete": complete, "rate": self.rate, "realtime_factor": self.realtime_factor,
+                            "max_lag_s": self.max_lag_s, "waited_for_node_s": waited, "wall_s": wall_s,
+                            "legs": [asdict(r) for r in results]}
+        try:
+            drive(node, self.legs, self.rate, self.realtime_factor, self.gap_s, self.tail_s, self.wait_s,
+                  self.running, self.internal_rate, on_plan_done=plan_done, backpressure=backpressure)
+        except Exception as exc:  # noqa: BLE001 - reported by check_alive() in the demo's thread
+            if self.running():
+                self.error = f"{type(exc).__name__}: {exc}"
+        finally:
+            executor.shutdown(timeout_sec=1.0)
+            node.destroy_node()
+            spinner.join(timeout=2.0)
 
 
 def _spin(executor) -> None:
@@ -349,14 +348,3 @@ def _spin(executor) -> None:
         executor.spin()
     except Exception:  # noqa: BLE001 - shut down while spinning
         pass
-
-
-def _summary(results: list[LegResult], args: argparse.Namespace, wall_s: float, waited_s: float) -> dict:
-    complete = len(results) == len(args.leg) and all(r.published == r.samples for r in results)
-    return {"complete": complete, "rate": args.rate, "realtime_factor": args.realtime_factor,
-            "max_lag_s": args.max_lag, "waited_for_node_s": waited_s, "wall_s": wall_s,
-            "legs": [asdict(r) for r in results]}
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,6 +1,7 @@
 """Drive a tyre node from outside: start it as a child process and talk to it over real DDS.
 
-Used by the node's tests, its benchmark and the `tyre demo` sweep. `NodeProcess` runs
+Test tooling (not the product): used by the node's tests, its benchmark and the fuzz and soak
+drivers. `NodeProcess` runs
 `python -m tyre_node node --ros-args ...` and stops it with a signal; `ForceClient` is an rclpy
 node in this process (own context, own executor thread) that publishes wheel states and
 references, collects every output and /diagnostics message, and sets the node's parameters.
@@ -10,7 +11,6 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
 import sys
 import tempfile
 import threading
@@ -23,17 +23,18 @@ import rclpy
 import rclpy.exceptions
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from tyre_node import contract
 from tyre_node.contract import FUSED, MODELS, NODE_NAME, WHEELS
+from tyre_node.demo.procs import ChildProcess
 from tyre_node.ros.cdr import joint_state_packer, read_stamp
+from tyre_node.ros.diagnostics import status_values as diagnostics_values
 from tyre_node.ros.node import reliable_qos
+from tyre_node.ros.remote import RemoteParameters
 from tyre_node.ros.serving import take_one
 
 
@@ -44,13 +45,14 @@ def sets_parameter(ros_args: Sequence[str], name: str) -> bool:
                for i, tok in enumerate(args))
 
 
-class NodeProcess:
-    """`python -m tyre_node node --ros-args <ros_args>` as a child process; its output goes to a
-    temporary log file (`log_text()`). Use as a context manager: the child is always stopped.
+class NodeProcess(ChildProcess):
+    """`python -m tyre_node node --ros-args <ros_args>` as a child process (the package's one
+    supervisor, `tyre_node.demo.procs.ChildProcess`); its output goes to a temporary log file
+    (`log_text()`). Use as a context manager: the child is always stopped.
 
     The default profile records (record.enabled is true), into `bags/` of the working
     directory. Unless the caller sets `-p record.dir:=...` itself, the child records into a
-    temporary folder of its own instead (`record_dir`, removed on exit), so tests, demos and
+    temporary folder of its own instead (`record_dir`, removed on exit), so tests and
     benchmarks never fill the repository's bags/. It is passed last, so it also overrides a
     params file's record.dir."""
 
@@ -63,51 +65,23 @@ class NodeProcess:
             self._record_tmp = tempfile.TemporaryDirectory(prefix="tyre_node_bags_")
             self.record_dir = Path(self._record_tmp.name)
             self.ros_args += ["-p", f"record.dir:={self.record_dir}"]
-        self.env = dict(os.environ if env is None else env)
-        self.cwd = cwd
-        self.proc: subprocess.Popen | None = None
-        self._log = tempfile.NamedTemporaryFile(prefix="tyre_node_", suffix=".log", delete=False)
-
-    def start(self) -> "NodeProcess":
-        cmd = [sys.executable, "-m", "tyre_node", "node", "--ros-args", *self.ros_args]
-        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, env=self.env,
-                                     cwd=self.cwd, start_new_session=True)
-        return self
-
-    @property
-    def pid(self) -> int:
-        assert self.proc is not None
-        return self.proc.pid
-
-    def alive(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
+        log = tempfile.NamedTemporaryFile(prefix="tyre_node_", suffix=".log", delete=False)
+        log.close()
+        super().__init__("tyre node", [sys.executable, "-m", "tyre_node", "node", "--ros-args", *self.ros_args],
+                         Path(log.name), env=env, cwd=None if cwd is None else Path(cwd))
 
     def stop(self, sig: int = signal.SIGINT, timeout: float = 5.0) -> tuple[int | None, float]:
-        """Send `sig`, wait up to `timeout` s: (exit code or None if it hung, seconds taken).
-        A child that hangs is killed (its whole process group) so nothing is left running."""
+        """Send `sig` to the node alone (its own handling is under test, and its recorder's writer
+        process may still be importing), wait up to `timeout` s: (exit code or None if it hung,
+        seconds taken). A child that hangs is killed (its whole process group) so nothing is left
+        running."""
         if self.proc is None:
             return None, 0.0
         t0 = time.monotonic()
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-            try:
-                self.proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                self.kill()
-                return None, time.monotonic() - t0
-        return self.proc.returncode, time.monotonic() - t0
-
-    def kill(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            try:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            self.proc.wait(timeout=5)
-
-    def log_text(self) -> str:
-        self._log.flush()
-        return Path(self._log.name).read_text(errors="replace")
+        code = self.signal_and_wait(sig, timeout, group=False)
+        if code is None:
+            self.kill()
+        return code, time.monotonic() - t0
 
     def __enter__(self) -> "NodeProcess":
         return self.start()
@@ -119,13 +93,13 @@ class NodeProcess:
 
     def cleanup(self) -> None:
         """Remove the log and the harness's own record folder (never a caller's record.dir)."""
+        self.kill()
         try:
-            os.unlink(self._log.name)
+            os.unlink(self.log_path)
         except OSError:
             pass
         if self._record_tmp is not None:
             self._record_tmp.cleanup()
-
 
 
 def wait_for_count(count: Callable[[], int], target: int, alive: Callable[[], bool],
@@ -341,10 +315,7 @@ class ForceClient:
             for w in self.wheels for m in MODELS]
         self._subs.append(self.node.create_subscription(
             DiagnosticArray, contract.DIAGNOSTICS_TOPIC, self._on_diagnostics, reliable_qos(100)))
-        self._set_client = self.node.create_client(SetParameters, f"{self.target}/set_parameters")
-        self._get_client = self.node.create_client(GetParameters, f"{self.target}/get_parameters")
-        self._set_atomic_client = self.node.create_client(
-            SetParametersAtomically, f"{self.target}/set_parameters_atomically")
+        self.parameters = RemoteParameters(self.node, self.target)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, name="force-client", daemon=True)
@@ -397,7 +368,7 @@ class ForceClient:
             # subscriptions (an output published before that is lost: volatile durability)
             return all(p.get_subscription_count() > 0 for p in self.state_pubs.values()) and \
                 all(s.get_publisher_count() > 0 for s in self._subs[:-1]) and \
-                self._set_client.service_is_ready()
+                self.parameters.ready()
         self.wait_until(ready, timeout, proc, what="the node to come up")
         time.sleep(0.2)  # let the reverse discovery (node -> our subscriptions) settle too
 
@@ -448,29 +419,10 @@ class ForceClient:
         """Set the node's parameters; returns the list of SetParametersResult. `atomic` uses
         SetParametersAtomically (all or nothing, one result); otherwise SetParameters (one call
         of the node's validation per parameter, one result each)."""
-        params = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
-        if atomic:
-            req = SetParametersAtomically.Request(parameters=params)
-            return [self._call(self._set_atomic_client, req, timeout).result]
-        req = SetParameters.Request(parameters=params)
-        return self._call(self._set_client, req, timeout).results
+        return self.parameters.set(list(values.items()), atomic=atomic, timeout=timeout)
 
     def get_parameters(self, names: Sequence[str], timeout: float = 10.0) -> dict[str, Any]:
-        req = GetParameters.Request(names=list(names))
-        res = self._call(self._get_client, req, timeout)
-        from rclpy.parameter import parameter_value_to_python
-        return {n: parameter_value_to_python(v) for n, v in zip(names, res.values)}
-
-    def _call(self, client, request, timeout: float):
-        if not client.wait_for_service(timeout_sec=timeout):
-            raise TimeoutError(f"service {client.srv_name} not available")
-        future = client.call_async(request)
-        deadline = time.monotonic() + timeout
-        while not future.done():
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"service {client.srv_name} did not answer in {timeout} s")
-            time.sleep(0.002)
-        return future.result()
+        return self.parameters.get(names, timeout)
 
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)
@@ -483,11 +435,6 @@ class ForceClient:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
-
-
-def diagnostics_values(msg: DiagnosticArray) -> dict[str, dict[str, str]]:
-    """{status name: {key: value}} of one DiagnosticArray."""
-    return {s.name: {kv.key: kv.value for kv in s.values} for s in msg.status}
 
 
 __all__ = ["NodeProcess", "sets_parameter", "ForceClient", "Received", "diagnostics_values", "wrench_values",

@@ -21,7 +21,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from tyre_node.cli.demo_live import CHANNELS, DiagSample
+from tyre_node.demo.live import CHANNELS, DiagSample
 from tyre_node.contract import BRUSH, FUSED, MODELS, PACEJKA
 
 OFFLINE_MODELS: tuple[str, ...] = (PACEJKA, BRUSH, "linear", "sigmoid", FUSED)

@@ -1,4 +1,5 @@
-"""Child processes of the demo: each in its own process group, logged to a file, always stopped.
+"""Child processes (of the demo, and of the tests through `tools/testing/harness.py`): each in its
+own process group, logged to a file, always stopped. The one process supervisor of the package.
 
 `ChildProcess` starts a command with `start_new_session=True` (its own session and process group,
 so a signal reaches the child and everything it spawned, and a Ctrl-C in the terminal reaches only
@@ -72,17 +73,36 @@ class ChildProcess:
             if self.proc.poll() is not None:
                 break
             how = sig.name
-            self._signal_group(sig)
+            if self.signal_and_wait(sig, wait_s) is not None:
+                break
+        self.kill()
+        return self.proc.poll(), how
+
+    def signal_and_wait(self, sig: int, timeout: float, group: bool = True) -> int | None:
+        """Send `sig` to the child's group (or, `group=False`, to the child alone) and wait up to
+        `timeout` s: its exit code, or None if it is still running."""
+        assert self.proc is not None
+        if self.proc.poll() is None:
+            if group:
+                self._signal_group(sig)
+            else:
+                self.proc.send_signal(sig)
+        try:
+            return self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            return None
+
+    def kill(self) -> None:
+        """SIGKILL to the whole group (a grandchild the child left goes too); closes the log."""
+        if self.proc is not None:
+            self._signal_group(signal.SIGKILL)
             try:
-                self.proc.wait(timeout=wait_s)
+                self.proc.wait(timeout=5.0)
             except subprocess.TimeoutExpired:
-                continue
-        # anything the child left in its group (a grandchild) goes too
-        self._signal_group(signal.SIGKILL)
+                pass
         if self._log is not None:
             self._log.close()
             self._log = None
-        return self.proc.poll(), how
 
     def _signal_group(self, sig: int) -> None:
         try:
@@ -90,13 +110,15 @@ class ChildProcess:
         except (ProcessLookupError, PermissionError):
             pass
 
-    def log_tail(self, lines: int = 25) -> str:
+    def log_text(self) -> str:
         if self.log_path is None or not self.log_path.exists():
             return ""
         if self._log is not None:
             self._log.flush()
-        text = self.log_path.read_text(encoding="utf-8", errors="replace").splitlines()
-        return "\n".join(text[-lines:])
+        return self.log_path.read_text(encoding="utf-8", errors="replace")
+
+    def log_tail(self, lines: int = 25) -> str:
+        return "\n".join(self.log_text().splitlines()[-lines:])
 
     def check_alive(self) -> None:
         """ChildFailed (with the end of its log) if the child has exited."""

@@ -75,24 +75,19 @@ def _int(text: str) -> int:
 
 def parse_diagnostics(msg: Any, node_fqn: str, wall_s: float) -> DiagSample | None:
     """The tyre node's statuses (named '<fqn>: wheel <w>' and '<fqn>: node') of one message."""
+    from tyre_node.ros.diagnostics import node_statuses
+
+    node_values, wheel_values = node_statuses(msg, node_fqn)
+    node = node_values or {}
     wheels: dict[str, WheelDiag] = {}
-    node: dict[str, str] = {}
-    prefix = f"{node_fqn}: "
-    for status in msg.status:
-        if not status.name.startswith(prefix):
-            continue
-        values = {kv.key: kv.value for kv in status.values}
-        what = status.name[len(prefix):]
-        if what == "node":
-            node = values
-        elif what.startswith("wheel "):
-            wheels[what[len("wheel "):]] = WheelDiag(
-                rmse={m: {c: _float(values.get(contract.rmse_key(m, c), "")) for c in CHANNELS} for m in MODELS},
-                window=_int(values.get("rmse_window", "0")), pairs=_int(values.get("reference_pairs", "0")),
-                references=_int(values.get("references", "0")),
-                inputs=_int(values.get("inputs", "0")), dropped=_int(values.get("dropped", "0")),
-                input_rate_hz=_float(values.get("input_rate_hz", "")),
-                fusion_method=values.get("fusion_method", ""))
+    for wheel, values in wheel_values.items():
+        wheels[wheel] = WheelDiag(
+            rmse={m: {c: _float(values.get(contract.rmse_key(m, c), "")) for c in CHANNELS} for m in MODELS},
+            window=_int(values.get("rmse_window", "0")), pairs=_int(values.get("reference_pairs", "0")),
+            references=_int(values.get("references", "0")),
+            inputs=_int(values.get("inputs", "0")), dropped=_int(values.get("dropped", "0")),
+            input_rate_hz=_float(values.get("input_rate_hz", "")),
+            fusion_method=values.get("fusion_method", ""))
     if not wheels and not node:
         return None
     stamp = msg.header.stamp
@@ -102,10 +97,9 @@ def parse_diagnostics(msg: Any, node_fqn: str, wall_s: float) -> DiagSample | No
 class DemoMonitor:
     """Subscriber to /diagnostics and sim/vehicle, and parameter client of the tyre node."""
 
-    def __init__(self, namespace: str = "/vehicle", node_name: str = "tyre_node") -> None:
+    def __init__(self, namespace: str = "/vehicle", node_name: str = contract.NODE_NAME) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rcl_interfaces.srv import GetParameters, SetParameters
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
@@ -113,7 +107,8 @@ class DemoMonitor:
         from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import JointState
 
-        from tyre_node.cli.demo_drive import VEHICLE_TOPIC
+        from tyre_node.demo.drive import VEHICLE_TOPIC
+        from tyre_node.ros.remote import RemoteParameters
 
         self.ns = namespace.rstrip("/")
         self.target = f"{self.ns}/{node_name}"
@@ -131,8 +126,7 @@ class DemoMonitor:
             self.node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, self._on_diagnostics,
                                           reliable),
             self.node.create_subscription(JointState, f"{self.ns}/{VEHICLE_TOPIC}", self._on_vehicle, 10)]
-        self._set = self.node.create_client(SetParameters, f"{self.target}/set_parameters")
-        self._get = self.node.create_client(GetParameters, f"{self.target}/get_parameters")
+        self.parameters = RemoteParameters(self.node, self.target)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, name="demo-monitor", daemon=True)
@@ -173,32 +167,15 @@ class DemoMonitor:
 
     def node_ready(self) -> bool:
         """The node's parameter services are up (it has finished building its models)."""
-        return self._set.service_is_ready() and self._get.service_is_ready()
+        return self.parameters.ready()
 
     # ------------------------------------------------------------------ parameters
     def set_parameters(self, values: Sequence[tuple[str, Any]], timeout: float = 20.0) -> list[Any]:
         """SetParameters in the given order (one validation each); the list of results."""
-        from rcl_interfaces.srv import SetParameters
-        from rclpy.parameter import Parameter
-        request = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values])
-        return list(self._call(self._set, request, timeout).results)
+        return self.parameters.set(values, timeout=timeout)
 
     def get_parameters(self, names: Sequence[str], timeout: float = 10.0) -> dict[str, Any]:
-        from rcl_interfaces.srv import GetParameters
-        from rclpy.parameter import parameter_value_to_python
-        response = self._call(self._get, GetParameters.Request(names=list(names)), timeout)
-        return {n: parameter_value_to_python(v) for n, v in zip(names, response.values)}
-
-    def _call(self, client: Any, request: Any, timeout: float) -> Any:
-        if not client.wait_for_service(timeout_sec=timeout):
-            raise TimeoutError(f"service {client.srv_name} is not available")
-        future = client.call_async(request)
-        deadline = time.monotonic() + timeout
-        while not future.done():
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"service {client.srv_name} did not answer within {timeout:.0f} s")
-            time.sleep(0.005)
-        return future.result()
+        return self.parameters.get(names, timeout)
 
     def close(self) -> None:
         import rclpy

@@ -11,8 +11,9 @@
              per-model RMSE next to the trainer's offline evaluation of the same bag;
 7. report    README.md + plots in the report folder, whose path is printed last.
 
-Every child (node, simulator driver, trainer) runs in its own process group and is stopped in a
-`finally` (SIGINT, then SIGTERM, then SIGKILL), so a failure or Ctrl-C leaves no process behind.
+Every child (node, trainer) runs in its own process group and is stopped in a `finally` (SIGINT,
+then SIGTERM, then SIGKILL), and the simulator driver (a thread with its own rclpy context) is
+stopped in one too, so a failure or Ctrl-C leaves no process behind.
 Any failure stops the demo with a message naming the stage and a non-zero exit.
 """
 from __future__ import annotations
@@ -151,27 +152,18 @@ def node_argv(profile: Path, record_dir: Path, extra: Sequence[str] = ()) -> lis
     return argv
 
 
-def drive_argv(legs: Sequence[str], s: Settings, summary: Path) -> list[str]:
-    argv = [sys.executable, "-m", "tyre_node.cli.demo_drive", "--rate", f"{s.rate:g}",
-            "--realtime-factor", f"{s.realtime_factor:g}", "--summary", str(summary),
-            "--tail", "600",  # /clock goes on until the demo has seen the node catch up, then SIGINT
-            "--max-lag", f"{MAX_LAG_S:g}"]
-    for leg in legs:
-        argv += ["--leg", leg]
-    return argv + ["--ros-args", "-r", f"__ns:={NAMESPACE}"]
-
-
 def start_node(children, monitor, s: Settings, name: str, record_dir: Path, env, extra: Sequence[str] = ()):
-    from tyre_node.cli.demo_procs import ChildProcess, wait_until
+    from tyre_node.demo.procs import ChildProcess, wait_until
     node = children.start(ChildProcess(name, node_argv(s.profile, record_dir, extra), s.out / "logs" / f"{name}.log",
                                        env=env))
-    print(f"    started the tyre node (pid {node.pid}, namespace {NAMESPACE}, recording into {record_dir})", flush=True)
+    recording = "not recording" if "record.enabled:=false" in extra else f"recording into {record_dir}"
+    print(f"    started the tyre node (pid {node.pid}, namespace {NAMESPACE}, {recording})", flush=True)
     wait_until(monitor.node_ready, 60.0, "the tyre node's parameter services", [node])
     return node
 
 
 def stop_node(children, monitor, node) -> None:
-    from tyre_node.cli.demo_procs import wait_until
+    from tyre_node.demo.procs import wait_until
     code, how = children.stop(node, grace_s=30.0)  # the recorder drains its queue on SIGINT
     if code != 0:
         raise DemoError(f"the tyre node did not stop cleanly ({how}, exit code {code}); log: {node.log_path}\n"
@@ -181,25 +173,38 @@ def stop_node(children, monitor, node) -> None:
     wait_until(lambda: not monitor.node_ready(), 10.0, "the stopped node's services to leave the ROS graph")
 
 
-def drive_live(children, monitor, s: Settings, legs: Sequence[str], phase: str, env, node,
-               checks=None, need_pairs: bool = False) -> tuple[dict, object]:
+def drive_live(monitor, s: Settings, legs: Sequence[str], phase: str, node, checks=None,
+               need_pairs: bool = False) -> tuple[dict, object]:
     """Run the driver with the live summary once per second until the node has processed every
     sample; returns (the driver's summary, the first /diagnostics that counts every sample)."""
-    from tyre_node.cli.demo_drive import parse_leg, plan_sim_seconds, schedule
-    from tyre_node.cli.demo_procs import ChildProcess
+    from tyre_node.demo.drive import DriveRun, parse_leg, plan_sim_seconds, schedule
 
     parsed = [parse_leg(leg) for leg in legs]
     sim_s = plan_sim_seconds(parsed, s.rate, 1.0, 0.0)
-    summary_path = s.out / "logs" / f"drive_{phase}.json"
-    argv = drive_argv(legs, s, summary_path)
-    drive = children.start(ChildProcess(f"driver-{phase}", argv, s.out / "logs" / f"drive_{phase}.log", env=env))
+    # the /clock tail goes on until the demo has seen the node catch up, then stop()
+    drive = DriveRun(parsed, s.rate, s.realtime_factor, NAMESPACE, tail_s=600.0, max_lag_s=MAX_LAG_S)
     labels = [p.label for p in parsed]
     print(f"    driving {len(parsed)} leg(s), {sim_s:.0f} s of simulation at {s.rate:g} Hz x "
           f"{s.realtime_factor:g} real time: {', '.join(labels)}", flush=True)
+    try:
+        drive.start()
+        result, final = _drive_until_caught_up(drive, monitor, s, phase, labels, node, checks, need_pairs, sim_s)
+    finally:
+        drive.stop()
+    drive.check_alive()
+    (s.out / "logs").mkdir(parents=True, exist_ok=True)
+    (s.out / "logs" / f"drive_{phase}.json").write_text(json.dumps(result, indent=1), encoding="utf-8")
+    result["schedule"] = [{"label": p.leg.label, "start_s": p.start_s, "end_s": p.end_s(s.rate)}
+                          for p in schedule(parsed, s.rate, 1.0)]
+    return result, final
+
+
+def _drive_until_caught_up(drive, monitor, s: Settings, phase: str, labels, node, checks, need_pairs: bool,
+                           sim_s: float) -> tuple[dict, object]:
     ticker = _LiveTicker(monitor, phase, labels, node, checks)
-    ticker.run_until(lambda: summary_path.exists(), 60.0 + 2.5 * sim_s / s.realtime_factor,
+    ticker.run_until(lambda: drive.summary is not None, 60.0 + 2.5 * sim_s / s.realtime_factor,
                      "the simulator driver to finish its plan", drive)
-    result = json.loads(summary_path.read_text(encoding="utf-8"))
+    result = dict(drive.summary)
     if not result["complete"]:
         raise DemoError(f"the simulator driver published only part of its plan: {result['legs']}")
     published = sum(leg["published"] for leg in result["legs"])
@@ -216,14 +221,7 @@ def drive_live(children, monitor, s: Settings, legs: Sequence[str], phase: str, 
             for w in latest.wheels.values())
     ticker.run_until(caught_up, 60.0, f"the node to report all {published} states and references per wheel in "
                      "/diagnostics (it could not keep up: lower --rate or --realtime-factor)", drive)
-    final = monitor.latest(ticker.start)
-    code, how = children.stop(drive)
-    if code != 0:
-        raise DemoError(f"the simulator driver failed ({how}, exit code {code}); log {drive.log_path}:\n"
-                        f"{drive.log_tail()}")
-    result["schedule"] = [{"label": p.leg.label, "start_s": p.start_s, "end_s": p.end_s(s.rate)}
-                          for p in schedule(parsed, s.rate, 1.0)]
-    return result, final
+    return result, monitor.latest(ticker.start)
 
 
 class _LiveTicker:
@@ -235,7 +233,7 @@ class _LiveTicker:
         self.next_line = self.start + 1.0
 
     def run_until(self, predicate, timeout: float, what: str, drive) -> None:
-        from tyre_node.cli.demo_live import summary_line
+        from tyre_node.demo.live import summary_line
         deadline = time.monotonic() + timeout
         while not predicate():
             self.node.check_alive()
@@ -293,11 +291,11 @@ def sha256_of(path: Path) -> str:
 
 # ------------------------------------------------------------------------------------------ stages
 def stage_record(children, monitor, s: Settings, env, report) -> tuple[list[Path], dict]:
-    from tyre_node.cli.demo_report import legs_markdown, plot_live_error
+    from tyre_node.demo.report import legs_markdown, plot_live_error
     record_dir = s.out / "bags" / "train"
     node = start_node(children, monitor, s, "node-record", record_dir, env)
     since = time.monotonic()
-    result, _ = drive_live(children, monitor, s, s.training_legs, "train", env, node)
+    result, _ = drive_live(monitor, s, s.training_legs, "train", node)
     stop_node(children, monitor, node)
     bags = recordings(record_dir)
     published = sum(leg["published"] for leg in result["legs"])
@@ -310,7 +308,7 @@ def stage_record(children, monitor, s: Settings, env, report) -> tuple[list[Path
                            f"({1000 / s.rate:.0f} s at {s.rate:g} Hz); fused = the profile's fusion.method")
     report.add("Stage 3: recording the training manoeuvres", "\n".join([
         f"Node `{NODE_FQN}` with `record.enabled:=true`, `use_sim_time:=true`; the simulator driver "
-        f"(`python -m tyre_node.cli.demo_drive`) at {s.rate:g} Hz, real-time factor {s.realtime_factor:g}.", "",
+        f"(`tyre_node.demo.drive.DriveRun`, a thread of the demo) at {s.rate:g} Hz, real-time factor {s.realtime_factor:g}.", "",
         legs_markdown(result["legs"]), "",
         f"Recorded {sum(v for k, v in counts.items() if k.endswith('/state'))} wheel states of "
         f"{4 * published} published into {', '.join(f'`{b.relative_to(s.out)}`' for b in bags)}.", "",
@@ -319,7 +317,7 @@ def stage_record(children, monitor, s: Settings, env, report) -> tuple[list[Path
 
 
 def stage_train(children, s: Settings, env, bags: Sequence[Path], report) -> Path:
-    from tyre_node.cli.demo_procs import ChildProcess
+    from tyre_node.demo.procs import ChildProcess
     checkpoint = s.out / "fusion" / "demo_fusion.safetensors"
     argv = [sys.executable, "-m", "tyre_node", "train", *map(str, bags), "-o", str(checkpoint),
             "--profile", str(s.profile), "--epochs", str(s.epochs)]
@@ -371,7 +369,7 @@ def stage_deploy(children, monitor, s: Settings, env, checkpoint: Path, report):
 
 
 def stage_evaluate(children, monitor, s: Settings, env, node, checkpoint: Path, sha: str, report) -> bool:
-    from tyre_node.cli.demo_report import (comparison_markdown, comparison_rows, comparison_text, headline,
+    from tyre_node.demo.report import (comparison_markdown, comparison_rows, comparison_text, headline,
                                            max_live_offline_diff, offline_evaluation, per_wheel_markdown,
                                            plot_live_error)
     from tyre_node.bag.reader import BagReader
@@ -389,7 +387,7 @@ def stage_evaluate(children, monitor, s: Settings, env, node, checkpoint: Path, 
         confirmed.update(method=method, checkpoint_sha256=ckpt)
         print(f"    /diagnostics confirm: fusion_method = {method}, checkpoint_sha256 = {ckpt}", flush=True)
 
-    result, final = drive_live(children, monitor, s, s.held_out_legs, "held-out", env, node, checks=confirm_switch,
+    result, final = drive_live(monitor, s, s.held_out_legs, "held-out", node, checks=confirm_switch,
                                need_pairs=True)
     published = sum(leg["published"] for leg in result["legs"])
     confirm_switch(final)
@@ -446,20 +444,19 @@ def stage_evaluate(children, monitor, s: Settings, env, node, checkpoint: Path, 
 
 
 def stage_physics(s: Settings, report) -> None:
-    from tyre_node.cli.demo_physics import run_physics_demo
+    from tyre_node.demo.physics import run_physics_demo
     folder = run_physics_demo(s.out / "physics")
     report.add("Stage 1: Magic Formula vs brush model (default tyre)",
                "\n".join(f"![{p.stem}](physics/{p.name})" for p in sorted(folder.glob("*.png"))))
 
 
-def stage_sweep(report) -> None:
-    from rclpy.signals import uninstall_signal_handlers
-
-    from tyre_node.ros.demo_sweep import format_table, run_sweep_demo
-    try:
-        rows = run_sweep_demo(namespace="/demo_sweep")
-    finally:  # its client installed rclpy's signal handlers; the demo handles signals itself
-        uninstall_signal_handlers()
+def stage_sweep(children, monitor, s: Settings, env, report) -> None:
+    from tyre_node.demo.sweep import format_table, run_sweep
+    node = start_node(children, monitor, s, "node-sweep", s.out / "bags" / "sweep", env,
+                      extra=["record.enabled:=false", "fusion.method:=linear"])
+    rows = run_sweep(monitor, node)
+    print(format_table(rows, "linear"), flush=True)
+    stop_node(children, monitor, node)
     report.add("Stage 2: the node on its own — scripted slip sweep", "```\n" + format_table(rows, "linear") + "\n```")
 
 
@@ -471,7 +468,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"tyre demo: error: {exc}", file=sys.stderr)
         return 2
     env = ros_environment()
-    from tyre_node.cli.demo_report import ReportData, write_markdown
+    from tyre_node.demo.report import ReportData, write_markdown
     s.out.mkdir(parents=True, exist_ok=True)
     report = ReportData(s.out, settings={
         "report folder": f"`{s.out}`", "ROS_DOMAIN_ID": env["ROS_DOMAIN_ID"],
@@ -492,7 +489,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"\ntyre demo: interrupted in stage {clock.current}; stopped every child process", file=sys.stderr)
         code = 130
     except Exception as exc:  # noqa: BLE001 - every failure ends in one clear message and exit 1
-        from tyre_node.cli.demo_procs import ChildFailed
+        from tyre_node.demo.procs import ChildFailed
         known = isinstance(exc, (DemoError, ChildFailed, TimeoutError))
         report.failed = f"stage {clock.current}: {exc}"
         print(f"\ntyre demo: FAILED in stage {clock.current}: {exc}", file=sys.stderr)
@@ -510,15 +507,16 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _stages(s: Settings, env, clock: StageClock, report) -> int:
-    from tyre_node.cli.demo_live import DemoMonitor
-    from tyre_node.cli.demo_procs import Children
+    from tyre_node.demo.live import DemoMonitor
+    from tyre_node.demo.procs import Children
 
     if not s.skip_intro:
         with clock.stage("physics", "Magic Formula vs brush model for the default tyre"):
             stage_physics(s, report)
-        with clock.stage("sweep", "the node alone: scripted slip sweep over DDS, three forces per wheel"):
-            stage_sweep(report)
     with Children() as children, DemoMonitor(NAMESPACE) as monitor:
+        if not s.skip_intro:
+            with clock.stage("sweep", "the node alone: scripted slip sweep over DDS, three forces per wheel"):
+                stage_sweep(children, monitor, s, env, report)
         with clock.stage("record", "node + simulator driving the training manoeuvres (live summary per second)"):
             bags, _ = stage_record(children, monitor, s, env, report)
         with clock.stage("train", "fusion network from the bags just recorded"):
@@ -536,7 +534,3 @@ def _stages(s: Settings, env, clock: StageClock, report) -> int:
             "- `physics/` stage 1 plots; `live_error_*.png` the node's live error over time."]))
     return 0
 
-
-if __name__ == "__main__":
-    sys.exit(run(argparse.Namespace(out=None, quick=False, rate=200.0, realtime_factor=1.5, epochs=None,
-                                    skip_intro=False)))
