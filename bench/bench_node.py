@@ -27,8 +27,8 @@ _TOOLS = str(Path(__file__).resolve().parents[1] / "tools")
 if _TOOLS not in sys.path:
     sys.path.insert(0, _TOOLS)  # the load generator: tools/testing/harness.py (test tooling, not the product)
 
-from tyre_node import contract  # noqa: E402
-from tyre_node.contract import WHEELS  # noqa: E402
+from tyre_node import contract
+from tyre_node.contract import WHEELS
 
 RATES = (100, 500, 1000)
 EXTRA_RATES = (1500, 2000, 3000)
@@ -60,7 +60,9 @@ def echo_main() -> int:
             out.wrench.force.z = msg.position[2] if len(msg.position) > 2 else 0.0
             pub.publish(out)
 
-        def on_state(msg, echo_one=echo_one, slot=len(keep)):
+        slot = len(keep)  # this wheel's index in keep, bound below as a default
+
+        def on_state(msg, echo_one=echo_one, slot=slot):
             # the same batch draining as the tyre node (serving.take_queued), so the floor is fair
             echo_one(msg)
             sub = keep[slot]
@@ -190,9 +192,8 @@ def callback_cost(n: int = 3000) -> tuple[float, float]:
     import rclpy
     from geometry_msgs.msg import WrenchStamped
     from rclpy.context import Context
-    from sensor_msgs.msg import JointState
-
     from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
 
     from tyre_node.ros.node import TyreNode
     context = Context()

@@ -1,9 +1,8 @@
 """Our reader on real rosbag2 bags (test/data/bags): counts and values equal rosbags' reading."""
 from __future__ import annotations
 
-from _paths import BAGS
-
 import collections
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +15,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from tyre_node.bag.reader import BagReader
 
+from _paths import BAGS
 
 
 def _plain(value):
@@ -58,7 +58,7 @@ def test_reads_rosbag2_bag(name, files, messages, clean):
     assert reader.closed_cleanly is clean
     got = list(reader.messages())
     assert len(got) == messages and reader.decode_errors == 0
-    assert all(a.log_time_ns <= b.log_time_ns for a, b in zip(got, got[1:]))
+    assert all(a.log_time_ns <= b.log_time_ns for a, b in pairwise(got))
     assert collections.Counter(m.topic for m in got) == {t: s.count for t, s in reader.topics.items() if s.count}
 
 

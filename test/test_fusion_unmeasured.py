@@ -16,12 +16,13 @@ import numpy as np
 import pytest
 import torch
 
-from _fusion_helpers import CONSTANTS, random_model_outputs, random_operating_points, random_relaxed, random_tensors
 from tyre_node.fusion.channels import check_names, measured_mask, plan_channels
 from tyre_node.fusion.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from tyre_node.fusion.features import build_features, force_scale
 from tyre_node.fusion.inference import LearnedFusion, load_fusion
 from tyre_node.fusion.train import Arrays, TrainConfig, fit
+
+from _fusion_helpers import CONSTANTS, random_model_outputs, random_operating_points, random_relaxed, random_tensors
 
 torch.set_num_threads(1)
 HIDDEN = (16, 16)
@@ -115,9 +116,11 @@ def test_fit_ignores_an_unmeasured_channel_and_its_nan_samples():
     pac, bru = random_model_outputs(rng, op)
     fused = fusion.fuse_batch(op, pac, bru, random_relaxed(rng, op))
     ok = ~np.isnan(val.reference)
+    def rmse(pred: np.ndarray, ch: int) -> float:
+        return float(np.sqrt(np.mean((pred[ok[:, ch], ch] - val.reference[ok[:, ch], ch]) ** 2)))
+
     for ch in (0, 1):
-        rmse = lambda pred: np.sqrt(np.mean((pred[ok[:, ch], ch] - val.reference[ok[:, ch], ch]) ** 2))  # noqa: E731
-        assert rmse(fused) < 0.5 * rmse(pac), ch
+        assert rmse(fused, ch) < 0.5 * rmse(pac, ch), ch
     np.testing.assert_array_equal(fused[:, 2], pac[:, 2])
 
 

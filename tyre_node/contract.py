@@ -131,5 +131,5 @@ TOPICS: tuple[tuple[str, str, str, str], ...] = (
 def topic_table(indent: str = "  ") -> str:
     """TOPICS as aligned plain-text lines (for `--help`)."""
     widths = [max(len(row[i]) for row in TOPICS) for i in range(3)]
-    return "\n".join(indent + "  ".join(cell.ljust(w) for cell, w in zip(row[:3], widths)) + "  " + row[3]
+    return "\n".join(indent + "  ".join(cell.ljust(w) for cell, w in zip(row[:3], widths, strict=True)) + "  " + row[3]
                      for row in TOPICS)

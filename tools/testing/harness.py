@@ -324,7 +324,7 @@ class ForceClient:
     def _spin(self) -> None:
         try:
             self.executor.spin()
-        except Exception:  # context shut down while waiting
+        except Exception:  # noqa: BLE001, S110 — the context was shut down while spinning
             pass
 
     def _on_wrench(self, wheel: str, model: str, msg: WrenchStamped) -> None:

@@ -11,17 +11,17 @@ import hashlib
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Literal, Sequence
 
 import numpy as np
 
+from tyre_node import contract
+from tyre_node.core.params import FUSION_METHODS, ConfigError, NodeConfig, resolve_model_path
 from tyre_node.physics import blends, wheel
 from tyre_node.physics.brush import BrushParams
 from tyre_node.physics.mf import MagicFormula
-from tyre_node.physics.tir import TirError, TyreProperties, read_tir
-from tyre_node import contract
-from tyre_node.core.params import FUSION_METHODS, ConfigError, NodeConfig, resolve_model_path
 from tyre_node.physics.state import ChannelDefaults, StateValues
+from tyre_node.physics.tir import TirError, TyreProperties, read_tir
 
 if TYPE_CHECKING:
     from tyre_node.fusion.inference import LearnedFusion
@@ -80,8 +80,8 @@ class ModelBundle:
 
 def fusion_function(cfg: NodeConfig, learned: "LearnedFusion | None" = None) -> FuseFunction:
     """The `fusion.method` as a function of a batch of (input, wheel output) pairs (see
-    FuseFunction): one fused wrench per pair. The blends work component by component on python floats (the same IEEE operations as
-    `physics.blends.linear_blend`, without the numpy round trip)."""
+    FuseFunction): one fused wrench per pair. The blends work component by component on python floats (the
+    same IEEE operations as `physics.blends.linear_blend`, without the numpy round trip)."""
     method = cfg.fusion_method
     if method == "pacejka":
         return lambda pairs: [out.pacejka for _, out in pairs]
@@ -91,7 +91,7 @@ def fusion_function(cfg: NodeConfig, learned: "LearnedFusion | None" = None) -> 
         w = cfg.linear_w
         u = 1.0 - w
 
-        def linear(v, out) -> Six:
+        def linear(v: StateValues, out: wheel.WheelOutput) -> Six:
             p, b = out.pacejka, out.brush
             return (w * p[0] + u * b[0], w * p[1] + u * b[1], w * p[2] + u * b[2],
                     w * p[3] + u * b[3], w * p[4] + u * b[4], w * p[5] + u * b[5])
@@ -116,15 +116,15 @@ def _learned_function(learned: "LearnedFusion") -> FuseFunction:
         three = fuse_many([(v, out.pacejka, out.brush, out.kappa_relaxed, out.alpha_relaxed)
                            for v, out in pairs])
         return [(fx, fy, out.pacejka[2], out.pacejka[3], out.pacejka[4], mz)
-                for (fx, fy, mz), (_, out) in zip(three, pairs)]
+                for (fx, fy, mz), (_, out) in zip(three, pairs, strict=True)]
     return fused
 
 
 def load_learned(cfg: NodeConfig, profile_dirs: Sequence[Path],
                  tyre: TyreProperties) -> "LearnedFusion":
     """Load and validate `fusion.checkpoint` for `tyre`; ModelBuildError with the reason."""
-    if not cfg.fusion_checkpoint:
-        return None
+    if not cfg.fusion_checkpoint:  # (fusion_function says so first; this keeps the contract by itself)
+        raise ModelBuildError("fusion.method=learned needs a fusion.checkpoint")
     try:
         from tyre_node.fusion.inference import load_fusion
         path = resolve_model_path(cfg.fusion_checkpoint, profile_dirs)
@@ -165,7 +165,8 @@ def _build_physics(cfg: NodeConfig, profile_dirs: Sequence[Path]) -> Physics:
     except ValueError as exc:
         raise ModelBuildError(f"pacejka.use_mode={cfg.use_mode}: {exc}") from None
     try:
-        brush = "derived" if cfg.brush_mode == "derived" else explicit_brush(cfg, mf, tyre)
+        brush: Literal["derived"] | BrushParams = (
+            "derived" if cfg.brush_mode == "derived" else explicit_brush(cfg, mf, tyre))
         model = wheel.WheelModel(mf, brush=brush, pacejka_transient=cfg.pacejka_transient,
                                  max_gap_s=cfg.transient_max_gap)
     except (ValueError, TypeError) as exc:
@@ -208,7 +209,7 @@ def _smoke_test_fusion(physics: Physics, fuse: FuseFunction, defaults: ChannelDe
     try:
         out = wheel.step(physics.wheel_model, wheel.WheelState(), probe, 0)
         (fused,) = fuse([(probe, out)])
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:  # noqa: BLE001 — whatever the fusion raises is one ModelBuildError
         raise ModelBuildError(f"fusion: evaluation at FNOMIN fails: {exc}") from None
     if not all(math.isfinite(x) for x in fused):
         raise ModelBuildError("fusion: evaluation at FNOMIN gives non-finite forces")

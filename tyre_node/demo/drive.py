@@ -186,7 +186,6 @@ def drive(node, legs: Sequence[Leg], rate: float, realtime_factor: float, gap_s:
     """Publish the whole plan on `node` (rclpy initialised), call `on_plan_done(results, wall seconds
     from the first sample)`, then tick
     /clock for `tail_s` simulated seconds (or until shutdown); returns what each leg published."""
-    import rclpy
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
@@ -204,7 +203,7 @@ def drive(node, legs: Sequence[Leg], rate: float, realtime_factor: float, gap_s:
         raise RuntimeError(f"the node did not subscribe to every wheel's state and reference topics "
                            f"within {wait_s:.0f} s (is it up?)")
     pacer, results, last_vehicle = _Pacer(realtime_factor), [], 0.0
-    for i, (item, sim) in enumerate(zip(plan, sims)):
+    for i, (item, sim) in enumerate(zip(plan, sims, strict=True)):
         result = LegResult(item.leg.label, item.start_s, item.samples, 0, 0)
         results.append(result)
         log.info(f"leg {i + 1}/{len(plan)}: {item.leg.label} seed {item.leg.seed}, "
@@ -346,5 +345,5 @@ class DriveRun:
 def _spin(executor) -> None:
     try:
         executor.spin()
-    except Exception:  # noqa: BLE001 - shut down while spinning
+    except Exception:  # noqa: BLE001, S110 — the context was shut down while spinning
         pass

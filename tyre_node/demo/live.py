@@ -135,7 +135,7 @@ class DemoMonitor:
     def _spin(self) -> None:
         try:
             self.executor.spin()
-        except Exception:  # noqa: BLE001 - the context was shut down while spinning
+        except Exception:  # noqa: BLE001, S110 — the context was shut down while spinning
             pass
 
     def _on_diagnostics(self, msg: Any) -> None:
@@ -146,7 +146,8 @@ class DemoMonitor:
 
     def _on_vehicle(self, msg: Any) -> None:
         with self._lock:
-            self.vehicle = dict(zip(msg.name, msg.position))
+            # a short message gives fewer channels, not a crash of the monitor
+            self.vehicle = dict(zip(msg.name, msg.position, strict=False))
             self.vehicle_wall_s = time.monotonic()
 
     # ------------------------------------------------------------------ queries

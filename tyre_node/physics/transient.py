@@ -23,8 +23,9 @@ A fresh or reset wheel starts in the steady state of its first input (x = u): a 
 mid-run does not invent a transient from zero slip.
 
 Three forms, one set of equations (:func:`decay`, :func:`_relax`):
-- :class:`SlipRelaxation` — vectorised state for many wheels, one step at a time (the node);
-- :func:`relax_point` — one state, python floats (the node's per-wheel fast path);
+- :class:`SlipRelaxation` — vectorised state for many wheels, one step at a time (the tests'
+  many-wheel reference; the node and the simulator step each wheel with :func:`relax_point`);
+- :func:`relax_point` — one state, python floats (the node's and the simulator's per-wheel path);
 - :func:`relax_sequence` — one wheel's whole time series (the trainer), as an exact linear
   scan (blocked Hillis-Steele prefix scan of the affine maps x -> E x + (1 - E) u): O(N log B)
   numpy work, no python loop per sample. It equals stepping to rounding (~1e-15 relative), not
@@ -166,7 +167,8 @@ def relax_sequence(kappa: ArrayLike, alpha: ArrayLike, Vx: ArrayLike, dt: ArrayL
     dt = np.broadcast_to(np.asarray(dt, dtype=float), n).copy()
     dt[0] = 0.0
     _check_dt(dt)
-    restart_mask = np.zeros(n, dtype=bool) if restart is None else np.broadcast_to(np.asarray(restart, dtype=bool), n).copy()
+    restart_mask = (np.zeros(n, dtype=bool) if restart is None
+                    else np.broadcast_to(np.asarray(restart, dtype=bool), n).copy())
     restart_mask[0] = True
     e_k, r_k = decay(Vx, dt, sigma_kappa)
     e_a, r_a = decay(Vx, dt, sigma_alpha)

@@ -7,7 +7,7 @@ MF 5.2 branches from the MF-Tyre equation manual.
 """
 from __future__ import annotations
 
-from ._xp import PI, any_, atan, cos, cosh, minimum, sign, sign1, sin, sqrt, tan, where
+from ._xp import INF, PI, any_, atan, cos, cosh, minimum, sign, sign1, sin, sqrt, tan, where
 
 
 def mz_coefficients(p, limits, Fz_mz, dfz, dpi, alpha_star, gamma_star, gamma, Vx, Kya, By, Cy,
@@ -77,7 +77,8 @@ def mx(p, Fz, gamma, dpi, Fy):
     return (p.UNLOADED_RADIUS * Fz * p.LMX
             * (p.QSX1 * p.LVMX - p.QSX2 * gamma * (1.0 + p.PPMX1 * dpi) - p.QSX12 * gamma * abs(gamma)
                + p.QSX3 * Fy / Fz0
-               + p.QSX4 * cos(p.QSX5 * atan((p.QSX6 * Fz / Fz0) ** 2)) * sin(p.QSX7 * gamma + p.QSX8 * atan(p.QSX9 * Fy / Fz0))
+               + p.QSX4 * cos(p.QSX5 * atan((p.QSX6 * Fz / Fz0) ** 2))
+               * sin(p.QSX7 * gamma + p.QSX8 * atan(p.QSX9 * Fy / Fz0))
                + p.QSX10 * atan(p.QSX11 * Fz / Fz0) * gamma)
             + p.UNLOADED_RADIUS * Fy * p.LMX * (p.QSX13 + p.QSX14 * abs(gamma)))  # (49)
 
@@ -109,4 +110,4 @@ def my(p, uFz, ukappa, gamma, Vx, P, Fx):
 
 def safe_inverse(x):
     """1/x with 1/0 = inf (no exception on the scalar path)."""
-    return where(x == 0.0, float("inf"), 1.0 / where(x == 0.0, 1.0, x))
+    return where(x == 0.0, INF, 1.0 / where(x == 0.0, 1.0, x))
