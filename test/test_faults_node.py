@@ -95,6 +95,7 @@ def test_kill_9_while_recording_loses_at_most_the_last_flush_period(tmp_path):
     >= 99.9 % of those must be in the bag. The node's /diagnostics input counts are printed too:
     with reliable in-order delivery and no loss in DDS they give the same set."""
     from tyre_node.bag.reader import BagReader
+
     from testing.harness import LoadDriver
 
     bags = tmp_path / "bags"

@@ -199,8 +199,9 @@ def test_nan_mz_bags_train_through_the_cli(bags, tmp_path, capsys):
 def test_the_node_serves_the_mf_mz_for_an_unmeasured_channel(trained_zero_mz):
     """A real node process over loopback DDS with the zero-Mz checkpoint: fused Mz == pacejka Mz exactly,
     fused Fx and Fy corrected."""
-    from testing.harness import ForceClient, NodeProcess
     from tyre_node.resources import package_share
+
+    from testing.harness import ForceClient, NodeProcess
 
     tir = package_share() / "config" / "tyres" / "PacejkaBook_Defaults.tir"
     wheels, n = ("fl",), 40

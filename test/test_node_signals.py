@@ -14,6 +14,7 @@ import time
 import pytest
 
 from tyre_node.bag.reader import BagReader
+
 from testing.harness import ForceClient, NodeProcess
 
 STATE = {"slip_ratio": 0.03, "slip_angle": 0.02, "vertical_load": 4000.0}

@@ -207,11 +207,12 @@ def fuzz(n_messages: int, seed: int = 0, raw_share: float = 0.2, progress: bool 
          probe_empty: bool = True) -> FuzzResult:
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
-    from soak import diag_counters
 
-    from testing.harness import LoadDriver, NodeProcess, wait_for_count
     from tyre_node.physics.state import DROP_REASONS, ChannelDefaults, InputLimits
     from tyre_node.ros.node import reliable_qos
+
+    from soak import diag_counters
+    from testing.harness import LoadDriver, NodeProcess, wait_for_count
 
     rng = np.random.default_rng(seed)
     limits = InputLimits()

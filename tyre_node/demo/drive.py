@@ -5,7 +5,8 @@
     ... run.summary (set once the plan is published) ...; run.stop()
 
 A thread of the demo's process with its own rclpy context and one node ("tyre_demo_drive"), one
-set of publishers for the whole plan, so discovery happens once. It publishes exactly what `tyre sim` publishes (per wheel
+set of publishers for the whole plan, so discovery happens once. It publishes exactly what
+`tyre sim` publishes (per wheel
 `wheels/<w>/state` and `wheels/<w>/force/reference` with identical stamps, and `/clock`), plus a
 demo-only record `sim/vehicle` (sensor_msgs/JointState, named record of the body signals, 10 Hz
 wall) that the demo's live summary shows.

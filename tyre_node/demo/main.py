@@ -308,7 +308,8 @@ def stage_record(children, monitor, s: Settings, env, report) -> tuple[list[Path
                            f"({1000 / s.rate:.0f} s at {s.rate:g} Hz); fused = the profile's fusion.method")
     report.add("Stage 3: recording the training manoeuvres", "\n".join([
         f"Node `{NODE_FQN}` with `record.enabled:=true`, `use_sim_time:=true`; the simulator driver "
-        f"(`tyre_node.demo.drive.DriveRun`, a thread of the demo) at {s.rate:g} Hz, real-time factor {s.realtime_factor:g}.", "",
+        f"(`tyre_node.demo.drive.DriveRun`, a thread of the demo) at {s.rate:g} Hz, "
+        f"real-time factor {s.realtime_factor:g}.", "",
         legs_markdown(result["legs"]), "",
         f"Recorded {sum(v for k, v in counts.items() if k.endswith('/state'))} wheel states of "
         f"{4 * published} published into {', '.join(f'`{b.relative_to(s.out)}`' for b in bags)}.", "",

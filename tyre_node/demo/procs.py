@@ -82,7 +82,8 @@ class ChildProcess:
     def signal_and_wait(self, sig: int, timeout: float, group: bool = True) -> int | None:
         """Send `sig` to the child's group (or, `group=False`, to the child alone) and wait up to
         `timeout` s: its exit code, or None if it is still running."""
-        assert self.proc is not None
+        if self.proc is None:
+            raise ChildFailed(f"{self.name} was never started")
         if self.proc.poll() is None:
             if group:
                 self._signal_group(sig)

@@ -21,8 +21,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from tyre_node.demo.live import CHANNELS, DiagSample
 from tyre_node.contract import BRUSH, FUSED, MODELS, PACEJKA
+from tyre_node.demo.live import CHANNELS, DiagSample
 
 OFFLINE_MODELS: tuple[str, ...] = (PACEJKA, BRUSH, "linear", "sigmoid", FUSED)
 LIVE_MODELS: tuple[str, ...] = MODELS

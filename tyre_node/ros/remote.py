@@ -33,7 +33,7 @@ class RemoteParameters:
 
     def get(self, names: Sequence[str], timeout: float = 10.0) -> dict[str, Any]:
         response = self._wait(self._client.get_parameters(list(names)), timeout)
-        return {n: parameter_value_to_python(v) for n, v in zip(names, response.values)}
+        return {n: parameter_value_to_python(v) for n, v in zip(names, response.values, strict=True)}
 
     def _wait(self, future: Any, timeout: float) -> Any:
         deadline = time.monotonic() + timeout
