@@ -21,6 +21,7 @@
        (torch, safetensors, mcap, mcap-ros2-support, zstandard, lz4, numba) come from pip: see the README's
        workspace section. test/test_packaging.py checks both lists. -->
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>

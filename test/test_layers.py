@@ -4,7 +4,7 @@ Statically, from every import statement of `tyre_node/` (module level and inside
 - the leaves (`contract`, `files`: stdlib only) import nothing of tyre_node; `physics` imports only
   physics and the leaves;
 - `core` imports no rclpy, no ROS message package and no ROS adapter (`ros`, `cli`, `demo`);
-- `bag` imports no `ros` and no `core`;
+- `bag` imports no `ros` and no `core`; nothing below `cli` imports `cli`;
 - rclpy and the ROS message packages are imported only by the ROS adapter (`ros/`), the ROS
   front ends (`cli/node`, `cli/sim`, the demo, `sim/publisher`) and the two paths that really
   serialise messages (`bag/recorder.serialize_exact`, `fusion/simbags`);
@@ -130,6 +130,14 @@ def test_rclpy_only_where_ros_is_served_or_messages_serialised():
     def rule(module, imported):
         if _is_ros(imported) and not any(_within(module, allowed) for allowed in ROS_IMPORTERS):
             return "only the ROS adapter and the message-writing paths import ROS"
+    assert _violations(rule) == []
+
+
+def test_only_the_command_line_imports_the_command_line():
+    def rule(module, imported):
+        if _within(imported, "tyre_node.cli") and not _within(module, "tyre_node.cli") \
+                and module != "tyre_node.__main__":
+            return "cli/ is the top floor: the layers below use core/ (e.g. core.profiles), never a command"
     assert _violations(rule) == []
 
 

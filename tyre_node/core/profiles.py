@@ -58,10 +58,11 @@ def read_profile(path: Path) -> dict[str, Any]:
     return values
 
 
-def node_physics(profile: Path | None) -> tuple[Any, Any, Any, str]:
+def node_physics(profile: Path | None, tir: Path | None = None) -> tuple[Any, Any, Any, str]:
     """(WheelModel, StateRules, TyreProperties, profile path) exactly as the node builds them: the
     profile's `defaults.*` resolved against the .tir and its `bad_input.*` limits. None: the
-    default profile. ConfigError (a bad profile) or ModelBuildError (a model that cannot be built)
+    default profile. `tir` replaces the profile's `pacejka.tir_file` (as `-p pacejka.tir_file:=...`
+    would). ConfigError (a bad profile) or ModelBuildError (a model that cannot be built)
     with the reason."""
     from tyre_node.core.models import ModelBuildError, build_physics, resolved_defaults
     from tyre_node.fusion.dataset import StateRules
@@ -69,6 +70,8 @@ def node_physics(profile: Path | None) -> tuple[Any, Any, Any, str]:
     profile = (default_profile() if profile is None else profile).expanduser().resolve()
     values = read_profile(profile)
     values["fusion.method"] = "pacejka"  # the physics only, never the profile's fusion
+    if tir is not None:
+        values["pacejka.tir_file"] = str(Path(tir).expanduser().resolve())
     try:
         cfg = config_from_values(values)
         physics = build_physics(cfg, [profile.parent])

@@ -284,7 +284,7 @@ def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[st
     """Simulate, cross-validate and score every plant of `size`; returns the results (not yet written)."""
     from tqdm import tqdm
 
-    from tyre_node.cli.train import node_physics
+    from tyre_node.core.profiles import node_physics
     from tyre_node.fusion.features import TyreConstants
     from tyre_node.fusion.train import TrainConfig
 

@@ -26,11 +26,12 @@ Two paths, one set of equations: `evaluate` runs `solver.solve` on numpy arrays 
 """
 from __future__ import annotations
 
+import copy
 import math
 from collections import namedtuple
 from functools import lru_cache
 from operator import itemgetter
-from typing import TYPE_CHECKING, Any, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -100,6 +101,12 @@ def _get_by_name(self: tuple, key: Any) -> Any:
 def result_type(outputs: Sequence[str]) -> type:
     """The named tuple class `evaluate(..., outputs=outputs)` returns (fields: attribute names)."""
     return _subset(tuple(outputs))[1]
+
+
+# Parameters that _Params turns into derived constants (Fz0', 1/VXLOW, 1/FZMIN, 1/(PTY2 Fz0'), Q_FZ1,
+# the MF 5.2 contact-length defaults): varying them needs a new MagicFormula, not `evaluate_with`.
+DERIVED_INPUTS = frozenset({"LFZO", "FNOMIN", "VXLOW", "FZMIN", "PTY2", "VERTICAL_STIFFNESS", "UNLOADED_RADIUS",
+                            "Q_FZ2", "Q_A1", "Q_A2", "FITTYP"})
 
 
 class _Params:
@@ -172,7 +179,10 @@ class MagicFormula:
 
         outputs: None -> an MFResult of everything; a subset of names -> a `result_type(outputs)`.
         """
-        p = self._p
+        return self._evaluate(self._p, Fz, kappa, alpha, gamma, phit, Vx, P, omega, road_friction, outputs)
+
+    def _evaluate(self, p: "_Params", Fz: Any, kappa: Any, alpha: Any, gamma: Any, phit: Any, Vx: Any, P: Any,
+                  omega: Any, road_friction: Any, outputs: Sequence[str] | None) -> Any:
         keep: tuple[int, ...] | None
         result: type
         if outputs is None:
@@ -199,6 +209,23 @@ class MagicFormula:
                 for out, i in zip(outs, columns, strict=True):
                     out[start:start + _CHUNK] = values[i]
         return tuple.__new__(result, [o.reshape(shape) for o in outs])
+
+    def evaluate_with(self, values: Mapping[str, float], outputs: Sequence[str], Fz: Any, kappa: Any, alpha: Any,
+                      gamma: Any = 0.0, phit: Any = 0.0, Vx: Any = None, P: Any = None, omega: Any = None,
+                      road_friction: Any = 1.0) -> Any:
+        """`evaluate(..., outputs=outputs)` with the parameters `values` (NAME -> value) in place of the
+        file's, without building a new model (a fitter's trial). Names that enter the model's derived
+        constants (`DERIVED_INPUTS`) cannot be varied this way: build a new MagicFormula for them."""
+        fixed = set(values) & DERIVED_INPUTS
+        if fixed:
+            raise ValueError(f"{sorted(fixed)} enter derived constants: build a new MagicFormula instead")
+        unknown = [n for n in values if not hasattr(self._p, n)]
+        if unknown:
+            raise ValueError(f"unknown parameters {sorted(unknown)}")
+        p = copy.copy(self._p)
+        for name, value in values.items():
+            setattr(p, name, float(value))
+        return self._evaluate(p, Fz, kappa, alpha, gamma, phit, Vx, P, omega, road_friction, outputs)
 
     def evaluate_point(self, Fz: float, kappa: float, alpha: float, gamma: float = 0.0, phit: float = 0.0,
                        Vx: float | None = None, P: float | None = None, omega: float | None = None,
