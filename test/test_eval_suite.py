@@ -56,7 +56,7 @@ def test_the_different_tyre_has_shifts():
         assert float(tir[name]) != 0.0, name
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(240)
 def test_small_suite_through_the_cli(tmp_path, capsys):
     pytest.importorskip("sensor_msgs.msg")
     from tyre_node.cli.main import main
@@ -99,4 +99,18 @@ def test_small_suite_through_the_cli(tmp_path, capsys):
     for model in ("pacejka", "brush", "linear", "sigmoid", "fused"):
         assert f"| {model} |" in report
     assert (out / "eval_ratios.png").stat().st_size > 10_000
+    # unknown road friction (item 3): part of the training data has the channel hidden, every fold is also
+    # scored on copies of its test bags without it, and there the served fused force is the MF's
+    hidden = data["hidden_friction"]
+    assert len(hidden) == len(data["folds"]) + len(data["overall"])
+    for f in hidden:
+        assert all(b.endswith("(no road_friction)") for b in f["test_bags"])
+        if f["train_bags"]:  # a fold (the pooled entries list none)
+            trained_hidden = [b for b in f["train_bags"] if b.endswith("(no road_friction)")]
+            assert 0 < len(trained_hidden) < len(f["train_bags"]) / 2 + 1
+        for ch in ("Fx", "Fy", "Mz"):
+            assert f["metrics"]["fused"][ch]["rmse"] == f["metrics"]["pacejka"][ch]["rmse"]
+            assert f["metrics"]["learned_unguarded"][ch]["rmse"] > 0
+            assert f["ratios"][ch]["passes_unknown_mu"]
+    assert "## Unknown road friction" in report
     assert data["command"].startswith("tyre eval --size small")

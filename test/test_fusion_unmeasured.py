@@ -212,9 +212,11 @@ def test_the_node_serves_the_mf_mz_for_an_unmeasured_channel(trained_zero_mz):
             rng = np.random.default_rng(7)
             base = 1_700_000_000_000_000_000
             for k in range(n):
-                client.publish_state("fl", {"slip_ratio": float(rng.uniform(-0.2, 0.2)),
-                                            "slip_angle": float(rng.uniform(-0.15, 0.15)),
-                                            "vertical_load": float(rng.uniform(2000.0, 6000.0))}, base + k * 1_000_000)
+                state = {"slip_ratio": float(rng.uniform(-0.2, 0.2)), "slip_angle": float(rng.uniform(-0.15, 0.15)),
+                         "vertical_load": float(rng.uniform(2000.0, 6000.0))}
+                if k % 2 == 0:  # the others: unknown friction, the MF for every channel (issue 16 item 3)
+                    state["road_friction"] = float(rng.uniform(0.4, 1.0))
+                client.publish_state("fl", state, base + k * 1_000_000)
             client.wait_until(lambda: all(client.count("fl", m) >= n for m in ("pacejka", "fused")), 30, proc,
                               "all outputs")
             got = client.snapshot()
@@ -223,5 +225,7 @@ def test_the_node_serves_the_mf_mz_for_an_unmeasured_channel(trained_zero_mz):
     pacejka = {r.stamp_ns: r.values for r in got[("fl", "pacejka")]}
     fused = {r.stamp_ns: r.values for r in got[("fl", "fused")]}
     assert set(fused) == set(pacejka) and len(fused) == n
+    with_mu = sorted(fused)[0::2]
     assert all(fused[s][5] == pacejka[s][5] for s in fused)                    # Mz: the MF's, exactly
-    assert max(abs(fused[s][0] - pacejka[s][0]) for s in fused) > 1.0          # Fx: corrected
+    assert max(abs(fused[s][0] - pacejka[s][0]) for s in with_mu) > 1.0        # Fx: corrected
+    assert all(fused[s] == pacejka[s] for s in sorted(fused)[1::2])            # no road_friction: the MF

@@ -73,8 +73,9 @@ def _expected(states, stamps):
         r = wheel.step(model, state, inp, stamp)
         fx, fy, mz = fusion.fuse(inp, r.pacejka, r.brush, r.kappa_relaxed, r.alpha_relaxed)
         p = r.pacejka
+        # a state without road_friction gets the Magic Formula (issue 16 item 3: unknown friction)
         out.append({"pacejka": r.pacejka, "brush": r.brush,
-                    "fused": (fx, fy, p[2], p[3], p[4], mz)})
+                    "fused": (fx, fy, p[2], p[3], p[4], mz) if "road_friction" in ch else tuple(p)})
     return out
 
 

@@ -77,7 +77,10 @@ def model_of(tir, use_mode=111):
 
 
 def learned_fused(model, fusion, ch, out):
-    """The learned fusion's (Fx, Fy, Mz) for `ch`, as the node computes force/fused."""
+    """The learned fusion's wrench for `ch`, as the node computes force/fused: the Magic Formula's
+    when the state carries no road_friction (issue 16 item 3)."""
+    if "road_friction" not in ch:
+        return np.asarray(out.pacejka)
     inp = wheel.WheelInput(Fz=ch["vertical_load"], kappa=ch["slip_ratio"], alpha=ch["slip_angle"],
                            gamma=0.0, Vx=model.default_vx, P=model.default_pressure, phit=0.0,
                            road_friction=1.0, omega=None)

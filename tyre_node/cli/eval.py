@@ -13,12 +13,14 @@ For each plant (a simulated "real" tyre that differs from the node's), the suite
 bag per (manoeuvre, road) cell of the size's grid, then trains the fusion once per fold: one
 manoeuvre family left out, and one road left out. Every model (pacejka, brush, linear, sigmoid,
 fused) is scored on the left-out bags: RMSE, excess RMSE over the plant's sensor-noise floor, the
-dissertation accuracy per bag and pooled, and the ratios of the acceptance rule (issue 16). Writes
-eval.md, eval.json and eval_ratios.png into --output (bags under --output/bags).
+dissertation accuracy per bag and pooled, and the ratios of the acceptance rule (issue 16). Every
+bag is also recorded without road_friction: half of those copies are trained on, and every fold is
+scored on its test bags' copies too (unknown road friction). Writes eval.md, eval.json and
+eval_ratios.png into --output (bags under --output/bags).
 
 sizes:
   full   3 plants x (3 families + 3 roads) = 18 folds, 8 s bags (make eval; ~15 min on 2 cores)
-  small  2 plants x (2 families + 2 roads) = 8 folds, 3 s bags, tiny network (the test; < 1 min)
+  small  2 plants x (2 families + 2 roads) = 8 folds, 2.5 s bags, tiny network (the test; ~1 min)
 
 examples:
   tyre eval                                  # the full suite into out/eval

@@ -15,7 +15,12 @@ through the node's physics exactly as `tyre train` does):
   (a channel a fold barely excites sits at the floor and says nothing); the dissertation accuracy
   both per bag (mean over bags) and pooled (one peak over the fold), both labelled; and the ratios
   fused / best single model (excess), fused / linear and fused / sigmoid (RMSE), fused Mz / MF Mz.
-  The report lists where the fusion loses as well as where it wins.
+  The report lists where the fusion loses as well as where it wins;
+- **unknown road friction** (issue 16 item 3, `SuiteSize.hidden_friction`): every bag is also recorded
+  without the road_friction channel (same run, same seed); each fold trains on its observed training
+  bags plus the hidden copies of half of them (a checkerboard over manoeuvre cell and road), and is
+  scored on the hidden copies of its test bags too: the network itself, and the fused force the node
+  serves there (the MF, `inference.friction_fallback`). The goal there: fused <= MF on every channel.
 
 The acceptance rule the report checks (issue 16): fused / best single <= 0.5 in excess RMSE for Fx
 and Fy on every fold where the best single model's excess is above 2 x the noise floor, fused below
@@ -39,6 +44,7 @@ import numpy as np
 from tyre_node.fusion.channels import blank_unmeasured, plan_channels
 from tyre_node.fusion.dataset import SampleSet, fxfymz, load_bag
 from tyre_node.fusion.features import OUTPUTS
+from tyre_node.fusion.inference import friction_fallback
 from tyre_node.fusion.metrics import DISSERTATION_LABEL, channel_metrics
 
 MODELS: tuple[str, ...] = ("pacejka", "brush", "linear", "sigmoid", "fused")
@@ -97,6 +103,7 @@ class SuiteSize:
     patience: int
     hidden: tuple[int, ...]
     plants: tuple[str, ...] = tuple(PLANTS)
+    hidden_friction: bool = True    # also bags without road_friction: half trained on, all tested (item 3)
 
 
 _FAMILIES_FULL: dict[str, tuple[Cell, ...]] = {
@@ -108,7 +115,7 @@ SIZES: dict[str, SuiteSize] = {s.name: s for s in (
     SuiteSize("full", _FAMILIES_FULL, ("dry", "wet", "snow"), duration=8.0, internal_rate=1000.0,
               epochs=60, patience=8, hidden=(32, 32)),
     SuiteSize("small", {"longitudinal": (Cell("braking"),), "lateral": (Cell("step_steer"),)}, ("dry", "snow"),
-              duration=3.0, internal_rate=500.0, epochs=3, patience=3, hidden=(8, 8),
+              duration=2.5, internal_rate=500.0, epochs=2, patience=2, hidden=(8, 8),
               plants=("scaling", "other_tyre")),
 )}
 
@@ -119,6 +126,9 @@ class Bag:
     family: str
     road: str
     maneuver: str
+    hidden: bool = False            # recorded without the road_friction channel
+    cell: int = 0                   # index of the manoeuvre cell in the size's families
+    road_index: int = 0             # index of the road in the size's roads
 
 
 @dataclass
@@ -133,6 +143,7 @@ class FoldResult:
     metrics: dict[str, dict[str, dict[str, Any]]]
     ratios: dict[str, dict[str, Any]]
     seconds: float = 0.0
+    friction: str = "observed"     # "hidden": the test bags carry no road_friction (the node's default is used)
 
 
 @dataclass
@@ -142,6 +153,7 @@ class SuiteResult:
     folds: list[FoldResult]
     overall: list[FoldResult]
     noise: dict[str, dict[str, float]]
+    hidden: list[FoldResult] = field(default_factory=list)   # the same folds on bags without road_friction
     command: str = ""
     seconds: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict)
@@ -202,6 +214,9 @@ def fold_ratios(metrics: Mapping[str, Mapping[str, Mapping[str, Any]]],
              "vs_sigmoid": _ratio(fused["rmse"], metrics["sigmoid"][ch]["rmse"]),
              "vs_pacejka": _ratio(fused["rmse"], metrics["pacejka"][ch]["rmse"]),
              "counts": bool(best_excess > FLOOR_FACTOR * noise[ch])}
+        # unknown road friction (item 3): fused no worse than the MF, unless both sit at the noise floor
+        mf_floor = max(metrics["pacejka"][ch]["excess_rmse"], fused["excess_rmse"]) <= FLOOR_FACTOR * noise[ch]
+        r["passes_unknown_mu"] = bool(fused["rmse"] <= metrics["pacejka"][ch]["rmse"] or mf_floor)
         if ch == "Mz":  # no worse than the MF, unless both sit at the noise floor (then the fold says nothing)
             mf_excess = metrics["pacejka"][ch]["excess_rmse"]
             at_floor = max(mf_excess, fused["excess_rmse"]) <= FLOOR_FACTOR * noise[ch]
@@ -229,16 +244,20 @@ def simulate_bags(root: Path, plant: PlantCase, size: SuiteSize, seed: int,
     from tyre_node.fusion.simbags import write_sim_bag
 
     config = plant.config()
+    variants = [(False, config, root / plant.name)]
+    if size.hidden_friction:  # the same runs (same seeds) recorded without the road_friction channel
+        variants.append((True, replace(config, hide_road_friction=True), root / plant.name / "hidden_friction"))
     bags = []
     k = 0
-    for family, cells in size.families.items():
-        for cell in cells:
-            for road in size.roads:
-                k += 1
-                duration = size.duration * (2.0 if cell.maneuver == "random" else 1.0)
-                path = write_sim_bag(root / plant.name, cell.maneuver, duration, seed=seed * 1000 + k, road=road,
-                                     plant=config, internal_rate=size.internal_rate, params=dict(cell.params))
-                bags.append(Bag(path, family, road, cell.maneuver))
+    cells = [(family, cell) for family, in_family in size.families.items() for cell in in_family]
+    for c, (family, cell) in enumerate(cells):
+        for r, road in enumerate(size.roads):
+            k += 1
+            duration = size.duration * (2.0 if cell.maneuver == "random" else 1.0)
+            for hidden, cfg, folder in variants:
+                path = write_sim_bag(folder, cell.maneuver, duration, seed=seed * 1000 + k, road=road, plant=cfg,
+                                     internal_rate=size.internal_rate, params=dict(cell.params))
+                bags.append(Bag(path, family, road, cell.maneuver, hidden, c, r))
                 if progress:
                     progress(f"{plant.name}: {path.name}")
     return bags
@@ -249,34 +268,65 @@ def _noise(plant: PlantCase) -> dict[str, float]:
     return {ch: float(std[WRENCH_INDEX[ch]]) for ch in OUTPUTS}
 
 
-def run_fold(samples: Sequence[SampleSet], bags: Sequence[Bag], test: np.ndarray, constants: Any,
-             train_config: Any, noise: Mapping[str, float], plant: str, kind: str, left_out: str,
-             unmeasured: Sequence[str] = ()) -> tuple[FoldResult, dict[str, np.ndarray], np.ndarray, np.ndarray]:
-    """Train on the bags not in `test` (bool per bag), evaluate every model on the test bags.
-
-    Returns the fold, the test predictions, the test reference (NaN where unmeasured) and bag ids."""
+def train_fold(samples: Sequence[SampleSet], train: np.ndarray, constants: Any, train_config: Any,
+               unmeasured: Sequence[str] = ()) -> Any:
+    """A LearnedFusion (in memory, as `tyre train` would save it) trained on the bags in `train` (bool per bag)."""
     from tyre_node.fusion.checkpoint import Checkpoint
     from tyre_node.fusion.inference import LearnedFusion
-    from tyre_node.fusion.train import baseline_predictions, fit, prepare, split_blocks
+    from tyre_node.fusion.train import fit, prepare, split_blocks
 
-    start = time.perf_counter()
-    train = SampleSet.concat([s for s, t in zip(samples, test, strict=True) if not t])
-    held = SampleSet.concat([s for s, t in zip(samples, test, strict=True) if t])
-    plan = plan_channels(fxfymz(train.reference), unmeasured)
+    data = SampleSet.concat([s for s, t in zip(samples, train, strict=True) if t])
+    plan = plan_channels(fxfymz(data.reference), unmeasured)
     config = replace(train_config, unmeasured=plan.unmeasured)
-    fit_idx, val_idx = split_blocks(train, 0.15, 1.0, config.seed)
-    result = fit(prepare(train.subset(fit_idx), constants), prepare(train.subset(val_idx), constants),
+    fit_idx, val_idx = split_blocks(data, 0.15, 1.0, config.seed)
+    result = fit(prepare(data.subset(fit_idx), constants), prepare(data.subset(val_idx), constants),
                  constants, config)
-    fusion = LearnedFusion(Checkpoint(Path("fold.safetensors"),
-                                      {k: np.asarray(v, float) for k, v in result.tensors.items()},
-                                      result.hidden, "", unmeasured=plan.unmeasured))
+    return LearnedFusion(Checkpoint(Path("fold.safetensors"),
+                                    {k: np.asarray(v, float) for k, v in result.tensors.items()},
+                                    result.hidden, "", unmeasured=plan.unmeasured))
+
+
+@dataclass
+class Scored:
+    fold: FoldResult
+    predictions: dict[str, np.ndarray]
+    reference: np.ndarray
+    bag: np.ndarray
+
+
+def score_fold(fusion: Any, samples: Sequence[SampleSet], bags: Sequence[Bag], train: np.ndarray, test: np.ndarray,
+               noise: Mapping[str, float], plant: str, kind: str, left_out: str, friction: str) -> Scored:
+    """Every model on the bags in `test` (bool per bag): predictions, metrics and ratios."""
+    from tyre_node.fusion.train import baseline_predictions
+
+    held = SampleSet.concat([s for s, t in zip(samples, test, strict=True) if t])
     predictions = baseline_predictions(held, fusion)
-    reference = blank_unmeasured(fxfymz(held.reference), plan.unmeasured)
+    if friction == "hidden":  # what the node serves for a state without road_friction
+        predictions["learned_unguarded"] = predictions["fused"]
+        predictions["fused"] = np.array(friction_fallback(list(predictions["fused"]), list(predictions["pacejka"]),
+                                                          [False] * len(held)))
+    reference = blank_unmeasured(fxfymz(held.reference), fusion.unmeasured)
     metrics = fold_metrics(predictions, reference, held.bag, noise)
-    fold = FoldResult(plant, kind, left_out, [b.path.name for b, t in zip(bags, test, strict=True) if t],
-                      [b.path.name for b, t in zip(bags, test, strict=True) if not t], len(held), metrics,
-                      fold_ratios(metrics, noise), time.perf_counter() - start)
-    return fold, predictions, reference, held.bag
+    names = [_bag_name(b) for b in bags]
+    fold = FoldResult(plant, kind, left_out, [n for n, t in zip(names, test, strict=True) if t],
+                      [n for n, t in zip(names, train, strict=True) if t], len(held), metrics,
+                      fold_ratios(metrics, noise), friction=friction)
+    return Scored(fold, predictions, reference, held.bag)
+
+
+def _bag_name(b: Bag) -> str:
+    return f"{b.path.name} (no road_friction)" if b.hidden else b.path.name
+
+
+def _pooled(scored: Sequence[Scored], bags: Sequence[Bag], noise: Mapping[str, float], plant: str, kind: str,
+            friction: str) -> FoldResult:
+    """The folds' held-out predictions pooled: every test bag once."""
+    ref, bag = np.concatenate([x.reference for x in scored]), np.concatenate([x.bag for x in scored])
+    metrics = fold_metrics({m: np.concatenate([x.predictions[m] for x in scored]) for m in scored[0].predictions},
+                           ref, bag, noise)
+    tested = [n for x in scored for n in x.fold.test_bags]
+    return FoldResult(plant, kind, "all (pooled folds)", tested, [], len(ref), metrics, fold_ratios(metrics, noise),
+                      friction=friction)
 
 
 def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[str] | None = None,
@@ -296,6 +346,7 @@ def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[st
     chosen = list(plants or size.plants)
     folds: list[FoldResult] = []
     overall: list[FoldResult] = []
+    hidden: list[FoldResult] = []
     noise_by_plant = {}
     n_folds = len(chosen) * (len(size.families) + len(size.roads))
     bar = tqdm(total=n_folds, desc="cross-validation folds", unit="fold", disable=not progress)
@@ -311,28 +362,38 @@ def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[st
             if s is None:
                 raise RuntimeError(f"{b.path}: no state paired with a reference")
             samples.append(s)
+        observed = np.array([not b.hidden for b in bags])
+        # the trainer sees road_friction hidden on part of the data: the hidden copies of half the cells,
+        # a checkerboard over (manoeuvre cell, road), so every fold keeps some of each road and family
+        hidden_share = np.array([b.hidden and (b.cell + b.road_index) % 2 == 0 for b in bags])
         for kind, keys in (("family", list(size.families)), ("road", list(size.roads))):
-            pooled_pred: dict[str, list[np.ndarray]] = {m: [] for m in MODELS}
-            pooled_ref, pooled_bag = [], []
+            runs: dict[str, list[Scored]] = {"observed": [], "hidden": []}
             for key in keys:
-                test = np.array([(b.family if kind == "family" else b.road) == key for b in bags])
-                fold, pred, ref, bag_ids = run_fold(samples, bags, test, constants, train_config, noise, name, kind,
-                                                    key)
-                folds.append(fold)
-                for m in MODELS:
-                    pooled_pred[m].append(pred[m])
-                pooled_ref.append(ref)
-                pooled_bag.append(bag_ids)
+                in_fold = np.array([(b.family if kind == "family" else b.road) == key for b in bags])
+                train = ~in_fold & (observed | hidden_share)
+                t0 = time.perf_counter()
+                fusion = train_fold(samples, train, constants, train_config)
+                for friction, test in (("observed", in_fold & observed), ("hidden", in_fold & ~observed)):
+                    if test.any():
+                        runs[friction].append(score_fold(fusion, samples, bags, train, test, noise, name, kind, key,
+                                                         friction))
+                runs["observed"][-1].fold.seconds = time.perf_counter() - t0
                 bar.update()
+                fold = runs["observed"][-1].fold
                 log(f"{name} / leave {kind} {key!r} out: " + ", ".join(
                     f"{ch} fused/best {_fmt(fold.ratios[ch].get('vs_best_single'))}" for ch in ("Fx", "Fy"))
-                    + f", Mz fused/MF {_fmt(fold.ratios['Mz'].get('vs_pacejka'))}")
-            ref_all, bag_all = np.concatenate(pooled_ref), np.concatenate(pooled_bag)
-            metrics = fold_metrics({m: np.concatenate(v) for m, v in pooled_pred.items()}, ref_all, bag_all, noise)
-            overall.append(FoldResult(name, kind, "all (pooled folds)", [b.path.name for b in bags], [],
-                                      len(ref_all), metrics, fold_ratios(metrics, noise)))
+                    + f", Mz fused/MF {_fmt(fold.ratios['Mz'].get('vs_pacejka'))}"
+                    + ("; without road_friction fused/MF " + ", ".join(
+                        f"{ch} {_fmt(runs['hidden'][-1].fold.ratios[ch].get('vs_pacejka'))}" for ch in OUTPUTS)
+                       if size.hidden_friction else ""))
+            folds += [x.fold for x in runs["observed"]]
+            overall.append(_pooled(runs["observed"], bags, noise, name, kind, "observed"))
+            if runs["hidden"]:
+                hidden += [x.fold for x in runs["hidden"]]
+                hidden += [_pooled(runs["hidden"], bags, noise, name, kind, "hidden")]
     bar.close()
-    return SuiteResult(size.name, seed, folds, overall, noise_by_plant, seconds=time.perf_counter() - start)
+    return SuiteResult(size.name, seed, folds, overall, noise_by_plant, hidden=hidden,
+                       seconds=time.perf_counter() - start)
 
 
 def _fmt(x: float | None, digits: int = 3) -> str:
@@ -361,7 +422,14 @@ def verdicts(result: SuiteResult) -> dict[str, list[str]]:
             (losses if lose else wins).append(line)
             if not r["passes"]:
                 failures.append(line)
-    return {"wins": wins, "losses": losses, "failures": failures}
+    unknown_mu: list[str] = []
+    for f in result.hidden:
+        for ch in OUTPUTS:
+            r = f.ratios[ch]
+            if not r.get("unmeasured") and not r["passes_unknown_mu"]:
+                unknown_mu.append(f"{f.plant} / {f.kind} {f.left_out} / {ch} without road_friction: "
+                                  f"fused/MF {_fmt(r['vs_pacejka'])}")
+    return {"wins": wins, "losses": losses, "failures": failures, "unknown_mu_failures": unknown_mu}
 
 
 def _metrics_rows(f: FoldResult, noise: Mapping[str, float]) -> list[str]:
@@ -435,6 +503,30 @@ def write_report(result: SuiteResult, out_dir: Path) -> Path:
               "|---|---|---|---|---:|---:|---:|---:|"]
     for f in result.folds + result.overall:
         lines += _metrics_rows(f, result.noise[f.plant])
+    if result.hidden:
+        lines += ["", "## Unknown road friction (the test bags carry no road_friction)", "",
+                  "Each fold's network trained on its training cells with road_friction observed, plus the copies "
+                  "without it of every other training cell; it is scored here on the held-out cells' copies without "
+                  "road_friction (the node then uses `defaults.road_friction`, 1). *network* is the learned "
+                  "correction itself; *fused* is what the node serves: the Magic Formula for such a state "
+                  "(`fusion.inference.friction_fallback`; the network column is why). Goal: fused ≤ MF (RMSE) "
+                  f"on every channel, unless both are within {FLOOR_FACTOR:g} σ of the floor.", "",
+                  "| plant | fold (left out) | channel | MF RMSE | network RMSE | network / MF | fused / MF | "
+                  "linear / MF | goal |",
+                  "|---|---|---|---:|---:|---:|---:|---:|---|"]
+        for f in result.hidden:
+            for ch in OUTPUTS:
+                m, r = f.metrics, f.ratios[ch]
+                if r.get("unmeasured"):
+                    continue
+                net = m["learned_unguarded"][ch]["rmse"]
+                lines.append(f"| {f.plant} | {f.kind}: {f.left_out} | {ch} | {m['pacejka'][ch]['rmse']:.1f} | "
+                             f"{net:.1f} | {_fmt(_ratio(net, m['pacejka'][ch]['rmse']))} | "
+                             f"**{_fmt(r['vs_pacejka'])}** | "
+                             f"{_fmt(_ratio(m['linear'][ch]['rmse'], m['pacejka'][ch]['rmse']))} | "
+                             f"{'pass' if r['passes_unknown_mu'] else '**FAIL**'} |")
+        lines += ["", f"Not met without road_friction: {len(v['unknown_mu_failures'])}", "",
+                  *[f"- {x}" for x in v["unknown_mu_failures"]]]
     lines += ["", "## Folds", ""]
     for f in result.folds:
         lines.append(f"- {f.plant} / {f.kind} {f.left_out}: {f.samples} held-out samples, {f.seconds:.0f} s; "
@@ -448,10 +540,12 @@ def _as_json(result: SuiteResult) -> dict[str, Any]:
     def fold(f: FoldResult) -> dict[str, Any]:
         return {"plant": f.plant, "kind": f.kind, "left_out": f.left_out, "test_bags": f.test_bags,
                 "train_bags": f.train_bags, "samples": f.samples, "seconds": round(f.seconds, 2),
+                "friction": f.friction,
                 "metrics": f.metrics, "ratios": _json_safe(f.ratios)}
     return {"size": result.size, "seed": result.seed, "command": result.command, "seconds": round(result.seconds, 1),
             "noise": result.noise, "folds": [fold(f) for f in result.folds],
-            "overall": [fold(f) for f in result.overall], "verdicts": verdicts(result), **result.extra}
+            "overall": [fold(f) for f in result.overall], "hidden_friction": [fold(f) for f in result.hidden],
+            "verdicts": verdicts(result), **result.extra}
 
 
 def _json_safe(tree: Any) -> Any:

@@ -15,6 +15,14 @@ slip state the wheel evaluator carried to this sample (`WheelOutput.kappa_relaxe
 The computation is exactly `network.FusionNet.forward` in float64 (same features, mirror average,
 guard); a test holds it equal to the torch forward.
 
+Unknown road friction (issue 16 item 3): when a state carries no `road_friction`, the features are
+relative to the profile's `defaults.road_friction` (1), which may be far from the road's. The network
+cannot tell such a state from one on a road of that friction, and measured on the generalisation
+suite (`tyre eval`, "Unknown road friction"), its Fx was then worse than the Magic Formula's in the
+low-friction folds even when a part of the training data had the channel hidden. So the learned
+fusion falls back to the Magic Formula for such a state (`friction_fallback`, applied by the node and
+by the suite): the fused force is never worse than the MF's when the friction is unknown.
+
 A channel the checkpoint marks unmeasured (`Checkpoint.unmeasured`, `channels.py`: the training
 reference lacked it) falls back to the Magic Formula: its correction and gain are zero (so the
 friction circle sees the MF's value for it) and its output is the MF's, exactly, unclamped.
@@ -247,6 +255,15 @@ def _affine(w: np.ndarray, b: np.ndarray, bias_unit: bool) -> np.ndarray:
         carry[-1, 0] = BIAS_UNIT_PREACTIVATION
         affine = np.hstack([affine, carry])
     return np.ascontiguousarray(affine)
+
+
+ROAD_FRICTION_CHANNEL = "road_friction"
+
+
+def friction_fallback(fused: Sequence[Any], pacejka: Sequence[Any], observed: Sequence[bool]) -> list[Any]:
+    """The learned fusion's rule for unknown road friction (module docstring): each fused value where the
+    state carried road_friction, the Magic Formula's where it did not."""
+    return [f if o else p for f, p, o in zip(fused, pacejka, observed, strict=True)]
 
 
 def _three(forces: Sequence[float]) -> tuple[float, float, float]:

@@ -59,6 +59,7 @@ from tyre_node.core.params import (
     config_from_values,
     params_files_from_ros_args,
 )
+from tyre_node.fusion.inference import ROAD_FRICTION_CHANNEL, friction_fallback
 from tyre_node.physics.state import DROP_REASONS, parse_state
 from tyre_node.ros import diagnostics as diag
 from tyre_node.ros.cdr import decode_joint_state, joint_state_names, screen_joint_state, wrench_stamped_packer
@@ -107,6 +108,7 @@ class _Evaluated(NamedTuple):
     stamp_ns: int
     values: Any   # the parsed StateValues
     out: Any      # its physics.wheel.WheelOutput
+    friction_observed: bool  # the state carried road_friction (else the learned fusion serves the MF)
 
 
 def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
@@ -226,6 +228,9 @@ class TyreNode(Node):
                 e.ctx.state_model = None
                 self._drop(e.ctx, "non_finite_output", f"fusion failed: {exc}", bundle)
             return
+        if bundle.config.fusion_method == "learned":
+            fused = friction_fallback(fused, [e.out.pacejka for e in evaluated],
+                                      [e.friction_observed for e in evaluated])
         for e, wrench in zip(evaluated, fused, strict=True):
             self._publish(e, wrench, bundle, recorder)
 
@@ -279,7 +284,7 @@ class TyreNode(Node):
             ctx.state_model = None
             self._drop(ctx, "non_finite_output", "the models produced NaN/inf", bundle)
             return None
-        return _Evaluated(ctx, sec, nanosec, stamp_ns, parsed.values, out)
+        return _Evaluated(ctx, sec, nanosec, stamp_ns, parsed.values, out, ROAD_FRICTION_CHANNEL in names)
 
     def _publish(self, e: "_Evaluated", fused: Sequence[float], bundle: ModelBundle,
                  recorder: Any) -> None:
