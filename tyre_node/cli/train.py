@@ -62,14 +62,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
-def node_physics(profile: Path | None) -> tuple[Any, Any, Any, str]:
+def node_physics(profile: Path | None, tir: Path | None = None) -> tuple[Any, Any, Any, str]:
     """`core.profiles.node_physics` with its errors as user errors of this command."""
     from tyre_node.core.models import ModelBuildError
     from tyre_node.core.params import ConfigError
     from tyre_node.core.profiles import node_physics as profile_physics
 
     try:
-        return profile_physics(profile)
+        return profile_physics(profile, tir)
     except (ConfigError, ModelBuildError) as err:
         raise UserError(str(err)) from None
 
