@@ -1,8 +1,24 @@
-"""Fixtures shared by several test files."""
+"""Fixtures shared by several test files; `tools/` on sys.path for the test tooling (`testing`)."""
 import os
 import subprocess
+import sys
+from pathlib import Path
 
 import pytest
+
+_TOOLS = str(Path(__file__).resolve().parents[1] / "tools")
+if _TOOLS not in sys.path:
+    sys.path.insert(0, _TOOLS)  # test tooling lives in tools/testing/, outside the product
+
+
+def pytest_sessionstart(session):
+    """Compile the Magic Formula's numba point path once, into its on-disk cache, before any test
+    starts a node or a CLI in a child process: on a fresh clone the first compile takes 10-30 s,
+    which a child's start-up timeout should not have to absorb (later loads take ~0.5 s)."""
+    from tyre_node.physics.mf import MagicFormula
+    from tyre_node.physics.tir import read_tir
+    from tyre_node.resources import default_tir_path
+    MagicFormula(read_tir(default_tir_path()), 111).warm_up()
 
 
 @pytest.fixture

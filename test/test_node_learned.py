@@ -32,7 +32,7 @@ DT_NS = 1_000_000
 
 @pytest.fixture(scope="module")
 def node():
-    from tyre_node.ros.harness import ForceClient, NodeProcess
+    from testing.harness import ForceClient, NodeProcess
     with NodeProcess(["-p", "wheels:=[fl, rr]", "-p", f"pacejka.tir_file:={TIR}",
                       "-p", "fusion.method:=learned", "-p", f"fusion.checkpoint:={CHECKPOINT}",
                       "-p", "qos.depth:=1000", "-p", "diagnostics.period:=0.2"]) as proc:
@@ -75,8 +75,12 @@ def _expected(states, stamps):
         (fused,), (std,) = fusion.predict_many([(inp, r.pacejka, r.brush, r.kappa_relaxed, r.alpha_relaxed)])
         fx, fy, mz = fused
         p = r.pacejka
+        # a state without road_friction gets the Magic Formula (issue 16 item 3: unknown friction), and
+        # no fused_std: the ensemble's spread is not the MF's uncertainty
+        known = "road_friction" in ch
         out.append({"pacejka": r.pacejka, "brush": r.brush,
-                    "fused": (fx, fy, p[2], p[3], p[4], mz), "fused_std": tuple(std)})
+                    "fused": (fx, fy, p[2], p[3], p[4], mz) if known else tuple(p),
+                    "fused_std": tuple(std) if known else None})
     return out
 
 
@@ -88,13 +92,17 @@ def _publish_and_check(proc, client, seed: int, base_ns: int) -> None:
     for k in range(N_STATES):
         for w in WHEELS:
             client.publish_state(w, sent[w][0][k], sent[w][1][k])
-    client.wait_until(lambda: all(client.count(w, m) >= N_STATES for w in WHEELS for m in MODELS),
-                      30, proc, "all outputs")
+    with_std = {w: sum("road_friction" in ch for ch in sent[w][0]) for w in WHEELS}
+    client.wait_until(lambda: all(client.count(w, m) >= (with_std[w] if m == "fused_std" else N_STATES)
+                                  for w in WHEELS for m in MODELS), 30, proc, "all outputs")
     got = client.snapshot()
     for w in WHEELS:
-        expected = _expected(*sent[w])
+        everything = _expected(*sent[w])
         for m in MODELS:
-            assert [r.stamp_ns for r in got[(w, m)]] == sent[w][1]
+            published = [k for k in range(N_STATES) if everything[k][m] is not None]
+            expected = [everything[k] for k in published]
+            assert [r.stamp_ns for r in got[(w, m)]] == [sent[w][1][k] for k in published]
+            assert len(published) == (with_std[w] if m == "fused_std" else N_STATES)
             for k, r in enumerate(got[(w, m)]):
                 if m in ("fused", "fused_std"):
                     # the node fuses all the states of a wake-up in one matrix product: each row is
@@ -129,7 +137,7 @@ def _assert_recorded(proc, output: str) -> None:
 
 
 def _node_status(client) -> dict[str, str]:
-    from tyre_node.ros.harness import diagnostics_values
+    from testing.harness import diagnostics_values
     msg = client.latest_diagnostics(after_ns=time.time_ns(), timeout=5)
     return diagnostics_values(msg)["/tyre_node: node"]
 

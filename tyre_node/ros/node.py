@@ -60,6 +60,7 @@ from tyre_node.core.params import (
     config_from_values,
     params_files_from_ros_args,
 )
+from tyre_node.fusion.inference import ROAD_FRICTION_CHANNEL, friction_fallback
 from tyre_node.physics.state import DROP_REASONS, parse_state
 from tyre_node.ros import diagnostics as diag
 from tyre_node.ros.cdr import decode_joint_state, joint_state_names, screen_joint_state, wrench_stamped_packer
@@ -108,6 +109,7 @@ class _Evaluated(NamedTuple):
     stamp_ns: int
     values: Any   # the parsed StateValues
     out: Any      # its physics.wheel.WheelOutput
+    friction_observed: bool  # the state carried road_friction (else the learned fusion serves the MF)
 
 
 def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
@@ -227,12 +229,13 @@ class TyreNode(Node):
                 e.ctx.state_model = None
                 self._drop(e.ctx, "non_finite_output", f"fusion failed: {exc}", bundle)
             return
-        if std is None:
-            for e, wrench in zip(evaluated, fused, strict=True):
-                self._publish(e, wrench, None, bundle, recorder)
-        else:
-            for e, wrench, sigma in zip(evaluated, fused, std, strict=True):
-                self._publish(e, wrench, sigma, bundle, recorder)
+        if bundle.config.fusion_method == "learned":
+            observed = [e.friction_observed for e in evaluated]
+            fused = friction_fallback(fused, [e.out.pacejka for e in evaluated], observed)
+            if std is not None:  # the Magic Formula's value has no calibrated std: none is published for it
+                std = [s if o else None for s, o in zip(std, observed, strict=True)]
+        for e, wrench, sigma in zip(evaluated, fused, std or [None] * len(fused), strict=True):
+            self._publish(e, wrench, sigma, bundle, recorder)
 
     def _evaluate(self, ctx: WheelContext, data: bytes, bundle: ModelBundle,
                   recorder: Any) -> "_Evaluated | None":
@@ -284,7 +287,7 @@ class TyreNode(Node):
             ctx.state_model = None
             self._drop(ctx, "non_finite_output", "the models produced NaN/inf", bundle)
             return None
-        return _Evaluated(ctx, sec, nanosec, stamp_ns, parsed.values, out)
+        return _Evaluated(ctx, sec, nanosec, stamp_ns, parsed.values, out, ROAD_FRICTION_CHANNEL in names)
 
     def _publish(self, e: "_Evaluated", fused: Sequence[float], std: Sequence[float] | None,
                  bundle: ModelBundle, recorder: Any) -> None:

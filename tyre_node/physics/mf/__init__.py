@@ -26,15 +26,16 @@ Two paths, one set of equations: `evaluate` runs `solver.solve` on numpy arrays 
 """
 from __future__ import annotations
 
+import copy
 import math
 from collections import namedtuple
 from functools import lru_cache
 from operator import itemgetter
-from typing import TYPE_CHECKING, Any, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from tyre_node.physics.tir import TyreProperties
+from tyre_node.physics.tir import MFEVAL_DEFAULTS, TyreProperties
 
 from . import kernel
 from .inputs import EPSILON
@@ -102,8 +103,20 @@ def result_type(outputs: Sequence[str]) -> type:
     return _subset(tuple(outputs))[1]
 
 
+# Parameters that _Params turns into derived constants (Fz0', 1/VXLOW, 1/FZMIN, 1/(PTY2 Fz0'), Q_FZ1,
+# the MF 5.2 contact-length defaults): varying them needs a new MagicFormula, not `evaluate_with`.
+DERIVED_INPUTS = frozenset({"LFZO", "FNOMIN", "VXLOW", "FZMIN", "PTY2", "VERTICAL_STIFFNESS", "UNLOADED_RADIUS",
+                            "Q_FZ2", "Q_A1", "Q_A2", "FITTYP"})
+
+
 class _Params:
     """The .tir parameters as attributes, plus the parameter-only quantities the equations need."""
+
+    DERIVED = ("is_mf52", "is_mf61", "is_mf62", "Fz0_prime", "EPSILON_X", "EPSILON_K", "EPSILON_Y", "inv_VXLOW",
+               "inv_FZMIN", "inv_PTYfzn", "Q_FZ1", "Q_A1_eff", "Q_A2_eff")
+    """What __init__ computes beyond the file's values (test_mf_subset keeps this list complete)."""
+    RECORD_FIELDS = tuple(sorted(set(MFEVAL_DEFAULTS) | set(DERIVED)))
+    """What the compiled point path reads (kernel.params_record): the same for every file."""
 
     if TYPE_CHECKING:  # the .tir coefficients (PCX1, FNOMIN, ...) are set by name from the file
         def __getattr__(self, name: str) -> float: ...
@@ -148,7 +161,7 @@ class MagicFormula:
             # read_tir's SANE_RANGES exclude this; a hand-built TyreProperties may not
             raise ValueError(f"{tp.name}: parameter magnitudes overflow the model's derived constants "
                              "(FNOMIN, UNLOADED_RADIUS, VERTICAL_STIFFNESS: see tir.SANE_RANGES)") from None
-        self._record = kernel.params_record(self._p, self.modes)  # what the compiled point path reads
+        self._record = kernel.params_record(self._p, self.modes, _Params.RECORD_FIELDS)  # the compiled path's
         self._points: dict[tuple[str, ...], Callable[..., Any]] = {}
         self._last_outputs: Any = None  # identity cache of the last `outputs` argument
         self._last_point: Any = None
@@ -172,7 +185,10 @@ class MagicFormula:
 
         outputs: None -> an MFResult of everything; a subset of names -> a `result_type(outputs)`.
         """
-        p = self._p
+        return self._evaluate(self._p, Fz, kappa, alpha, gamma, phit, Vx, P, omega, road_friction, outputs)
+
+    def _evaluate(self, p: "_Params", Fz: Any, kappa: Any, alpha: Any, gamma: Any, phit: Any, Vx: Any, P: Any,
+                  omega: Any, road_friction: Any, outputs: Sequence[str] | None) -> Any:
         keep: tuple[int, ...] | None
         result: type
         if outputs is None:
@@ -199,6 +215,23 @@ class MagicFormula:
                 for out, i in zip(outs, columns, strict=True):
                     out[start:start + _CHUNK] = values[i]
         return tuple.__new__(result, [o.reshape(shape) for o in outs])
+
+    def evaluate_with(self, values: Mapping[str, float], outputs: Sequence[str], Fz: Any, kappa: Any, alpha: Any,
+                      gamma: Any = 0.0, phit: Any = 0.0, Vx: Any = None, P: Any = None, omega: Any = None,
+                      road_friction: Any = 1.0) -> Any:
+        """`evaluate(..., outputs=outputs)` with the parameters `values` (NAME -> value) in place of the
+        file's, without building a new model (a fitter's trial). Names that enter the model's derived
+        constants (`DERIVED_INPUTS`) cannot be varied this way: build a new MagicFormula for them."""
+        fixed = set(values) & DERIVED_INPUTS
+        if fixed:
+            raise ValueError(f"{sorted(fixed)} enter derived constants: build a new MagicFormula instead")
+        unknown = [n for n in values if not hasattr(self._p, n)]
+        if unknown:
+            raise ValueError(f"unknown parameters {sorted(unknown)}")
+        p = copy.copy(self._p)
+        for name, value in values.items():
+            setattr(p, name, float(value))
+        return self._evaluate(p, Fz, kappa, alpha, gamma, phit, Vx, P, omega, road_friction, outputs)
 
     def evaluate_point(self, Fz: float, kappa: float, alpha: float, gamma: float = 0.0, phit: float = 0.0,
                        Vx: float | None = None, P: float | None = None, omega: float | None = None,
