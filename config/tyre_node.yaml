@@ -10,6 +10,7 @@
   ros__parameters:
     wheels: [fl, fr, rl, rr]          # topics wheels/<w>/state, wheels/<w>/force/{pacejka,brush,fused}
     frame_prefix: "wheel_"            # output header.frame_id = frame_prefix + wheel name
+    model_dirs: ""                    # more folders model files may come from, ":"-separated (read-only)
     qos.depth: 100                    # reliable, keep-last depth of every topic
     diagnostics.period: 1.0           # s between /diagnostics messages
     diagnostics.rmse_window: 1000     # latest state/reference pairs per wheel in the live RMSE

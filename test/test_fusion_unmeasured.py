@@ -12,6 +12,8 @@ import os
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # DDS must never leave loopback
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -205,7 +207,8 @@ def test_the_node_serves_the_mf_mz_for_an_unmeasured_channel(trained_zero_mz):
     tir = package_share() / "config" / "tyres" / "PacejkaBook_Defaults.tir"
     wheels, n = ("fl",), 40
     with NodeProcess(["-p", "wheels:=[fl]", "-p", f"pacejka.tir_file:={tir}", "-p", "fusion.method:=learned",
-                      "-p", f"fusion.checkpoint:={trained_zero_mz.checkpoint}", "-p", "qos.depth:=1000"]) as proc:
+                      "-p", f"fusion.checkpoint:={trained_zero_mz.checkpoint}", "-p", "qos.depth:=1000",
+                      "-p", f"model_dirs:={Path(trained_zero_mz.checkpoint).parent}"]) as proc:
         client = ForceClient(wheels)
         try:
             client.wait_for_node(proc=proc)

@@ -256,12 +256,12 @@ def long_line_mutations(data: bytes) -> list[Case]:
     lines = _lines(data)
     keys = _key_lines(lines)
     i, key = keys[len(keys) // 2]
-    long_comment = b"$" + b"-" * 2_000_000 + b"\n"
-    return [Case("2MB-comment", b"".join(lines[:i] + [long_comment] + lines[i:]), expect="model", benign=True),
+    long_comment = b"$" + b"-" * 400_000 + b"\n"  # within the 512 KiB file cap
+    return [Case("400kB-comment", b"".join(lines[:i] + [long_comment] + lines[i:]), expect="model", benign=True),
             Case(f"long-number {key}", b"".join(lines[:i] + [_replace_value(lines[i], "1" * 200_000)]
                                                   + lines[i + 1:]), expect="error", line=i + 1),
             Case("long-key", b"".join(lines[:i] + [b"K" * 200_000 + b" = 1\n"] + lines[i:]), expect="model"),
-            Case(f"long-string {key}", b"".join(lines[:i] + [b"NOTE = '" + b"x" * 500_000 + b"'\n"] + lines[i:]),
+            Case(f"long-string {key}", b"".join(lines[:i] + [b"NOTE = '" + b"x" * 200_000 + b"'\n"] + lines[i:]),
                  expect="model"),
             Case("long-section-name", b"".join(lines + [b"[" + b"S" * 200_000 + b"]\n"]), expect="model",
                  benign=True)]

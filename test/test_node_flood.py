@@ -14,13 +14,17 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from tyre_node.resources import package_share
 from tyre_node.ros.harness import ForceClient, NodeProcess, diagnostics_values, run_paced
 
 WHEELS = ("fl", "fr", "rl", "rr")
@@ -58,9 +62,14 @@ rclpy.shutdown()
 """
 
 
+MODELS_DIR: list = [None]
+
+
 @pytest.fixture(scope="module")
-def node():
+def node(tmp_path_factory):
+    MODELS_DIR[0] = models = tmp_path_factory.mktemp("models")
     with NodeProcess(["-p", "diagnostics.period:=0.25",  # the default qos.depth (100): a stall loses states
+                      "-p", f"model_dirs:={models}", "-p", "fusion.method:=linear",
                       "-p", "record.enabled:=false"]) as proc:
         client = ForceClient(WHEELS, depth=2000)
         try:
@@ -188,3 +197,68 @@ def test_stamp_gaps_estimate_the_states_missing():
     for dt in [1_000_000] * 50 + [6_000_000] + [1_000_000] * 50 + [2 * 10**9] + [4_000_000] * 10 + [12_000_000]:
         gaps.add(dt)
     assert (gaps.count, gaps.missing, gaps.largest_ns) == (3, 5 + 2, 2 * 10**9)
+
+
+@pytest.mark.timeout(120)
+def test_model_switches_under_load_lose_nothing_and_keep_the_latency(node):
+    """Issue 14 defect 2: a .tir that hung (a FIFO behind the path) or stalled (a large file) every
+    wheel while the serving thread read and built it. Now the build runs off the serving thread: 4
+    wheels x 100 Hz keep being answered, all of them, while the node switches between two tyres,
+    loads a tyre file just below the size cap and refuses a FIFO, a /dev/zero link and a folder."""
+    proc, client = node
+    models = MODELS_DIR[0]
+    share = package_share() / "config" / "tyres"
+    book, mf61 = share / "PacejkaBook_Defaults.tir", share / "MagicFormula61_Paramerters.tir"
+    big = models / "big.tir"  # the default tyre plus 0.45 MB of parameters nobody reads, just below the cap
+    big.write_text(book.read_text() + "[PADDING]\n" + "".join(f"PAD{k} = {k}.5\n" for k in range(26_000)))
+    assert 4e5 < big.stat().st_size < 512 * 1024
+    os.mkfifo(models / "fifo.tir")
+    (models / "zero.tir").symlink_to("/dev/zero")
+    (models / "folder.tir").mkdir()
+    client.clear()
+    sent: dict[tuple[str, int], int] = {}
+
+    def tick(i: int) -> None:
+        for w in WHEELS:
+            stamp = 5 * 10**12 + i * 5_000_000
+            sent[(w, stamp)] = time.monotonic_ns()  # the clock of Received.recv_ns
+            client.publish_state(w, GOOD, stamp_ns=stamp)
+
+    switching = {"start": None, "end": None, "refusals": [], "accepted": 0}
+
+    def switcher() -> None:
+        time.sleep(2.0)  # 2 s of plain serving first: the usual latency
+        switching["start"] = time.monotonic_ns()
+        for value in (mf61, big, models / "fifo.tir", book, models / "zero.tir", mf61, models / "folder.tir", book):
+            t = time.monotonic()
+            [r] = client.set_parameters({"pacejka.tir_file": str(value)})
+            if r.successful:
+                switching["accepted"] += 1
+            else:
+                switching["refusals"].append((value.name, r.reason, time.monotonic() - t))
+        switching["end"] = time.monotonic_ns()
+
+    thread = threading.Thread(target=switcher)
+    thread.start()
+    ticks = run_paced(tick, 6.0, 100.0)  # 4 x 100 Hz: this test process keeps up (it reads 3 outputs per state)
+    thread.join(timeout=60)
+    client.wait_until(lambda: all(client.count(w, "fused") >= ticks for w in WHEELS), 30, proc, "every answer")
+    got = client.snapshot()
+    latency = {"before": [], "during": []}
+    for w in WHEELS:
+        assert sorted(r.stamp_ns for r in got[(w, "fused")]) == sorted(s for (ww, s) in sent if ww == w), w
+        for r in got[(w, "fused")]:
+            sent_ns = sent[(w, r.stamp_ns)]
+            phase = "during" if switching["start"] <= sent_ns <= switching["end"] else "before" \
+                if sent_ns < switching["start"] else None
+            if phase:
+                latency[phase].append((r.recv_ns - sent_ns) / 1e6)
+    p99 = {k: float(np.percentile(v, 99)) for k, v in latency.items()}
+    print(f"{ticks} ticks x 4 wheels, all answered; {switching['accepted']} switches, refused "
+          f"{[(n, round(s, 2)) for n, _, s in switching['refusals']]}; p99 latency before {p99['before']:.1f} ms, "
+          f"during the switching {p99['during']:.1f} ms ({len(latency['during'])} states)")
+    assert switching["accepted"] == 5 and len(switching["refusals"]) == 3, switching
+    assert all(s < 2.0 for _, _, s in switching["refusals"]), switching["refusals"]  # refused at once
+    # a bound, not "the usual p99": on this shared 2-core machine the switching (two builds, one of a file
+    # near the cap) raised it from 7-22 ms to 32-48 ms in the runs of 2026-12-17 (main: a FIFO hangs the node)
+    assert p99["during"] <= max(3 * p99["before"] + 10.0, 100.0), p99

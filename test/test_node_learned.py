@@ -29,10 +29,14 @@ N_STATES = 50
 DT_NS = 1_000_000
 
 
+MODEL_DIR: list = [None]
+
+
 @pytest.fixture(scope="module")
-def node():
+def node(tmp_path_factory):
     from tyre_node.ros.harness import ForceClient, NodeProcess
-    with NodeProcess(["-p", "wheels:=[fl, rr]", "-p", f"pacejka.tir_file:={TIR}",
+    MODEL_DIR[0] = tmp_path_factory.mktemp("models")  # model files may come from here (model_dirs)
+    with NodeProcess(["-p", "wheels:=[fl, rr]", "-p", f"pacejka.tir_file:={TIR}", "-p", f"model_dirs:={MODEL_DIR[0]}",
                       "-p", "fusion.method:=learned", "-p", f"fusion.checkpoint:={CHECKPOINT}",
                       "-p", "qos.depth:=1000", "-p", "diagnostics.period:=0.2"]) as proc:
         client = ForceClient(WHEELS)
@@ -122,8 +126,9 @@ def test_learned_output_equals_the_inference_module(node):
 
 
 @pytest.mark.timeout(90)
-def test_bad_checkpoints_are_refused_with_the_reason(node, tmp_path):
+def test_bad_checkpoints_are_refused_with_the_reason(node):
     proc, client = node
+    tmp_path = MODEL_DIR[0]
     broken = tmp_path / "broken.safetensors"
     shutil.copy(CHECKPOINT, broken)
     shutil.copy(CHECKPOINT.with_suffix(".json"), tmp_path / "broken.json")

@@ -256,7 +256,7 @@ def test_relative_paths_resolve_against_the_profile_folder(tmp_path):
     ('fusion.method: "learned"\n    fusion.checkpoint: ""', ["learned", "fusion.checkpoint"]),
     ('fusion.checkpoint: "no_such.safetensors"', ["fusion.checkpoint", "no_such.safetensors"]),
     # the default (learned) checkpoint was trained for the default tyre only
-    (f'pacejka.tir_file: "{MF61}"', ["trained for", "PacejkaBook_Defaults.tir", MF61.name]),
+    (f'pacejka.tir_file: "{MF61}"', ["trained for another tyre", MF61.name]),
     ('fusion.method: "magic"', ["fusion.method"]),
     ("fusion.linear.w: 1", ["fusion.linear.w"]),  # an integer where a float is declared
     ("fusion.linear.w: 1.5", ["fusion.linear.w"]),  # out of range

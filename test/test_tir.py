@@ -166,18 +166,18 @@ def test_pressure_unit_defaults_to_force_per_area():
     (MINIMAL.replace("UNLOADED_RADIUS = 0.3135\n", ""), "UNLOADED_RADIUS is missing"),
     (MINIMAL.replace("LONGVL = 16.7\n", ""), "LONGVL is missing"),
     (MINIMAL.replace("FITTYP = 61 $Magic Formula version\n", ""), "does not imply a Magic Formula version"),
-    (MINIMAL.replace("FITTYP = 61", "FITTYP = 7"), "FITTYP 7 is not supported"),
-    (MINIMAL.replace("FILE_VERSION = 3.0", "FILE_VERSION = 4"), "FILE_VERSION 4 is not supported"),
-    (MINIMAL.replace("FNOMIN = 4000", "FNOMIN = 4x00"), "FNOMIN: '4x00' is not a number"),
+    (MINIMAL.replace("FITTYP = 61", "FITTYP = 7"), "FITTYP is not supported"),
+    (MINIMAL.replace("FILE_VERSION = 3.0", "FILE_VERSION = 4"), "FILE_VERSION is not supported"),
+    (MINIMAL.replace("FNOMIN = 4000", "FNOMIN = 4x00"), "FNOMIN: the value is not a number: '4x00'"),
     (MINIMAL.replace("FNOMIN = 4000", "FNOMIN = 'heavy'"), "FNOMIN must be a number"),
     (MINIMAL.replace("FNOMIN = 4000", "FNOMIN = -4000"), "FNOMIN must be positive"),
-    (MINIMAL.replace("FNOMIN = 4000", "FNOMIN = nan"), "'nan' is not a number"),
+    (MINIMAL.replace("FNOMIN = 4000", "FNOMIN = nan"), "the value is not a number: 'nan'"),
     (MINIMAL.replace("[VERTICAL]", "[VERTICAL"), "malformed section header"),
     (MINIMAL.replace("FNOMIN = 4000", "FNOMIN 4000"), "expected 'KEY = value'"),
     (MINIMAL.replace("FNOMIN = 4000", "FNOMIN = 'unterminated"), "unterminated string"),
     (MINIMAL + "[X]\nFNOMIN = 5000\n", "FNOMIN is defined twice"),
-    (MINIMAL.replace("LENGTH = 'meter'", "LENGTH = 'furlong'"), "unknown LENGTH unit 'furlong'"),
-    (MINIMAL + "[SLIP_ANGLE_RANGE]\nALPMIN = 1\nALPMAX = -1\n", "ALPMIN (1) is above ALPMAX (-1)"),
+    (MINIMAL.replace("LENGTH = 'meter'", "LENGTH = 'furlong'"), "unknown LENGTH unit; known:"),
+    (MINIMAL + "[SLIP_ANGLE_RANGE]\nALPMIN = 1\nALPMAX = -1\n", "ALPMIN is above ALPMAX: 1 > -1"),
     (MINIMAL.replace("FNOMIN = 4000", "3FNOMIN = 4000"), "invalid parameter name"),
 ])
 def test_malformed_files_raise_with_file_and_line(tmp_path, bad, message):
@@ -246,14 +246,14 @@ def test_absurd_magnitudes_are_a_tir_error_naming_the_range(key, value):
     with pytest.raises(TirError) as info:
         parse_tir(text, path="big.tir")
     assert info.value.line == _line_of(text, f"{key} = {value}")
-    assert f"big.tir:{info.value.line}: {key} = " in str(info.value)
+    assert f"big.tir:{info.value.line}: {key} (SI" in str(info.value)
     assert "outside the physically sane range" in str(info.value)
 
 
 def test_sane_range_is_checked_in_si_after_units():
     # 4 kN is fine; 4 mN (a FORCE unit mix-up) is not
     assert parse_tir(MINIMAL.replace("FORCE = 'newton'", "FORCE = 'kN'").replace("FNOMIN = 4000", "FNOMIN = 4"))
-    with pytest.raises(TirError, match=r"FNOMIN = 0\.004 N .*\[1, 1e\+07\] N"):
+    with pytest.raises(TirError, match=r"FNOMIN \(SI.*\[1, 1e\+07\] N: 0\.004 N"):
         parse_tir(MINIMAL.replace("FORCE = 'newton'", "FORCE = 'mN'").replace("FNOMIN = 4000", "FNOMIN = 4"))
     with pytest.raises(ValueError, match="sane range"):
         parse_tir(MINIMAL).with_overrides(UNLOADED_RADIUS=1e200)
@@ -297,11 +297,11 @@ def test_lines_end_only_at_cr_lf(separator):
 @pytest.mark.parametrize("line, message", [
     ("LONGVL = " + "1" * 20_000 + "x", "is not a number"),
     ("LONGVL = 1." + "1" * 20_000 + "e" + "1" * 20_000 + "x", "is not a number"),
-    ("LONGVL = " + "1" * 500_000 + "e", "is not a number"),
+    ("LONGVL = " + "1" * 200_000 + "e", "is not a number"),
     ("[" + " " * 3_000 + "!", "malformed section header"),
-    ("[" + " \t" * 300_000 + "!", "malformed section header"),
-    ("[" + "A " * 300_000 + "junk] x", "malformed section header"),
-    ("NOTE = " + "'" + "x" * ((1 << 20) + 10), "longer than the"),
+    ("[" + " \t" * 100_000 + "!", "malformed section header"),
+    ("[" + "A " * 100_000 + "junk] x", "malformed section header"),
+    ("NOTE = " + "'" + "x" * ((256 << 10) + 10), "longer than the"),
 ])
 def test_long_malformed_lines_are_refused_in_linear_time(line, message):
     """The old patterns took ~20 s on the 20 000 digits and ~40 s on the 3 000 blanks here (O(n^2),
@@ -331,5 +331,39 @@ def test_oversized_file_is_refused(tmp_path):
     with open(path, "wb") as stream:
         stream.write(MINIMAL.encode())
         stream.truncate(tir.MAX_FILE_BYTES + 10)  # sparse: NULs are never read past the cap
-    with pytest.raises(TirError, match="larger than the 2097152 byte limit"):
+    with pytest.raises(TirError, match="larger than the 524288 byte limit"):
         read_tir(path)
+
+
+SECRET = "S3cr3tC0ntent"  # noqa: S105 - planted content a refusal must never echo
+SECRET_PLACES = [
+    ("a line with no '='", lambda t: t + f"root:{SECRET}:19000:0:99999:7:::\n"),
+    ("an unknown key's value", lambda t: t + f"[X]\nNOTE = {SECRET}x!\n"),
+    ("a known key's value", lambda t: t.replace("FNOMIN = 4000", f"FNOMIN = {SECRET}")),
+    ("a quoted value", lambda t: t.replace("FNOMIN = 4000", f"FNOMIN = '{SECRET}'")),
+    ("an unterminated string", lambda t: t.replace("FNOMIN = 4000", f"FNOMIN = '{SECRET}")),
+    ("text after a string", lambda t: t.replace("LENGTH = 'meter'", f"LENGTH = 'meter' {SECRET}")),
+    ("a unit", lambda t: t.replace("LENGTH = 'meter'", f"LENGTH = '{SECRET}'")),
+    ("a section header", lambda t: t + f"[{SECRET}\n"),
+    ("a parameter name", lambda t: t + f"3{SECRET} = 1\n"),
+    ("a key defined twice", lambda t: t + f"[X]\n{SECRET} = 1\n{SECRET} = 2\n"),
+    ("a number", lambda t: t.replace("FNOMIN = 4000", "FNOMIN = 31337e999")),
+    ("a format", lambda t: t.replace("FITTYP = 61 $Magic Formula version\n", f"PROPERTY_FILE_FORMAT = '{SECRET}'\n")),
+    ("a long line", lambda t: t + f"NOTE = '{SECRET}" + "x" * (256 << 10) + "'\n"),
+    ("a FITTYP", lambda t: t.replace("FITTYP = 61", "FITTYP = 31337")),
+    ("a range", lambda t: t + "[SLIP_ANGLE_RANGE]\nALPMIN = 31337\nALPMAX = -1\n"),
+    ("a scale", lambda t: t.replace("FNOMIN = 4000", "FNOMIN = 31337e3")),
+]
+
+
+@pytest.mark.parametrize("where, plant", SECRET_PLACES, ids=[w for w, _ in SECRET_PLACES])
+def test_a_refusal_reason_never_echoes_the_file_content(where, plant):
+    """Issue 14 defect 3: a node's refusal quoted the first line of /etc/shadow. `TirError.reason`
+    (what the node's refusal says) names the file, the line and what is wrong, never what the file
+    holds there; `str()` (for `tyre mf`, the file's own user) still shows it."""
+    with pytest.raises(TirError) as info:
+        parse_tir(plant(MINIMAL), path="/some/file.tir")
+    reason = info.value.reason
+    assert reason.startswith("/some/file.tir"), reason
+    assert SECRET.upper() not in reason.upper() and "31337" not in reason.replace(".", ""), (where, reason)
+    assert str(info.value).startswith(reason) and len(str(info.value)) > len(reason)  # the owner's view

@@ -34,6 +34,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass
@@ -120,6 +121,33 @@ def _cached_type_name(cls: type) -> str | None:
     return f"{module[0]}/msg/{cls.__name__}" if len(module) >= 2 and module[1] == "msg" else None
 
 
+class RecordDirError(ValueError):
+    """A recording folder that cannot be written; the message names it and says why."""
+
+
+def writable_folder(text: str) -> Path:
+    """The folder `text` names (`~` expanded), made if it does not exist, and shown to be writable
+    by creating and removing a probe file in it. RecordDirError with the reason otherwise (an empty
+    name, an unknown ~user, a name too long, a regular file or device, a read-only or virtual file
+    system such as /proc); nothing else escapes."""
+    if not text:
+        raise RecordDirError("the recording folder is empty")
+    try:
+        folder = Path(text).expanduser()
+        if folder.exists() and not folder.is_dir():
+            raise RecordDirError(f"{text}: not a folder")
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".tyre_node_probe_", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except RecordDirError:
+        raise
+    except (OSError, RuntimeError, ValueError) as exc:  # RuntimeError: expanduser of an unknown ~user
+        why = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+        raise RecordDirError(f"{text}: cannot be written: {why}") from None
+    return folder
+
+
 def _recording_folder(directory: Path) -> Path:
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     candidate, n = directory / stamp, 1
@@ -190,10 +218,12 @@ class Recorder:
         if self._proc is not None or self._state != "stopped":
             raise RuntimeError("recorder already started")
         self._state = "recording"
-        self._folder = _recording_folder(self.cfg.directory)
         try:
+            self._folder = _recording_folder(self.cfg.directory)
             self._folder.mkdir(parents=True)
-        except OSError as exc:
+        except OSError as exc:  # e.g. ENAMETOOLONG from the name check itself
+            if self._folder is None:
+                self._folder = self.cfg.directory
             self._set_error(f"cannot write {self._folder}: {exc.strerror or exc} (recording paused, retried "
                             f"every {self.cfg.flush_period_s:g} s; messages meanwhile are dropped)")
         try:

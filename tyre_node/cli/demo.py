@@ -345,7 +345,10 @@ def stage_train(children, s: Settings, env, bags: Sequence[Path], report) -> Pat
 def stage_deploy(children, monitor, s: Settings, env, checkpoint: Path, report):
     record_dir = s.out / "bags" / "held_out"
     # the live RMSE window covers the whole held-out run, so it compares with the offline metrics
-    node = start_node(children, monitor, s, "node-serve", record_dir, env, ["diagnostics.rmse_window:=1000000"])
+    # the checkpoint was just trained into the demo's output folder: the node may load model files only
+    # from its profile's folder, the package share and model_dirs (set at start, read-only)
+    node = start_node(children, monitor, s, "node-serve", record_dir, env,
+                      ["diagnostics.rmse_window:=1000000", f"model_dirs:={checkpoint.parent}"])
     before = monitor.get_parameters(["fusion.method", "fusion.checkpoint"])
     changes = [("fusion.checkpoint", str(checkpoint)), ("fusion.method", "learned")]
     print(f"    node serves fused = {before['fusion.method']} (checkpoint {before['fusion.checkpoint'] or 'none'}); "

@@ -127,7 +127,7 @@ def load_learned(cfg: NodeConfig, profile_dirs: Sequence[Path],
         return None
     try:
         from tyre_node.fusion.inference import load_fusion
-        path = resolve_model_path(cfg.fusion_checkpoint, profile_dirs)
+        path = resolve_model_path(cfg.fusion_checkpoint, profile_dirs, cfg.model_dirs)
         learned = load_fusion(path)
     except Exception as exc:  # noqa: BLE001 - CheckpointError, OSError, ...: an untrusted file
         raise ModelBuildError(f"fusion.checkpoint: {exc}") from None
@@ -135,8 +135,8 @@ def load_learned(cfg: NodeConfig, profile_dirs: Sequence[Path],
     sha = trained_on.get("sha256") if isinstance(trained_on, dict) else None
     if sha and sha != tyre.sha256:
         raise ModelBuildError(
-            f"fusion.checkpoint {path.name} was trained for {trained_on.get('name', '?')} "
-            f"(sha256 {str(sha)[:12]}), not the active tyre {tyre.name} ({tyre.sha256[:12]}); "
+            f"fusion.checkpoint {path.name} was trained for another tyre than the active one, "
+            f"{tyre.name} ({tyre.sha256[:12]}); "
             "set fusion.method to linear, sigmoid, pacejka or brush, or fusion.checkpoint to one "
             "trained for this tyre (`tyre train`)")
     return learned
@@ -156,9 +156,11 @@ def build_physics(cfg: NodeConfig, profile_dirs: Sequence[Path]) -> Physics:
 
 def _build_physics(cfg: NodeConfig, profile_dirs: Sequence[Path]) -> Physics:
     try:
-        tir_path = resolve_model_path(cfg.tir_file, profile_dirs)
+        tir_path = resolve_model_path(cfg.tir_file, profile_dirs, cfg.model_dirs)
         tyre = read_tir(tir_path)
-    except (ConfigError, TirError, OSError, UnicodeDecodeError) as exc:
+    except TirError as exc:
+        raise ModelBuildError(f"pacejka.tir_file: {exc.reason}") from None  # never the file's content
+    except (ConfigError, OSError, UnicodeDecodeError) as exc:
         raise ModelBuildError(f"pacejka.tir_file: {exc}") from None
     try:
         mf = MagicFormula(tyre, use_mode=cfg.use_mode)
@@ -234,7 +236,7 @@ def checkpoint_sha256(cfg: NodeConfig, profile_dirs: Sequence[Path]) -> str:
         return ""
     from tyre_node.fusion.checkpoint import CheckpointError, read_checkpoint_bytes
     try:
-        path = resolve_model_path(cfg.fusion_checkpoint, profile_dirs)
+        path = resolve_model_path(cfg.fusion_checkpoint, profile_dirs, cfg.model_dirs)
         return hashlib.sha256(read_checkpoint_bytes(path)).hexdigest()
     except (ConfigError, CheckpointError) as exc:
         raise ModelBuildError(f"fusion.checkpoint: {exc}") from None

@@ -4,11 +4,13 @@ an immutable `NodeConfig`; and profile path resolution.
 Parameter names are fixed by issue 3 (outside checks use them). Float parameters must be given
 as floats in YAML (`1.0`, not `1`): ROS parameters are strictly typed.
 
-Relative file paths (`pacejka.tir_file`, `fusion.checkpoint`) resolve against the folder of
-each `--params-file` given (last first), then against the package's config folder (the
-source tree's `config/` when run from a checkout, `share/tyre_node/config/` when installed),
-then against the package share itself (so `config/tyres/...` works too). `record.dir` is a
-place to write, so it is relative to the working directory instead.
+Model files (`pacejka.tir_file`, `fusion.checkpoint`) come only from these folders, in this
+search order for a relative path: the folder of each `--params-file` given (last first), the
+folders of the read-only `model_dirs` parameter (set at start, ':'-separated), the package's
+config folder (the source tree's `config/` in a checkout, `share/tyre_node/config/` when
+installed), then the package share itself (so `config/tyres/...` works too). An absolute path
+must lie inside one of them; a relative one may not climb out (`..`). `record.dir` is a place to
+write, so it is relative to the working directory instead.
 
 The built-in defaults are those of the default profile, `config/tyre_node.yaml`: a node
 started with no params file serves the shipped learned checkpoint and records into `bags/`.
@@ -16,6 +18,7 @@ started with no params file serves the shipped learned checkpoint and records in
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -52,6 +55,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("wheels", list(contract.WHEELS), f"wheel names; topics are {contract.wheel_stream('<w>')}/...",
               read_only=True),
     ParamSpec("frame_prefix", contract.DEFAULT_FRAME_PREFIX, "output header.frame_id = frame_prefix + wheel name"),
+    ParamSpec("model_dirs", "", "more folders model files (.tir, checkpoints) may come from, separated by ':', "
+              "besides the profile's folder and the package share (read-only: set at start)", read_only=True),
     ParamSpec("qos.depth", 100, "history depth of every subscription and publisher (reliable QoS)",
               1, 100000, read_only=True),
     ParamSpec("diagnostics.period", 1.0, "seconds between /diagnostics messages", 0.05, 3600.0,
@@ -120,7 +125,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               1.0, MAX_F),
     # recording (issue 4)
     ParamSpec("record.enabled", True, "record inputs, outputs, /diagnostics, parameter events"),
-    ParamSpec("record.dir", "bags", "folder for recordings (relative: the working directory)"),
+    ParamSpec("record.dir", "bags", "folder for recordings (relative: the working directory); one that "
+              "cannot be written is refused"),
     ParamSpec("record.max_bytes", 512 * 1024 * 1024, "rotate a file above this size", 1024, 2**62),
     ParamSpec("record.max_duration", 3600.0, "rotate a file after this many seconds", 0.1, 1.0e9),
     ParamSpec("record.flush_period", 0.5, "seconds between chunk flushes to disk", 0.01, 60.0),
@@ -146,6 +152,7 @@ class NodeConfig:
     """Every parameter value, validated. `values` keeps the raw name -> value map (for provenance)."""
     wheels: tuple[str, ...]
     frame_prefix: str
+    model_dirs: tuple[str, ...]
     tir_file: str
     use_mode: int
     pacejka_transient: bool
@@ -200,6 +207,10 @@ def config_from_values(values: Mapping[str, Any]) -> NodeConfig:
             raise ConfigError(f"{name}={value!r} is not one of {', '.join(spec.choices)}")
     wheels = tuple(v["wheels"])
     _check_wheels(wheels)
+    for name in ("frame_prefix", "pacejka.tir_file", "fusion.checkpoint", "record.dir", "model_dirs"):
+        _check_text(name, v[name])
+    if not v["record.dir"]:
+        raise ConfigError("record.dir is empty (give a folder; record.enabled:=false stops recording)")
     brush = (v["brush.cpx"], v["brush.cpy"], v["brush.a"], v["brush.mu_x"], v["brush.mu_y"])
     if v["brush.mode"] == "explicit" and min(brush) <= 0.0:
         raise ConfigError("brush.mode=explicit needs brush.cpx, brush.cpy, brush.a, brush.mu_x and "
@@ -210,7 +221,8 @@ def config_from_values(values: Mapping[str, Any]) -> NodeConfig:
     if not v["pacejka.tir_file"]:
         raise ConfigError("pacejka.tir_file is empty")
     return NodeConfig(
-        wheels=wheels, frame_prefix=v["frame_prefix"], tir_file=v["pacejka.tir_file"],
+        wheels=wheels, frame_prefix=v["frame_prefix"], model_dirs=_model_dirs(v["model_dirs"]),
+        tir_file=v["pacejka.tir_file"],
         use_mode=int(v["pacejka.use_mode"]), pacejka_transient=bool(v["pacejka.transient"]),
         transient_max_gap=float(v["transient.max_gap"]), brush_mode=v["brush.mode"],
         brush_explicit=tuple(float(b) for b in brush), fusion_method=v["fusion.method"],
@@ -258,6 +270,25 @@ def _check_type(name: str, default: Any, value: Any) -> None:
                           f"(write floats with a decimal point), got {value!r}")
 
 
+MAX_TEXT_CHARS = 4096  # a path or prefix longer than PATH_MAX is garbage
+
+
+def _check_text(name: str, value: str) -> None:
+    """A text parameter that becomes a file name or a frame_id: no NUL, valid UTF-8, bounded."""
+    if "\0" in value:
+        raise ConfigError(f"{name} contains a NUL character")
+    if len(value) > MAX_TEXT_CHARS:
+        raise ConfigError(f"{name} is {len(value)} characters long, more than {MAX_TEXT_CHARS}")
+    try:
+        value.encode("utf-8")
+    except UnicodeEncodeError:
+        raise ConfigError(f"{name} is not valid UTF-8 text") from None
+
+
+def _model_dirs(text: str) -> tuple[str, ...]:
+    return tuple(part for part in text.split(":") if part)
+
+
 def _check_wheels(wheels: Sequence[str]) -> None:
     if not wheels:
         raise ConfigError("wheels is empty")
@@ -278,27 +309,54 @@ def params_files_from_ros_args(ros_args: Sequence[str]) -> list[Path]:
     return files
 
 
-def resolve_model_path(value: str, profile_dirs: Sequence[Path]) -> Path:
-    """Find a model file named in a profile: absolute -> itself; relative -> each profile's folder
-    (last given first), then the package's config/, then the package share. Raises ConfigError
-    listing where it looked. The working directory is never searched: a node behaves the same
-    wherever it is started."""
-    from tyre_node.resources import resolve_resource
+def model_folders(profile_dirs: Sequence[Path], model_dirs: Sequence[str] = ()) -> list[Path]:
+    """The folders model files may come from, in search order: each profile's folder (last given
+    first), the `model_dirs` folders, the package's config/, then the package share itself."""
+    from tyre_node.resources import ResourceNotFound, package_share
 
-    path = Path(value).expanduser()
-    if path.is_absolute():
-        if not path.is_file():
-            raise ConfigError(f"{value}: no such file")
-        return path
-    looked: list[str] = []
-    for base in reversed(list(profile_dirs)):
-        candidate = base / path
-        if candidate.is_file():
-            return candidate.resolve()
-        looked.append(str(candidate))
-    for share_relative in (Path("config") / path, path):
-        try:
-            return Path(resolve_resource(str(share_relative))).resolve()
-        except (FileNotFoundError, ValueError, OSError) as exc:
-            looked.append(str(exc))
-    raise ConfigError(f"{value}: not found (looked in: {'; '.join(looked)})")
+    folders = [Path(p) for p in reversed(list(profile_dirs))] + [Path(d) for d in model_dirs]
+    try:
+        share = package_share()
+        folders += [share / "config", share]
+    except ResourceNotFound:
+        pass
+    return [Path(os.path.abspath(f)) for f in folders]
+
+
+def resolve_model_path(value: str, profile_dirs: Sequence[Path], model_dirs: Sequence[str] = ()) -> Path:
+    """The model file a parameter names, only from the folders of `model_folders`: an absolute path
+    must lie inside one of them, a relative one is looked for in each, in order, and may not climb
+    out of it (`..`). Anything else raises ConfigError, which names the path and what is wrong and
+    never the file's content. The working directory is never searched: a node behaves the same
+    wherever it is started. Only names are checked here (stat, never open: a FIFO cannot block);
+    the file itself is read with `tyre_node.files`."""
+    folders = model_folders(profile_dirs, model_dirs)
+    if not value or "\0" in value:
+        raise ConfigError(f"{value!r}: not a file name")
+    path = Path(value)
+    candidates = [path] if path.is_absolute() else [folder / path for folder in folders]
+    for candidate in candidates:
+        normal = Path(os.path.normpath(candidate))
+        if not any(_inside(normal, folder) for folder in folders):
+            continue
+        if _exists(normal):
+            return normal  # what kind of file it is, the reader checks on the open descriptor
+    where = "; ".join(str(f) for f in folders)
+    if path.is_absolute() and not any(_inside(Path(os.path.normpath(path)), f) for f in folders):
+        raise ConfigError(f"{value}: outside the folders model files may come from ({where}); "
+                          "add its folder to the read-only parameter model_dirs at start")
+    if not path.is_absolute() and ".." in path.parts:
+        raise ConfigError(f"{value}: a relative model path may not climb out of its folder (looked in: {where})")
+    raise ConfigError(f"{value}: not found (looked in: {where})")
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    return path == folder or folder in path.parents
+
+
+def _exists(path: Path) -> bool:
+    try:
+        os.stat(path)  # a stat never blocks, even on a FIFO
+    except (OSError, ValueError):  # e.g. ENOENT, ENAMETOOLONG: not a file this node can open
+        return False
+    return True

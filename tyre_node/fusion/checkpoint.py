@@ -167,8 +167,8 @@ def _decode(path: Path, blob: bytes, sidecar: Callable[[str], dict[str, Any]]) -
     digest = hashlib.sha256(blob).hexdigest()
     info = sidecar(digest)
     if info.get("unmeasured", []) != list(unmeasured):
-        raise CheckpointError(f"{sidecar_path(path)}: unmeasured channels {info.get('unmeasured')} differ from "
-                              f"the weights' {list(unmeasured)}")
+        raise CheckpointError(f"{sidecar_path(path)}: its unmeasured channels differ from the weights' "
+                              f"{list(unmeasured)}")
     return Checkpoint(path, {k: v.astype(np.float64) for k, v in tensors.items()}, hidden, digest, info, unmeasured)
 
 
@@ -182,7 +182,7 @@ def _parse_unmeasured(path: Path, text: Any) -> tuple[str, ...]:
         names = None
     if (not isinstance(names, list) or not all(isinstance(n, str) and n in OUTPUTS for n in names)
             or len(set(names)) != len(names) or len(names) >= len(OUTPUTS)):
-        raise CheckpointError(f"{path}: invalid unmeasured channels {text!r} (a list of at most "
+        raise CheckpointError(f"{path}: invalid unmeasured channels (a list of at most "
                               f"{len(OUTPUTS) - 1} of {list(OUTPUTS)})")
     return tuple(ch for ch in OUTPUTS if ch in names)
 
@@ -240,17 +240,17 @@ def _error_position(err: UnicodeDecodeError | json.JSONDecodeError) -> int:
 
 def _check_metadata(path: Path, metadata: dict[str, Any]) -> None:
     if metadata.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: format {metadata.get('format')!r} is not {FORMAT!r}")
+        raise CheckpointError(f"{path}: the format is not {FORMAT!r}")
     if metadata.get("architecture") != ARCHITECTURE:
-        raise CheckpointError(f"{path}: architecture {metadata.get('architecture')!r} is not {ARCHITECTURE!r}")
+        raise CheckpointError(f"{path}: the architecture is not {ARCHITECTURE!r}")
     for key, ours in (("features", FEATURES), ("outputs", OUTPUTS)):
         try:
             theirs = json.loads(metadata.get(key, "null"))
         except (TypeError, json.JSONDecodeError):
             theirs = None
         if theirs != list(ours):
-            raise CheckpointError(f"{path}: incompatible {key}: the checkpoint has {theirs}, "
-                                  f"this tyre_node builds {list(ours)}")
+            raise CheckpointError(f"{path}: incompatible {key}: the checkpoint's differ from the ones "
+                                  f"this tyre_node builds, {list(ours)}")
 
 
 def _parse_hidden(path: Path, text: Any) -> tuple[int, ...]:
@@ -260,7 +260,8 @@ def _parse_hidden(path: Path, text: Any) -> tuple[int, ...]:
         hidden = None
     if (not isinstance(hidden, list) or not 1 <= len(hidden) <= MAX_HIDDEN_LAYERS
             or not all(isinstance(h, int) and 1 <= h <= MAX_HIDDEN_WIDTH for h in hidden)):
-        raise CheckpointError(f"{path}: invalid hidden layer sizes {text!r}")
+        raise CheckpointError(f"{path}: invalid hidden layer sizes (1..{MAX_HIDDEN_LAYERS} widths of "
+                              f"1..{MAX_HIDDEN_WIDTH})")
     return tuple(hidden)
 
 
@@ -270,14 +271,14 @@ def _load_tensors(path: Path, blob: bytes) -> dict[str, np.ndarray]:
     try:
         return load(blob)
     except Exception as err:  # noqa: BLE001 — safetensors raises several types for malformed files
-        raise CheckpointError(f"{path}: corrupt safetensors data: {err}") from None
+        raise CheckpointError(f"{path}: corrupt safetensors data ({type(err).__name__})") from None
 
 
 def _check_tensors(path: Path, tensors: dict[str, np.ndarray], hidden: tuple[int, ...]) -> None:
     expected = {**mlp_shapes(hidden), **CONSTANT_TENSORS}
     if set(tensors) != set(expected):
         missing, extra = sorted(set(expected) - set(tensors)), sorted(set(tensors) - set(expected))
-        raise CheckpointError(f"{path}: wrong tensors (missing {missing}, unexpected {extra})")
+        raise CheckpointError(f"{path}: wrong tensors (missing {missing}, {len(extra)} unexpected)")
     for name, shape in expected.items():
         t = tensors[name]
         if t.dtype not in (np.float32, np.float64):
@@ -304,7 +305,7 @@ def _parse_sidecar(side: Path, blob: bytes, digest: str, path: Path) -> dict[str
     try:
         info = json.loads(blob.decode("utf-8"))
     except UnicodeDecodeError as err:
-        raise CheckpointError(f"{side}: metadata is not UTF-8 text: {err}") from None
+        raise CheckpointError(f"{side}: metadata is not UTF-8 text (byte {err.start})") from None
     except json.JSONDecodeError as err:
         raise CheckpointError(f"{side}: corrupt JSON metadata: {err}") from None
     except RecursionError:
@@ -312,8 +313,8 @@ def _parse_sidecar(side: Path, blob: bytes, digest: str, path: Path) -> dict[str
     if not isinstance(info, dict):
         raise CheckpointError(f"{side}: metadata is not a JSON object")
     if info.get("weights_sha256") != digest:
-        raise CheckpointError(f"{path}: sha256 {digest[:12]}... does not match {side.name} "
-                              f"({str(info.get('weights_sha256'))[:12]}...): weights modified or metadata stale")
+        raise CheckpointError(f"{path}: sha256 {digest[:12]}... does not match the weights_sha256 of "
+                              f"{side.name}: weights modified or metadata stale")
     if info.get("features") != list(FEATURES):
-        raise CheckpointError(f"{side}: feature list {info.get('features')} differs from the weights'")
+        raise CheckpointError(f"{side}: its feature list differs from the weights', {list(FEATURES)}")
     return info

@@ -39,12 +39,15 @@ __all__ = ["TirError", "TyreProperties", "read_tir", "parse_tir", "MFEVAL_DEFAUL
 
 
 class TirError(ValueError):
-    """A .tir file that cannot be read. ``str()`` gives ``file:line: what is wrong``."""
+    """A .tir file that cannot be read. ``str()`` gives ``file:line: what is wrong: what the file
+    says there`` (for the file's owner, e.g. `tyre mf`); ``reason`` the same without the file's
+    content (``shown``), for a node's refusal, which any peer on the DDS domain can read."""
 
-    def __init__(self, path: str, line: int | None, message: str) -> None:
-        self.path, self.line, self.message = path, line, message
+    def __init__(self, path: str, line: int | None, message: str, shown: str = "") -> None:
+        self.path, self.line, self.message, self.shown = path, line, message, shown
         where = f"{path}:{line}" if line else path
-        super().__init__(f"{where}: {message}")
+        self.reason = f"{where}: {message}"
+        super().__init__(f"{self.reason}: {shown}" if shown else self.reason)
 
 
 # MFeval 4.0 readTIR.m defaults for parameters a file may omit (SI units). Values that are strings
@@ -119,6 +122,9 @@ MFEVAL_DEFAULTS: dict[str, float] = {
 }
 
 REQUIRED_KEYS = ("FNOMIN", "UNLOADED_RADIUS", "LONGVL")
+# names a refusal may quote besides MFEVAL_DEFAULTS and _DIMENSIONS (they are not the file's content)
+_KNOWN_WORDS = frozenset({*REQUIRED_KEYS, "FITTYP", "FILE_VERSION", "FILE_TYPE", "FILE_FORMAT", "PROPERTY_FILE_FORMAT",
+                          "TYRESIDE", "LENGTH", "FORCE", "ANGLE", "MASS", "TIME", "PRESSURE"})
 _POSITIVE_KEYS = ("FNOMIN", "UNLOADED_RADIUS", "LONGVL", "NOMPRES", "VERTICAL_STIFFNESS")
 # Physically sane SI bounds (inclusive) for the scale parameters the equations divide by, square or
 # take logs of: from a small robot tyre to the largest mining-truck tyre, with margin. Outside them a
@@ -130,11 +136,14 @@ SANE_RANGES: Mapping[str, tuple[float, float, str]] = MappingProxyType({
     "LONGVL": (1.0e-2, 1.0e3, "m/s"),
     "NOMPRES": (1.0e3, 1.0e8, "Pa"),
 })
-# Real .tir files are tens of kB with lines under 200 characters; the caps bound memory, parse time
-# (2 MiB parse in about 30 ms) and the size of error messages, and are far above anything a tyre file
-# needs. Comment lines are skipped unread, so only the file cap applies to them.
-MAX_FILE_BYTES = 2 * 1024 * 1024
-MAX_LINE_CHARS = 1024 * 1024
+# Real .tir files are tens of kB (the largest shipped one 26 kB) with lines under 200 characters; the
+# caps bound memory, parse time and the size of error messages, and are far above anything a tyre file
+# needs. The file cap also bounds what a model switch costs the node's serving thread: the parse runs
+# in another thread but holds the GIL, and a 2 MiB file of parameters raised the p99 latency of 4
+# wheels x 200 Hz to about 1 s while it was parsed; 512 KiB parse in about 0.15 s. Comment lines are
+# skipped unread, so only the file cap applies to them.
+MAX_FILE_BYTES = 512 * 1024
+MAX_LINE_CHARS = 256 * 1024
 _RANGES = (("FZMIN", "FZMAX"), ("KPUMIN", "KPUMAX"), ("ALPMIN", "ALPMAX"), ("CAMMIN", "CAMMAX"),
            ("PRESMIN", "PRESMAX"))
 
@@ -286,7 +295,7 @@ def parse_tir(source: str | bytes, path: str = "<string>") -> TyreProperties:
     """Parse .tir content (bytes or text). ``path`` is only used in messages and provenance."""
     data = source.encode("utf-8") if isinstance(source, str) else bytes(source)
     if len(data) > MAX_FILE_BYTES:
-        raise TirError(path, None, f"cannot read file: larger than {MAX_FILE_BYTES // 2**20} MiB, "
+        raise TirError(path, None, f"cannot read file: larger than the {MAX_FILE_BYTES} byte limit, "
                                    "not a .tir file")
     text = _decode(path, data)
     raw, strings, units, key_lines = _scan(path, text)
@@ -332,7 +341,7 @@ def _scan(path: str, text: str) -> tuple[dict[str, float], dict[str, str], dict[
             continue
         if len(line) > MAX_LINE_CHARS:
             raise TirError(path, lineno, f"line of {len(line)} characters is longer than the "
-                                         f"{MAX_LINE_CHARS} a .tir line may have: {_show(line)}")
+                                         f"{MAX_LINE_CHARS} a .tir line may have", _show(line))
         if line[0] == "[":
             section = _section_name(path, lineno, line)
             in_table = section in _TABLE_SECTIONS
@@ -341,17 +350,17 @@ def _scan(path: str, text: str) -> tuple[dict[str, float], dict[str, str], dict[
             in_table = True  # a '{...}' header starts table data, which runs to the next section
             continue
         if "=" not in line:
-            raise TirError(path, lineno, f"expected 'KEY = value', got {_show(line)}")
+            raise TirError(path, lineno, "expected 'KEY = value'", _show(line))
         key, value_text = (part.strip() for part in line.split("=", 1))
         if not _KEY_RE.match(key):
-            raise TirError(path, lineno, f"invalid parameter name {_show(key)}")
+            raise TirError(path, lineno, "invalid parameter name", _show(key))
         key = key.upper()
         value = _value(path, lineno, key, value_text)
         if value is None:
             continue  # 'KEY =' with no value: TNO writes these for unused entries; treated as absent
         if section == "UNITS" and key in _UNIT_KEYS:
             if not isinstance(value, str):
-                raise TirError(path, lineno, f"[UNITS] {key} must be a quoted unit name, got {value!r}")
+                raise TirError(path, lineno, f"[UNITS] {key} must be a quoted unit name", repr(value))
             first = key_lines.get(f"UNITS.{key}")
             if first is not None:
                 raise TirError(path, lineno, f"[UNITS] {key} is defined twice (first on line {first})")
@@ -359,11 +368,12 @@ def _scan(path: str, text: str) -> tuple[dict[str, float], dict[str, str], dict[
             key_lines[f"UNITS.{key}"] = lineno
             continue
         if key in numbers or key in strings:
-            raise TirError(path, lineno, f"{key} is defined twice (first on line {key_lines[key]})")
+            raise TirError(path, lineno, f"{_known(key)} is defined twice (first on line {key_lines[key]})",
+                           key)
         key_lines[key] = lineno
         if isinstance(value, str):
             if key in MFEVAL_DEFAULTS or key == "FITTYP":
-                raise TirError(path, lineno, f"{key} must be a number, got {_show(value)}")
+                raise TirError(path, lineno, f"{key} must be a number", _show(value))
             strings[key] = value
         else:
             numbers[key] = value
@@ -378,8 +388,14 @@ def _section_name(path: str, lineno: int, line: str) -> str:
     name = line[1:end].strip() if end > 0 else ""
     rest = line[end + 1:].strip() if end > 0 else ""
     if not _SECTION_NAME_RE.match(name) or (rest and rest[0] not in "$!"):
-        raise TirError(path, lineno, f"malformed section header {_show(line)}")
+        raise TirError(path, lineno, "malformed section header", _show(line))
     return name.upper()
+
+
+def _known(key: str) -> str:
+    """`key` if it is a parameter this reader knows (its name is then no content of the file),
+    else "a parameter"."""
+    return key if key in MFEVAL_DEFAULTS or key in _DIMENSIONS or key in _KNOWN_WORDS else "a parameter"
 
 
 def _show(text: str, limit: int = 60) -> str:
@@ -393,10 +409,10 @@ def _value(path: str, lineno: int, key: str, text: str) -> float | str | None:
         quote = text[0]
         end = text.find(quote, 1)
         if end < 0:
-            raise TirError(path, lineno, f"{key}: unterminated string {_show(text)}")
+            raise TirError(path, lineno, f"{_known(key)}: unterminated string", _show(text))
         rest = text[end + 1:].strip()
         if rest and rest[0] not in "$!":
-            raise TirError(path, lineno, f"{key}: unexpected text {_show(rest)} after the string")
+            raise TirError(path, lineno, f"{_known(key)}: unexpected text after the string", _show(rest))
         return text[1:end].strip()
     value = text.split("$", 1)[0].strip()
     if not value:
@@ -404,10 +420,10 @@ def _value(path: str, lineno: int, key: str, text: str) -> float | str | None:
     if _NUMBER_RE.match(value):
         number = float(value.replace("D", "E").replace("d", "e"))
         if not math.isfinite(number):
-            raise TirError(path, lineno, f"{key}: value {_show(value)} is not finite")
+            raise TirError(path, lineno, f"{_known(key)}: the value is not finite", _show(value))
         return number
     if key in MFEVAL_DEFAULTS or key == "FITTYP" or not _WORD_RE.match(value):
-        raise TirError(path, lineno, f"{key}: {_show(value)} is not a number")
+        raise TirError(path, lineno, f"{_known(key)}: the value is not a number", _show(value))
     return value  # an unquoted word such as TYRESIDE = LEFT
 
 
@@ -421,7 +437,7 @@ def _unit_factors(path: str, units: Mapping[str, str], key_lines: Mapping[str, i
         unit = units[name].strip().lower().replace(" ", "_")
         if unit not in table:
             raise TirError(path, key_lines.get(f"UNITS.{name}"),
-                           f"unknown {name} unit {_show(units[name])}; known: {', '.join(sorted(table))}")
+                           f"unknown {name} unit; known: {', '.join(sorted(table))}", _show(units[name]))
         factors.append(table[unit])
     if math.isnan(factors[_P]):
         factors[_P] = factors[_F] / factors[_L] ** 2  # no PRESSURE entry: force per area
@@ -444,19 +460,19 @@ def _fittyp(path: str, raw: Mapping[str, float], strings: Mapping[str, str],
     version = raw.get("FILE_VERSION")
     if version is not None and version not in _SUPPORTED_FILE_VERSIONS:
         raise TirError(path, key_lines.get("FILE_VERSION"),
-                       f"FILE_VERSION {version:g} is not supported (only 2 and 3)")
+                       "FILE_VERSION is not supported (only 2 and 3)", f"{version:g}")
     if "FITTYP" in raw:
         fittyp = raw["FITTYP"]
         if fittyp != int(fittyp) or int(fittyp) not in _FITTYP_VERSION:
             raise TirError(path, key_lines.get("FITTYP"),
-                           f"FITTYP {fittyp:g} is not supported (5, 6, 21 = MF 5.2; 61 = MF 6.1; 62 = MF 6.2)")
+                           "FITTYP is not supported (5, 6, 21 = MF 5.2; 61 = MF 6.1; 62 = MF 6.2)", f"{fittyp:g}")
         return int(fittyp)
     fmt = strings.get("PROPERTY_FILE_FORMAT", "").upper()
     if fmt in _FORMAT_FITTYP:
         return _FORMAT_FITTYP[fmt]
     raise TirError(path, key_lines.get("PROPERTY_FILE_FORMAT"),
-                   "no FITTYP, and PROPERTY_FILE_FORMAT "
-                   f"{strings.get('PROPERTY_FILE_FORMAT', '(missing)')!r} does not imply a Magic Formula version")
+                   "no FITTYP, and PROPERTY_FILE_FORMAT does not imply a Magic Formula version",
+                   repr(strings.get('PROPERTY_FILE_FORMAT', '(missing)')))
 
 
 def _validate(path: str, params: Mapping[str, float], key_lines: Mapping[str, int] | None) -> None:
@@ -465,14 +481,14 @@ def _validate(path: str, params: Mapping[str, float], key_lines: Mapping[str, in
 
     for key in _POSITIVE_KEYS:
         if not params[key] > 0.0:
-            raise TirError(path, line(key), f"{key} must be positive, got {params[key]:g}")
+            raise TirError(path, line(key), f"{key} must be positive", f"{params[key]:g}")
     for key, (low, high, unit) in SANE_RANGES.items():
         if not low <= params[key] <= high:
-            raise TirError(path, line(key), f"{key} = {params[key]:g} {unit} (SI, after [UNITS] conversion) is "
-                                            f"outside the physically sane range [{low:g}, {high:g}] {unit}")
+            raise TirError(path, line(key), f"{key} (SI, after [UNITS] conversion) is outside the physically "
+                                            f"sane range [{low:g}, {high:g}] {unit}", f"{params[key]:g} {unit}")
     for low_key, high_key in _RANGES:
         if params[low_key] > params[high_key]:
-            raise TirError(path, line(low_key),
-                           f"{low_key} ({params[low_key]:g}) is above {high_key} ({params[high_key]:g})")
+            raise TirError(path, line(low_key), f"{low_key} is above {high_key}",
+                           f"{params[low_key]:g} > {params[high_key]:g}")
     if params["LFZO"] <= 0.0:
-        raise TirError(path, line("LFZO"), f"LFZO must be positive, got {params['LFZO']:g}")
+        raise TirError(path, line("LFZO"), "LFZO must be positive", f"{params['LFZO']:g}")

@@ -34,7 +34,8 @@ def run_sweep_demo(wheels: Sequence[str] = WHEELS, namespace: str = "/demo",
     ros_args = ["-r", f"__ns:={namespace}", "-p", f"wheels:=[{', '.join(wheels)}]",
                 "-p", f"fusion.method:={fusion_method}"]
     if tir_file is not None:
-        ros_args += ["-p", f"pacejka.tir_file:={Path(tir_file).resolve()}"]
+        tir = Path(tir_file).resolve()
+        ros_args += ["-p", f"pacejka.tir_file:={tir}", "-p", f"model_dirs:={tir.parent}"]
     points = sweep_points()
     proc = NodeProcess(ros_args).start()
     client = ForceClient(wheels, namespace=namespace)

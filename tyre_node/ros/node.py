@@ -18,6 +18,7 @@ OPENBLAS_NUM_THREADS=1 before numpy is imported, as `tyre node` does (see `cli/n
 """
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import math
@@ -385,6 +386,16 @@ class TyreNode(Node):
 
     # ------------------------------------------------------------------ switching
     def _on_set_parameters(self, changed: list[Parameter]) -> SetParametersResult:
+        """Validate, build and swap in; no parameter value of any type may end the process, so
+        whatever escapes is a refusal too (the old models and recording keep running)."""
+        try:
+            return self._set_parameters(changed)
+        except Exception as exc:  # noqa: BLE001 - nothing may escape the parameter service
+            reason = f"the change cannot be made: {type(exc).__name__}: {exc}"
+            self.get_logger().error(f"refused parameter change: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
+
+    def _set_parameters(self, changed: list[Parameter]) -> SetParametersResult:
         values = self._parameter_values()
         for p in changed:
             values[p.name] = p.value
@@ -392,7 +403,8 @@ class TyreNode(Node):
         old = self._bundle
         try:
             cfg = config_from_values(values)
-            bundle = build_bundle(cfg, self._profile_dirs, old.version + 1, previous=old)
+            with _serving_first():
+                bundle = build_bundle(cfg, self._profile_dirs, old.version + 1, previous=old)
         except (ConfigError, ModelBuildError) as exc:
             self.get_logger().warning(f"refused parameter change {names}: {exc}")
             return SetParametersResult(successful=False, reason=str(exc))
@@ -453,11 +465,11 @@ class TyreNode(Node):
 
     def _make_recorder(self, cfg: NodeConfig, bundle: ModelBundle):
         from tyre_node.bag.qos import qos_yaml_from_rclpy
-        from tyre_node.bag.recorder import Recorder, RecorderConfig
+        from tyre_node.bag.recorder import Recorder, RecorderConfig, writable_folder
 
         rec = cfg.record
         recorder = Recorder(
-            RecorderConfig(directory=Path(rec.directory).expanduser(), name=NODE_NAME,
+            RecorderConfig(directory=writable_folder(rec.directory), name=NODE_NAME,
                            max_bytes=rec.max_bytes, max_duration_s=rec.max_duration,
                            flush_period_s=rec.flush_period, queue_size=rec.queue_size,
                            compression=rec.compression),
@@ -514,6 +526,24 @@ def read_joint_state(data: bytes) -> tuple[int, int, Sequence[str], Sequence[flo
     return msg.header.stamp.sec, msg.header.stamp.nanosec, names, msg.position
 
 
+BUILD_SWITCH_INTERVAL_S = 0.0002
+
+
+@contextlib.contextmanager
+def _serving_first():
+    """While a model is built (in the housekeeping thread, holding the GIL for its pure-Python
+    parse), hand the GIL back to the serving thread within 0.2 ms instead of Python's 5 ms: each
+    publish of the serving thread releases the GIL, and waiting 5 ms to get it back after each one
+    made the p99 latency of 4 wheels x 100 Hz 64 ms while a 0.45 MB .tir was parsed (17 ms
+    otherwise)."""
+    previous = sys.getswitchinterval()
+    sys.setswitchinterval(BUILD_SWITCH_INTERVAL_S)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(previous)
+
+
 def _same_version(info: ModelInfo, version: int) -> ModelInfo:
     """`info` with another version number, to compare two bundles' model descriptions."""
     from dataclasses import replace
@@ -554,6 +584,8 @@ class StopSignals:
 
 def run_node(ros_args: Sequence[str]) -> int:
     """Run the node until SIGINT/SIGTERM/SIGHUP; 0 on a clean stop, 2 on a configuration error."""
+    from tyre_node.bag.recorder import RecordDirError
+
     stop = StopSignals()
     stop.install()  # before rclpy: its own handlers would shut the context mid-callback
     try:
@@ -569,7 +601,7 @@ def run_node(ros_args: Sequence[str]) -> int:
             node = TyreNode(profile_dirs=profile_dirs)
         except (KeyboardInterrupt, ExternalShutdownException):
             return 0  # stopped while starting up: nothing was served yet, a clean stop
-        except (ConfigError, ModelBuildError, OSError) as exc:
+        except (ConfigError, ModelBuildError, RecordDirError, OSError) as exc:
             print(f"tyre node: {exc}", file=sys.stderr)
             return 2
         except rclpy.exceptions.InvalidParameterValueException as exc:
