@@ -25,7 +25,8 @@ import numpy as np
 import pytest
 
 from tyre_node.resources import package_share
-from tyre_node.ros.harness import ForceClient, NodeProcess, diagnostics_values, run_paced
+
+from testing.harness import ForceClient, NodeProcess, diagnostics_values, run_paced
 
 WHEELS = ("fl", "fr", "rl", "rr")
 GOOD = {"slip_ratio": 0.03, "slip_angle": 0.02, "vertical_load": 4000.0}

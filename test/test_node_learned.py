@@ -34,7 +34,7 @@ MODEL_DIR: list = [None]
 
 @pytest.fixture(scope="module")
 def node(tmp_path_factory):
-    from tyre_node.ros.harness import ForceClient, NodeProcess
+    from testing.harness import ForceClient, NodeProcess
     MODEL_DIR[0] = tmp_path_factory.mktemp("models")  # model files may come from here (model_dirs)
     with NodeProcess(["-p", "wheels:=[fl, rr]", "-p", f"pacejka.tir_file:={TIR}", "-p", f"model_dirs:={MODEL_DIR[0]}",
                       "-p", "fusion.method:=learned", "-p", f"fusion.checkpoint:={CHECKPOINT}",
@@ -77,8 +77,9 @@ def _expected(states, stamps):
         r = wheel.step(model, state, inp, stamp)
         fx, fy, mz = fusion.fuse(inp, r.pacejka, r.brush, r.kappa_relaxed, r.alpha_relaxed)
         p = r.pacejka
+        # a state without road_friction gets the Magic Formula (issue 16 item 3: unknown friction)
         out.append({"pacejka": r.pacejka, "brush": r.brush,
-                    "fused": (fx, fy, p[2], p[3], p[4], mz)})
+                    "fused": (fx, fy, p[2], p[3], p[4], mz) if "road_friction" in ch else tuple(p)})
     return out
 
 
@@ -111,7 +112,7 @@ def _publish_and_check(proc, client, seed: int, base_ns: int) -> None:
 
 
 def _node_status(client) -> dict[str, str]:
-    from tyre_node.ros.harness import diagnostics_values
+    from testing.harness import diagnostics_values
     msg = client.latest_diagnostics(after_ns=time.time_ns(), timeout=5)
     return diagnostics_values(msg)["/tyre_node: node"]
 

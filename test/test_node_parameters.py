@@ -22,7 +22,8 @@ import pytest
 
 from tyre_node.core.params import PARAMETERS
 from tyre_node.resources import package_share
-from tyre_node.ros.harness import ForceClient, NodeProcess, diagnostics_values
+
+from testing.harness import ForceClient, NodeProcess, diagnostics_values
 
 SECRET = "s3cr3t-line-of-a-private-file"  # noqa: S105 - planted content the node must never echo
 GOOD = {"slip_ratio": 0.03, "slip_angle": 0.02, "vertical_load": 4000.0}

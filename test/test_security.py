@@ -133,12 +133,10 @@ UNPICKLING_MODULES = frozenset({"pickle", "_pickle", "cPickle", "dill", "cloudpi
 DYNAMIC_IMPORTS = frozenset({"importlib.import_module", "__import__", "builtins.__import__"})
 COMPILE = frozenset({"compile", "builtins.compile"})
 
-# (path inside the repo, enclosing function) -> (count, why it is safe). Reviewed by hand.
-ALLOWED_COMPILE: dict[tuple[str, str], tuple[int, str]] = {
-    ("tyre_node/physics/mf/kernel.py", "_compile_solver"): (
-        1, "compile() of the package's own equation source (inspect.getsource of tyre_node.physics.mf "
-           "modules), re-parsed with ast; .tir values enter only as ast.Constant nodes, never as text"),
-}
+# (path inside the repo, enclosing function) -> (count, why it is safe). Reviewed by hand. Empty: the
+# one entry, kernel.py's compile() of the equation source, went with the AST kernel (issue 17: numba
+# compiles the equations now).
+ALLOWED_COMPILE: dict[tuple[str, str], tuple[int, str]] = {}
 
 
 def _qualified(node: ast.AST, aliases: dict[str, str]) -> str | None:
@@ -179,11 +177,12 @@ def scan_source(source: str, path: str) -> list[tuple[str, str, int, str]]:
     return findings
 
 
-def unexplained(findings: list[tuple[str, str, int, str]]) -> list[str]:
+def unexplained(findings: list[tuple[str, str, int, str]],
+                allowed: dict[tuple[str, str], tuple[int, str]] = ALLOWED_COMPILE) -> list[str]:
     """Findings not allowed, and allowed entries whose count no longer matches (a stale or grown entry)."""
     problems = [f"{p}:{line} in {fn}: {rule}" for p, fn, line, rule in findings
-                if rule != "compile" or (p, fn) not in ALLOWED_COMPILE]
-    for (path, function), (count, _why) in ALLOWED_COMPILE.items():
+                if rule != "compile" or (p, fn) not in allowed]
+    for (path, function), (count, _why) in allowed.items():
         found = sum(1 for p, fn, _, rule in findings if (p, fn, rule) == (path, function, "compile"))
         if found != count:
             problems.append(f"allow-list entry {path}:{function} expects {count} compile(), the source has {found}")
@@ -216,10 +215,12 @@ def test_scan_passes_look_alikes_and_checks_its_allow_list() -> None:
     assert scan_source("import re\nr = re.compile(p)\nimport importlib\nm = importlib.import_module(n)\n",
                        "x.py") == []
     kernel = "tyre_node/physics/mf/kernel.py"
-    findings = scan_source((REPO / kernel).read_text(encoding="utf-8"), kernel)
-    assert not unexplained(findings)
-    assert "expects 1" in unexplained(findings + [(kernel, "_compile_solver", 999, "compile")])[0]
-    assert "expects 1" in unexplained([])[0]
+    assert scan_source((REPO / kernel).read_text(encoding="utf-8"), kernel) == []  # numba, no compile()
+    planted = [("tyre_node/x.py", "f", 3, "compile"), ("tyre_node/x.py", "f", 9, "compile")]
+    allowed = {("tyre_node/x.py", "f"): (1, "reviewed")}
+    assert unexplained(planted[:1], allowed) == []
+    assert "expects 1" in unexplained(planted, allowed)[0]  # grew
+    assert "expects 1" in unexplained([], allowed)[0]  # vanished
 
 
 # ====================================================================== behaviour: hostile YAML

@@ -47,6 +47,8 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # DDS must never leave loopback
 
 REPO = Path(__file__).resolve().parents[1]
@@ -54,11 +56,10 @@ for p in (str(REPO), str(REPO / "tools")):
     if p not in sys.path:
         sys.path.insert(0, p)
 
-import numpy as np  # noqa: E402
-
-from tyre_node import contract  # noqa: E402
-from tyre_node.contract import MODELS, WHEELS  # noqa: E402
-from tyre_node.contract import REQUIRED_CHANNELS as REQUIRED  # noqa: E402
+# after the sys.path set-up above: run as a script, the checkout's tyre_node comes first
+from tyre_node import contract  # noqa: E402 — after the sys.path set-up
+from tyre_node.contract import MODELS, WHEELS  # noqa: E402 — after the sys.path set-up
+from tyre_node.contract import REQUIRED_CHANNELS as REQUIRED  # noqa: E402 — after the sys.path set-up
 
 OPTIONAL = tuple(c for c in contract.CHANNEL_FIELDS if c not in REQUIRED)
 MAX_LAG = 600  # states per wheel the node may be behind (its subscription depth is 1000)
@@ -206,11 +207,12 @@ def fuzz(n_messages: int, seed: int = 0, raw_share: float = 0.2, progress: bool 
          probe_empty: bool = True) -> FuzzResult:
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
-    from soak import diag_counters
 
     from tyre_node.physics.state import DROP_REASONS, ChannelDefaults, InputLimits
-    from tyre_node.ros.harness import LoadDriver, NodeProcess, wait_for_count
     from tyre_node.ros.node import reliable_qos
+
+    from soak import diag_counters
+    from testing.harness import LoadDriver, NodeProcess, wait_for_count
 
     rng = np.random.default_rng(seed)
     limits = InputLimits()
@@ -297,7 +299,7 @@ def _fresh_diagnostics(driver, after_ns: int, timeout_s: float = 10.0):
 def _probe_empty_payload(driver, valid_bytes: bytes, proc, diag_counters) -> tuple[int, int]:
     """Publish one 0-byte payload and then EMPTY_PROBE_STATES valid states on wheel fl; return
     (valid states sent after it, node inputs gained on fl, the empty payload included)."""
-    from tyre_node.ros.harness import wait_for_count
+    from testing.harness import wait_for_count
     before = _node_inputs(driver, diag_counters).get("fl", 0)
     driver.pubs["fl"].publish(b"")
     for _ in range(EMPTY_PROBE_STATES):
