@@ -38,6 +38,10 @@ PACKAGE_DIRS = ("resource", "tyre_node", "config", "msg_defs")
 NAMESPACE = "/colcon_test"
 BUILD_TIMEOUT_S = 120.0
 NODE_UP_TIMEOUT_S = 30.0
+# The node's name is in the graph before its publishers: in between it builds its models, and on
+# the first start of a fresh install that compiles the numba MF kernel (its cache is empty), which
+# took 18 s on the loaded 2-core CI machine.
+NODE_READY_TIMEOUT_S = 60.0
 PROBE_TAG = "COLCON_TEST_PROBE"
 
 # Runs in the child at interpreter start (sitecustomize) and reports at exit what it imported.
@@ -234,7 +238,7 @@ def test_built_entry_point_starts_the_node_and_stops_on_sigint(workspace: Path, 
                      f"node {NAMESPACE}/{PACKAGE} in the ROS graph")
             # the node's name in publisher info can lag its topic by a discovery round: poll
             fused_by_node = f"{NAMESPACE}/{PACKAGE}:geometry_msgs/msg/WrenchStamped"
-            wait_for(lambda: fused_by_node in client.fused_publishers(), 10.0, proc, client,
+            wait_for(lambda: fused_by_node in client.fused_publishers(), NODE_READY_TIMEOUT_S, proc, client,
                      f"the fused publisher ({fused_by_node})")
             # the installed node loaded its .tir from the install share: it computes forces
             wait_for(lambda: client.state_pub.get_subscription_count() > 0, 10.0, proc, client,
