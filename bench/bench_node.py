@@ -28,7 +28,7 @@ if _TOOLS not in sys.path:
     sys.path.insert(0, _TOOLS)  # the load generator: tools/testing/harness.py (test tooling, not the product)
 
 from tyre_node import contract  # noqa: E402 - after the environment and path set-up
-from tyre_node.contract import WHEELS  # noqa: E402
+from tyre_node.contract import WHEELS  # noqa: E402 - after the environment and path set-up
 
 RATES = (100, 500, 1000)
 EXTRA_RATES = (1500, 2000, 3000)
