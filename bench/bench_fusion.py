@@ -8,12 +8,11 @@ matmul), the choice `inference._FoldedEnsemble` documents. Medians of repeated r
 from __future__ import annotations
 
 import os
-import statistics
-import time
 from typing import Callable
 
 import numpy as np
 
+from bench.bench_mf import _median_time
 from tyre_node.fusion.checkpoint import Checkpoint, mlp_shapes
 from tyre_node.fusion.features import FEATURES
 from tyre_node.fusion.inference import LearnedFusion, load_fusion
@@ -31,13 +30,8 @@ class _Input:
 
 
 def _per_call_us(fn: Callable[[], object], calls: int = 2000, repeats: int = 7) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        times.append((time.perf_counter() - t0) / calls)
-    return 1e6 * statistics.median(times)
+    """Median CPU microseconds per call (`bench_mf`'s timer)."""
+    return 1e6 * _median_time(fn, repeats=repeats, number=calls)
 
 
 def random_fusion(members: int, seed: int = 0) -> LearnedFusion:
