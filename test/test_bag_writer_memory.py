@@ -28,7 +28,7 @@ def _write(chunks: int, compact: bool) -> tuple[io.BytesIO, Writer]:
             t += 1000
             writer.add_message(channel, log_time=t, data=b"\x00\x01\x00\x00" + t.to_bytes(8, "little"),
                                publish_time=t)
-        writer._Writer__finalize_chunk()  # one chunk per flush, as the writer process does
+        writer.flush()  # one chunk per flush, as the writer process does
     return stream, writer
 
 

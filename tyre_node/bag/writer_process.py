@@ -92,7 +92,16 @@ class CompactChunkIndexes(list):
     its summary record (about 300 B) instead of a ChunkIndex object with a dict of offsets (about
     3 KB). The Writer keeps one per chunk until `finish()` writes the summary; with a chunk every
     flush period (0.5 s) the objects grew the writer process by about 0.3 MB per minute. The summary
-    written is byte for byte the same (tested)."""
+    written is byte for byte the same (tested).
+
+    Why not mcap's public options (measured 2026-12-17, mcap 1.6, tracemalloc over 3000 chunks of
+    22 channels, written to a file): stock Writer 2207 B per chunk; this list 335 B;
+    `Writer(index_types=IndexType.ALL & ~IndexType.MESSAGE)` 371 B, but a file without message
+    index records reads as 0 messages in rosbags' AnyReader (test_bag_roundtrip's rosbags test and
+    rotation test fail with it), so rosbag2-side tools would not read our bags. `chunk_size` only
+    changes how many chunks there are, not the size of each index. So the private list stays, for
+    the pinned mcap only: `compact_chunk_indexes` checks that it finds it and otherwise leaves the
+    Writer as it is (stock memory, same file)."""
 
     def __init__(self) -> None:
         super().__init__()
