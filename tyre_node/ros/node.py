@@ -5,9 +5,10 @@ Topics (relative, so they live in the node's namespace), per wheel `w` of the `w
 `wheels/<w>/force/{pacejka,brush,fused}` (out, stamp copied from the state, frame_id =
 frame_prefix + w) and `/diagnostics` (out). All reliable, depth `qos.depth`.
 
-The active models live in one immutable `ModelBundle`. A parameter change is validated and a
-complete new bundle built inside the set-parameters callback; only then is the single
-`self._bundle` reference replaced. Each state callback reads that reference once, so every
+The active models live in one immutable `ModelBundle`. A parameter change is validated, and a
+complete new bundle built, in the on-set parameters callback (a refusal leaves the parameters as
+they were); once rclpy has set them, the post-set callback replaces the single `self._bundle`
+reference. Each state callback reads that reference once, so every
 output comes entirely from the old or entirely from the new bundle.
 
 `run_node` serves the state and reference subscriptions with its own wait loop
@@ -99,6 +100,14 @@ class WheelContext:
     warned_unknown: set[str] = field(default_factory=set)  # at most MAX_REMEMBERED_UNKNOWN names
 
 
+class _Accepted(NamedTuple):
+    """A parameter change the on-set callback validated, with what it built, for the post-set one."""
+    names: list[str]
+    old: ModelBundle
+    bundle: ModelBundle
+    recorder: Any
+
+
 class _Evaluated(NamedTuple):
     """A state whose physics is evaluated, waiting for its batch's fusion."""
     ctx: WheelContext
@@ -151,7 +160,9 @@ class TyreNode(Node):
                 ParameterEvent, contract.PARAMETER_EVENTS_TOPIC, self._on_parameter_event,
                 reliable_qos(1000))
             self._diag_timer = self.create_timer(cfg.diagnostics_period, self.publish_diagnostics)
-            self.add_on_set_parameters_callback(self._on_set_parameters)
+            self._accepted: _Accepted | None = None
+            self.add_on_set_parameters_callback(self._validate_parameters)
+            self.add_post_set_parameters_callback(self._apply_parameters)
         except BaseException:
             self.close()  # the recording (if any) is closed cleanly
             raise
@@ -384,12 +395,16 @@ class TyreNode(Node):
                 recorder.write(contract.PARAMETER_EVENTS_TOPIC, msg, time.time_ns())
 
     # ------------------------------------------------------------------ switching
-    def _on_set_parameters(self, changed: list[Parameter]) -> SetParametersResult:
+    def _validate_parameters(self, changed: list[Parameter]) -> SetParametersResult:
+        """On-set: accept the change only if it makes a complete working node. The new model
+        bundle and recorder are built here (that is the validation of a .tir or checkpoint) and
+        kept for `_apply_parameters`; nothing the node serves changes yet."""
         values = self._parameter_values()
         for p in changed:
             values[p.name] = p.value
         names = sorted(p.name for p in changed)
         old = self._bundle
+        self._accepted = None
         try:
             cfg = config_from_values(values)
             bundle = build_bundle(cfg, self._profile_dirs, old.version + 1, previous=old)
@@ -405,19 +420,27 @@ class TyreNode(Node):
         except (ValueError, OSError) as exc:  # e.g. an unknown message type, a bad folder
             self.get_logger().warning(f"refused parameter change {names}: recording: {exc}")
             return SetParametersResult(successful=False, reason=f"recording: {exc}")
+        self._accepted = _Accepted(names, old, bundle, new_recorder)
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, changed: list[Parameter]) -> None:
+        """Post-set: the parameters are set; swap in what `_validate_parameters` built for them."""
+        accepted, self._accepted = self._accepted, None
+        if accepted is None or accepted.names != sorted(p.name for p in changed):
+            return  # not a change this node validated (cannot happen: one on-set callback)
+        old, bundle, cfg = accepted.old, accepted.bundle, accepted.bundle.config
         model_changed = bundle.info != _same_version(old.info, bundle.version) \
             or bundle.physics is not old.physics or cfg.linear_w != old.config.linear_w \
             or (cfg.sigmoid_s, cfg.sigmoid_c) != (old.config.sigmoid_s, old.config.sigmoid_c)
-        self._swap_in(new_recorder, bundle)
+        self._swap_in(accepted.recorder, bundle)
         if model_changed:
+            names = ", ".join(accepted.names)
             self._switches += 1
-            self._last_switch = (f"{time.strftime('%Y-%m-%dT%H:%M:%S')} v{bundle.version} "
-                                 f"{', '.join(names)}")
+            self._last_switch = f"{time.strftime('%Y-%m-%dT%H:%M:%S')} v{bundle.version} {names}"
             self.get_logger().info(
-                f"model switch #{self._switches} ({', '.join(names)}): tir {bundle.info.tir_name} "
+                f"model switch #{self._switches} ({names}): tir {bundle.info.tir_name} "
                 f"({bundle.info.tir_sha256[:12]}), use_mode {cfg.use_mode}, brush {cfg.brush_mode}, "
                 f"fused = {cfg.fusion_method}")
-        return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ recording
     def _recorder_for(self, cfg: NodeConfig, old: ModelBundle | None, bundle: ModelBundle):
