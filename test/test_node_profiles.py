@@ -129,8 +129,11 @@ def test_default_profile_and_diagnostics_content():
             client.publish_state("fl", {"slip_ratio": 0.0, "slip_angle": 0.0, "vertical_load": -5.0})
         client.publish_state("fl", {"slip_ratio": 0.0, "vertical_load": 100.0})
         client.wait_until(lambda: client.count("fl", "fused") >= 40, 10, proc, "outputs")
-        time.sleep(0.2)
-        diag = diagnostics_values(client.latest_diagnostics(after_ns=time.time_ns(), timeout=3))
+
+        def counted_all(d: dict[str, dict[str, str]]) -> bool:
+            wheel = d.get("/tyre_node: wheel fl", {})
+            return int(wheel.get("inputs", 0)) >= 44 and int(wheel.get("references", 0)) >= 41
+        diag = diagnostics_values(client.wait_for_diagnostics(counted_all, 10, proc, "every state and reference"))
         fl = diag["/tyre_node: wheel fl"]
         node = diag["/tyre_node: node"]
         sha = hashlib.sha256(BOOK.read_bytes()).hexdigest()
@@ -303,7 +306,10 @@ def test_recording_inputs_outputs_diagnostics_parameter_events(tmp_path):
             client.publish_reference("fl", stamp, (100.0 * k, 0.0, 3000.0, 0.0, 0.0, 0.0))
         client.wait_until(lambda: client.count("fl", "fused") == 20, 10, proc, "outputs")
         assert client.set_parameters({"fusion.method": "pacejka"})[0].successful
-        time.sleep(0.5)
+        # wait until the node reports the switch (its post-set callback ran); the /parameter_events
+        # message rclpy published with it is the one thing not observable from here
+        client.wait_for_diagnostics(lambda d: d.get("/tyre_node: node", {}).get("fusion_method") == "pacejka",
+                                    10, proc, "the switch to pacejka")
         received = client.snapshot()
     finally:
         code, _ = stop(proc, client)

@@ -212,7 +212,10 @@ class LoadDriver:
             self.diagnostics.append(msg)
 
     def ready(self) -> bool:
-        return all(p.get_subscription_count() > 0 for p in self.pubs.values())
+        """Both directions this side can see are matched: the node's readers of our states, and
+        our readers of every output publisher of the node (when outputs are collected)."""
+        return all(p.get_subscription_count() > 0 for p in self.pubs.values()) and \
+            all(sub.get_publisher_count() > 0 for sub, _, _ in self._polled)
 
     def wait_ready(self, timeout: float = 30.0, alive: Callable[[], bool] = lambda: True) -> None:
         deadline = time.monotonic() + timeout
@@ -222,7 +225,9 @@ class LoadDriver:
             if time.monotonic() > deadline:
                 raise TimeoutError("the node did not subscribe to the state topics")
             time.sleep(0.05)
-        time.sleep(0.5)  # reverse discovery: the node's outputs to our subscriptions
+        # The one match this side cannot see, the node's writers matching our readers, follows
+        # ours within a discovery round; an output published before it would be lost (volatile).
+        time.sleep(0.2)
 
     def publish_tick(self, stamp_ns: int | None = None, wheels: Sequence[str] | None = None) -> int:
         """One state per wheel (values from `positions[wheel]`); returns the stamp (default: now)."""
@@ -370,7 +375,9 @@ class ForceClient:
                 all(s.get_publisher_count() > 0 for s in self._subs[:-1]) and \
                 self.parameters.ready()
         self.wait_until(ready, timeout, proc, what="the node to come up")
-        time.sleep(0.2)  # let the reverse discovery (node -> our subscriptions) settle too
+        # The one match this side cannot see, the node's writers matching our readers, follows
+        # ours within a discovery round; an output published before it would be lost (volatile).
+        time.sleep(0.2)
 
     def wait_until(self, predicate: Callable[[], bool], timeout: float,
                    proc: NodeProcess | None = None, what: str = "condition") -> None:
@@ -412,6 +419,22 @@ class ForceClient:
             return None
         self.wait_until(lambda: newest() is not None, timeout, what="/diagnostics")
         return newest()
+
+    def wait_for_diagnostics(self, predicate: Callable[[dict[str, dict[str, str]]], bool], timeout: float,
+                             proc: NodeProcess | None = None, what: str = "/diagnostics") -> DiagnosticArray:
+        """The first /diagnostics message whose {status: {key: value}} satisfies `predicate`: wait on
+        what the node reports instead of sleeping and hoping it has counted everything."""
+        seen = 0
+        found: list[DiagnosticArray] = []
+
+        def check() -> bool:
+            nonlocal seen
+            with self.lock:
+                new, seen = self.diagnostics[seen:], len(self.diagnostics)
+            found.extend(m for m in new if predicate(diagnostics_values(m)))
+            return bool(found)
+        self.wait_until(check, timeout, proc, what=what)
+        return found[0]
 
     # ------------------------------------------------------------------ parameters
     def set_parameters(self, values: Mapping[str, Any], atomic: bool = True,
