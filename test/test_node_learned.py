@@ -1,6 +1,7 @@
 """fusion.method=learned in a real node process over loopback DDS: force/fused equals the inference
 module's `LearnedFusion.fuse` for the same inputs exactly (Fx, Fy, Mz; Fz, Mx, My are the Magic
-Formula's), the checkpoint's sha256 is in /diagnostics, and a corrupted checkpoint or a tyre the
+Formula's), force/fused_std its `predict_many` standard deviation with the same stamp, and both are
+recorded; the checkpoint's sha256 is in /diagnostics, and a corrupted checkpoint or a tyre the
 checkpoint was not trained for is refused at run time with the reason while serving goes on."""
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from tyre_node.physics.tir import read_tir
 from tyre_node.resources import package_share
 
 WHEELS = ("fl", "rr")
-MODELS = ("pacejka", "brush", "fused")
+MODELS = ("pacejka", "brush", "fused", "fused_std")
 SHARE = package_share() / "config"
 TIR = SHARE / "tyres" / "PacejkaBook_Defaults.tir"
 MF61 = SHARE / "tyres" / "MagicFormula61_Paramerters.tir"
@@ -29,13 +30,17 @@ N_STATES = 50
 DT_NS = 1_000_000
 
 
+MODEL_DIR: list = [None]
+
+
 @pytest.fixture(scope="module")
-def node():
+def node(tmp_path_factory):
     from testing.harness import ForceClient, NodeProcess
-    with NodeProcess(["-p", "wheels:=[fl, rr]", "-p", f"pacejka.tir_file:={TIR}",
+    MODEL_DIR[0] = tmp_path_factory.mktemp("models")  # model files may come from here (model_dirs)
+    with NodeProcess(["-p", "wheels:=[fl, rr]", "-p", f"pacejka.tir_file:={TIR}", "-p", f"model_dirs:={MODEL_DIR[0]}",
                       "-p", "fusion.method:=learned", "-p", f"fusion.checkpoint:={CHECKPOINT}",
                       "-p", "qos.depth:=1000", "-p", "diagnostics.period:=0.2"]) as proc:
-        client = ForceClient(WHEELS)
+        client = ForceClient(WHEELS, outputs=MODELS)
         try:
             client.wait_for_node(proc=proc)
             yield proc, client
@@ -71,11 +76,15 @@ def _expected(states, stamps):
             P=ch.get("pressure", model.default_pressure), phit=0.0,
             road_friction=ch.get("road_friction", 1.0), omega=None)
         r = wheel.step(model, state, inp, stamp)
-        fx, fy, mz = fusion.fuse(inp, r.pacejka, r.brush, r.kappa_relaxed, r.alpha_relaxed)
+        (fused,), (std,) = fusion.predict_many([(inp, r.pacejka, r.brush, r.kappa_relaxed, r.alpha_relaxed)])
+        fx, fy, mz = fused
         p = r.pacejka
-        # a state without road_friction gets the Magic Formula (issue 16 item 3: unknown friction)
+        # a state without road_friction gets the Magic Formula (issue 16 item 3: unknown friction), and
+        # no fused_std: the ensemble's spread is not the MF's uncertainty
+        known = "road_friction" in ch
         out.append({"pacejka": r.pacejka, "brush": r.brush,
-                    "fused": (fx, fy, p[2], p[3], p[4], mz) if "road_friction" in ch else tuple(p)})
+                    "fused": (fx, fy, p[2], p[3], p[4], mz) if known else tuple(p),
+                    "fused_std": tuple(std) if known else None})
     return out
 
 
@@ -87,24 +96,48 @@ def _publish_and_check(proc, client, seed: int, base_ns: int) -> None:
     for k in range(N_STATES):
         for w in WHEELS:
             client.publish_state(w, sent[w][0][k], sent[w][1][k])
-    client.wait_until(lambda: all(client.count(w, m) >= N_STATES for w in WHEELS for m in MODELS),
-                      30, proc, "all outputs")
+    with_std = {w: sum("road_friction" in ch for ch in sent[w][0]) for w in WHEELS}
+    client.wait_until(lambda: all(client.count(w, m) >= (with_std[w] if m == "fused_std" else N_STATES)
+                                  for w in WHEELS for m in MODELS), 30, proc, "all outputs")
     got = client.snapshot()
     for w in WHEELS:
-        expected = _expected(*sent[w])
+        everything = _expected(*sent[w])
         for m in MODELS:
-            assert [r.stamp_ns for r in got[(w, m)]] == sent[w][1]
+            published = [k for k in range(N_STATES) if everything[k][m] is not None]
+            expected = [everything[k] for k in published]
+            assert [r.stamp_ns for r in got[(w, m)]] == [sent[w][1][k] for k in published]
+            assert len(published) == (with_std[w] if m == "fused_std" else N_STATES)
             for k, r in enumerate(got[(w, m)]):
-                if m == "fused":
+                if m in ("fused", "fused_std"):
                     # the node fuses all the states of a wake-up in one matrix product: each row is
-                    # the same arithmetic, but BLAS may sum in another order than for one sample
-                    np.testing.assert_allclose(r.values, expected[k][m], rtol=1e-13, atol=1e-9,
-                                               err_msg=str((w, m, k)))
+                    # the same arithmetic, but BLAS may sum in another order than for one sample; the
+                    # std divides that ~1e-13 relative difference of the members' forces by their
+                    # spread (a few N of forces of thousands), hence its wider tolerance
+                    np.testing.assert_allclose(r.values, expected[k][m], rtol=1e-13 if m == "fused" else 1e-9,
+                                               atol=1e-9, err_msg=str((w, m, k)))
                 else:
                     assert r.values == tuple(expected[k][m]), (w, m, k)  # exact
     fused = np.array([r.values for r in got[("fl", "fused")]])
     pacejka = np.array([r.values for r in got[("fl", "pacejka")]])
     assert np.any(np.abs(fused[:, [0, 1]] - pacejka[:, [0, 1]]) > 1.0)  # the net does something
+    std = np.array([r.values for r in got[("fl", "fused_std")]])
+    assert np.all(std > 0) and np.ptp(std[:, 0]) > 0.1   # a sigma for every component, varying with the input
+
+
+def _assert_recorded(proc, output: str) -> None:
+    """Every wheel's force/<output> is in the node's (still open) recording, with messages: the
+    project's reader reads a file without a summary up to its last flushed record."""
+    from tyre_node.bag.reader import BagReader
+
+    topics = [f"/wheels/{w}/force/{output}" for w in WHEELS]
+    deadline = time.monotonic() + 10
+    while True:
+        files = sorted(proc.record_dir.rglob("*.mcap"))
+        counts = {name: t.count for name, t in BagReader(files).topics.items()} if files else {}
+        if all(counts.get(t, 0) > 0 for t in topics) or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
+    assert all(counts.get(t, 0) > 0 for t in topics), counts
 
 
 def _node_status(client) -> dict[str, str]:
@@ -119,12 +152,14 @@ def test_learned_output_equals_the_inference_module(node):
     _publish_and_check(proc, client, 3, 1_700_000_000_000_000_000)
     status = _node_status(client)
     assert status["fusion_method"] == "learned"
+    _assert_recorded(proc, "fused_std")
     assert status["checkpoint_sha256"] == load_fusion(CHECKPOINT).sha256[:12]
 
 
 @pytest.mark.timeout(90)
-def test_bad_checkpoints_are_refused_with_the_reason(node, tmp_path):
+def test_bad_checkpoints_are_refused_with_the_reason(node):
     proc, client = node
+    tmp_path = MODEL_DIR[0]
     broken = tmp_path / "broken.safetensors"
     shutil.copy(CHECKPOINT, broken)
     shutil.copy(CHECKPOINT.with_suffix(".json"), tmp_path / "broken.json")
