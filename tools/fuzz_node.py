@@ -33,6 +33,12 @@ byte where it draws a 0-byte payload (counted in the report), and after the judg
 publishes one 0-byte payload and 50 valid states on wheel fl and reports whether the stall is still
 there ("KNOWN rmw_fastrtps DEFECT reproduced"), without failing the run.
 
+Then, against a recording node of its own, every declared parameter is set to values of every
+ROS parameter type and of awkward shapes, model paths included that lead to special files (a FIFO,
+/dev/zero, a folder, a file whose content is a secret, a file outside the model folders); the run
+fails if one ends the node, leaves a call unanswered, or gets a refusal that quotes a file
+(`fuzz_parameters`, also run by test/test_node_parameters.py).
+
     python tools/fuzz_node.py --messages 100000        # `make fuzz`
 """
 from __future__ import annotations
@@ -82,6 +88,7 @@ class FuzzResult:
     empty_probe: tuple[int, int] | None = None  # (valid states sent after a 0-byte payload, node counted)
     seconds: float = 0.0
     failures: list[str] = field(default_factory=list)
+    parameters: "ParameterProbe | None" = None
 
 
 def _value(rng: np.random.Generator, name: str) -> float:
@@ -357,6 +364,113 @@ def _judge(r: FuzzResult, expected_inputs: int, proc) -> None:
                               f"{r.node_drops.get('non_finite_output', 0)} of them non_finite_output)")
 
 
+# ------------------------------------------------------------------ parameters and model files
+PARAM_SECRET = "s3cr3t-line-of-a-private-file"  # noqa: S105 - planted content the node must never echo
+
+
+def special_model_files(models: Path) -> None:
+    """Special files behind model paths, in a folder the node may read models from: a file whose
+    content is a secret (as .tir, .safetensors and its sidecar), a FIFO, a /dev/zero link, a
+    folder and a regular file (for record.dir)."""
+    (models / "secret.tir").write_text(f"{PARAM_SECRET}\n[MODEL]\nFITTYP = 61\n{PARAM_SECRET} = 1\n")
+    (models / "secret.safetensors").write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00{\"" + PARAM_SECRET.encode()
+                                                + b"\":1}")
+    (models / "secret.json").write_text(PARAM_SECRET)
+    os.mkfifo(models / "fifo.tir")
+    (models / "folder.tir").mkdir()
+    (models / "zero.tir").symlink_to("/dev/zero")
+    (models / "regular_file").write_text("not a folder\n")
+
+
+def awkward_parameter_values(models: Path, outside: Path) -> list:
+    """One value of every ROS parameter type (bool, integer, double, string, byte/bool/integer/
+    double/string arrays) and of awkward shapes: extremes, NaN and inf, empty, NUL-holding and
+    over-long strings, ~nosuchuser, a component longer than NAME_MAX, /proc/x, /dev/null, /dev/zero,
+    a path outside the model folders and one climbing out of them, and the special files."""
+    return [
+        True, False, 0, 1, -1, 2**63 - 1, -2**63, 0.0, -0.0, 1e308, -1e308, math.nan, math.inf, -math.inf,
+        5e-324, "", "x" * 5000, "a\0b", "~nosuchuser/bags", "/proc/x", "/dev/null", "/dev/zero",
+        "/tmp/" + "n" * 300 + "/bags",  # noqa: S108 - a name too long, never created
+        "../../../../../../etc/shadow", "/etc/shadow", str(outside),
+        *(str(models / name) for name in ("secret.tir", "secret.safetensors", "fifo.tir", "folder.tir", "zero.tir",
+                                          "regular_file")),
+        [b"\x00", b"\xff"], [True, False], [1, 2**62], [1.5, math.nan], ["a", "b"], ["fl", "fl"], ["a\0"],
+    ]
+
+
+@dataclass
+class ParameterProbe:
+    refused: int = 0
+    accepted: int = 0
+    seconds: float = 0.0
+    failures: list[str] = field(default_factory=list)
+
+
+def probe_parameters(client, proc, names: list[str], start: dict, values: list) -> ParameterProbe:
+    """Set every parameter in `names` to each value (one SetParameters request per value: the
+    node validates each parameter on its own); an accepted value is set back to `start`. Fails on
+    a node that dies or stops answering, and on a refusal that quotes PARAM_SECRET."""
+    probe = ParameterProbe()
+    t0 = time.monotonic()
+    for value in values:
+        try:
+            results = client.set_parameters({name: value for name in names}, atomic=False)
+        except TimeoutError:
+            probe.failures.append(f"{value!r}: the parameter service did not answer (node alive: {proc.alive()})")
+            break
+        if not proc.alive():
+            probe.failures.append(f"{value!r} ended the node")
+            break
+        ok = [name for name, r in zip(names, results, strict=True) if r.successful]
+        probe.failures += [f"{name}={value!r}: the refusal quotes a file: {r.reason[:200]!r}"
+                           for name, r in zip(names, results, strict=True)
+                           if not r.successful and (PARAM_SECRET in r.reason or "root:" in r.reason)]
+        probe.accepted += len(ok)
+        probe.refused += len(names) - len(ok)
+        if ok:  # set back, so that the next value meets the starting state
+            back = client.set_parameters({name: start[name] for name in ok}, atomic=False)
+            probe.failures += [f"{n}: setting back {start[n]!r} refused: {r.reason}"
+                               for n, r in zip(ok, back, strict=True) if not r.successful]
+    probe.seconds = time.monotonic() - t0
+    return probe
+
+
+def fuzz_parameters() -> ParameterProbe:
+    """`probe_parameters` over every declared parameter against a recording node of its own, whose
+    model_dirs holds the special files; then the node must still answer a state and stop cleanly."""
+    import tempfile
+
+    from tyre_node.core.params import PARAMETERS
+    from tyre_node.resources import package_share
+
+    from testing.harness import ForceClient, NodeProcess
+
+    with tempfile.TemporaryDirectory(prefix="tyre_fuzz_params_") as tmp:
+        models = Path(tmp) / "models"
+        models.mkdir()
+        special_model_files(models)
+        outside = Path(tmp) / "outside.tir"
+        outside.write_bytes((package_share() / "config" / "tyres" / "PacejkaBook_Defaults.tir").read_bytes())
+        args = ["-p", f"record.dir:={Path(tmp) / 'bags'}", "-p", f"model_dirs:={models}", "-p", "wheels:=[fl]",
+                "-p", "fusion.method:=linear"]
+        with NodeProcess(args) as proc, ForceClient(wheels=("fl",)) as client:
+            client.wait_for_node(proc=proc)
+            names = [p.name for p in PARAMETERS]
+            probe = probe_parameters(client, proc, names, client.get_parameters(names),
+                                     awkward_parameter_values(models, outside))
+            if proc.alive():
+                client.publish_state("fl", {"slip_ratio": 0.03, "slip_angle": 0.02, "vertical_load": 4000.0},
+                                     stamp_ns=10**9)
+                try:
+                    client.wait_until(lambda: client.count("fl", "fused") >= 1, 10, proc, "an answer")
+                except TimeoutError:
+                    probe.failures.append("no answer to a state after the parameter probes")
+            code, _ = proc.stop()
+            if code != 0:
+                probe.failures.append(f"the node's exit code after SIGINT was {code}")
+    return probe
+
+
 def report(r: FuzzResult) -> str:
     lines = [f"fuzz: {r.sent} messages in {r.seconds:.1f} s ({r.raw_sent} raw CDR, {r.malformed_cdr} of them "
              f"not a JointState even zero-padded to 4 bytes -> predicted malformed_cdr)",
@@ -372,6 +486,10 @@ def report(r: FuzzResult) -> str:
         lines.append(f"  0-byte payload probe (fl): {sent} valid states published after it, the node counted "
                      f"{counted} inputs (payload included) -> {verdict}; 0-byte payloads drawn in the fuzz stream "
                      f"and sent as 1 NUL byte instead: {r.empty_replaced}")
+    if r.parameters is not None:
+        p = r.parameters
+        lines.append(f"  parameters: {p.refused + p.accepted} values of every type and shape in {p.seconds:.1f} s "
+                     f"({p.refused} refused, {p.accepted} accepted and set back), special files behind model paths")
     lines.append("PASS" if not r.failures else "FAIL:\n  " + "\n  ".join(r.failures))
     return "\n".join(lines)
 
@@ -382,8 +500,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--raw-share", type=float, default=0.2, help="share of raw CDR garbage")
     parser.add_argument("--no-empty-probe", action="store_true", help="skip the 0-byte payload probe")
+    parser.add_argument("--no-parameters", action="store_true",
+                        help="skip the parameter probe (every parameter x values of every type and shape)")
     args = parser.parse_args(argv)
     result = fuzz(args.messages, args.seed, args.raw_share, probe_empty=not args.no_empty_probe)
+    if not args.no_parameters:
+        result.parameters = fuzz_parameters()
+        result.failures += result.parameters.failures
     print(report(result))
     return 0 if not result.failures else 1
 
