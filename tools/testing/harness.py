@@ -292,8 +292,12 @@ class ForceClient:
 
     def __init__(self, wheels: Sequence[str] = WHEELS, namespace: str = "",
                  depth: int = 1000, node_name: str = NODE_NAME,
-                 on_output: Callable[[str, str, WrenchStamped], None] | None = None) -> None:
+                 on_output: Callable[[str, str, WrenchStamped], None] | None = None,
+                 outputs: Sequence[str] = MODELS) -> None:
+        """`outputs`: the `force/<output>` topics subscribed (add "fused_std" for the learned
+        fusion's standard deviation)."""
         self.wheels = list(wheels)
+        self.outputs = tuple(outputs)
         self.ns = namespace.rstrip("/")
         self.target = f"{self.ns}/{node_name}"
         self.context = Context()
@@ -302,7 +306,7 @@ class ForceClient:
         qos = reliable_qos(depth)
         self.lock = threading.Lock()
         self.received: dict[tuple[str, str], list[Received]] = {
-            (w, m): [] for w in self.wheels for m in MODELS}
+            (w, m): [] for w in self.wheels for m in self.outputs}
         self.diagnostics: list[DiagnosticArray] = []
         self._on_output = on_output
         self.state_pubs = {w: self.node.create_publisher(
@@ -312,7 +316,7 @@ class ForceClient:
         self._subs = [self.node.create_subscription(
             WrenchStamped, contract.force_topic(w, m, self.ns),
             lambda msg, w=w, m=m: self._on_wrench(w, m, msg), qos)
-            for w in self.wheels for m in MODELS]
+            for w in self.wheels for m in self.outputs]
         self._subs.append(self.node.create_subscription(
             DiagnosticArray, contract.DIAGNOSTICS_TOPIC, self._on_diagnostics, reliable_qos(100)))
         self.parameters = RemoteParameters(self.node, self.target)
