@@ -43,7 +43,8 @@ def test_no_parameter_value_of_any_type_ends_the_node_or_leaks_a_file(tmp_path):
     bags = tmp_path / "bags"
     args = ["-p", f"record.dir:={bags}", "-p", f"model_dirs:={models}", "-p", "diagnostics.period:=0.2",
             "-p", "wheels:=[fl]", "-p", "fusion.method:=linear"]
-    with NodeProcess(args) as proc, ForceClient(wheels=("fl",)) as client:
+    # cwd: an accepted relative record.dir ("a\0b" reaches the node as "a") records into tmp_path
+    with NodeProcess(args, cwd=str(tmp_path)) as proc, ForceClient(wheels=("fl",)) as client:
         client.wait_for_node(proc=proc)
         names = [p.name for p in PARAMETERS]
         start = client.get_parameters(names)

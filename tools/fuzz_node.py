@@ -453,7 +453,9 @@ def fuzz_parameters() -> ParameterProbe:
         outside.write_bytes((package_share() / "config" / "tyres" / "PacejkaBook_Defaults.tir").read_bytes())
         args = ["-p", f"record.dir:={Path(tmp) / 'bags'}", "-p", f"model_dirs:={models}", "-p", "wheels:=[fl]",
                 "-p", "fusion.method:=linear"]
-        with NodeProcess(args) as proc, ForceClient(wheels=("fl",)) as client:
+        # in the temporary folder: an accepted relative record.dir ("a\0b" reaches the node as "a": ROS
+        # strings end at a NUL) records there, not into the caller's working directory
+        with NodeProcess(args, cwd=tmp) as proc, ForceClient(wheels=("fl",)) as client:
             client.wait_for_node(proc=proc)
             names = [p.name for p in PARAMETERS]
             probe = probe_parameters(client, proc, names, client.get_parameters(names),
