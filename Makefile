@@ -30,9 +30,12 @@ test: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 # ruff (pyflakes, pycodestyle, bugbear, imports, bandit security rules) and mypy; both configured in pyproject.toml
+# A `# noqa` names its codes and says why after a dash (ruff has no rule for that): `# noqa: S603 - why`.
+NOQA_WITHOUT_WHY := '\#\s*noqa(?!: [A-Z]+[0-9]+(, ?[A-Z]+[0-9]+)* (—|-|--) \S)'
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
+	@! git grep --untracked -nP $(NOQA_WITHOUT_WHY) -- '*.py' || { echo "a noqa above does not say why"; exit 1; }
 
 demo: $(STAMP)
 	$(VENV)/bin/tyre demo
