@@ -11,6 +11,7 @@ Topic names, per wheel `w` (README "Topic contract"):
     wheels/<w>/state              sensor_msgs/msg/JointState       in: the named-record state
     wheels/<w>/force/reference    geometry_msgs/msg/WrenchStamped  in, optional: the "real" force
     wheels/<w>/force/<model>      geometry_msgs/msg/WrenchStamped  out, one per model of MODELS
+    wheels/<w>/force/fused_std    geometry_msgs/msg/WrenchStamped  out, learned fusion only: std of force/fused
     /diagnostics                  diagnostic_msgs/msg/DiagnosticArray
 
 The node uses them relative (in its namespace); a client outside names the namespace. Every topic
@@ -29,6 +30,10 @@ PACEJKA, BRUSH, FUSED = "pacejka", "brush", "fused"
 # The one order of the output models: diagnostics keys, the live RMSE rows, the CSV export's
 # columns and every client's tables follow it.
 MODELS: tuple[str, ...] = (PACEJKA, BRUSH, FUSED)
+# wheels/<w>/force/fused_std: one standard deviation per wrench component of force/fused, same stamp
+# (the learned fusion's calibrated ensemble spread; published only with fusion.method = learned)
+FUSED_STD = "fused_std"
+OUTPUTS: tuple[str, ...] = (*MODELS, FUSED_STD)  # every wheels/<w>/force/<output> the node publishes
 REFERENCE = "reference"  # the input wrench on wheels/<w>/force/reference
 
 # -- channels ----------------------------------------------------------------------------------

@@ -3,7 +3,8 @@
 Topics (relative, so they live in the node's namespace), per wheel `w` of the `wheels` parameter:
 `wheels/<w>/state` (in), `wheels/<w>/force/reference` (in, optional),
 `wheels/<w>/force/{pacejka,brush,fused}` (out, stamp copied from the state, frame_id =
-frame_prefix + w) and `/diagnostics` (out). All reliable, depth `qos.depth`.
+frame_prefix + w), `wheels/<w>/force/fused_std` (out, learned fusion only: one standard deviation
+per component of force/fused, same stamp) and `/diagnostics` (out). All reliable, depth `qos.depth`.
 
 The active models live in one immutable `ModelBundle`. A parameter change is validated and a
 complete new bundle built inside the set-parameters callback; only then is the single
@@ -50,7 +51,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from tyre_node import __version__, contract
-from tyre_node.contract import BRUSH, FUSED, MODELS, NODE_NAME, PACEJKA
+from tyre_node.contract import BRUSH, FUSED, FUSED_STD, NODE_NAME, PACEJKA
 from tyre_node.core.models import ModelBuildError, ModelBundle, ModelInfo, build_bundle
 from tyre_node.core.params import (
     PARAMETERS,
@@ -170,7 +171,7 @@ class TyreNode(Node):
     def _make_wheel(self, index: int, name: str, cfg: NodeConfig) -> WheelContext:
         """A wheel's publishers and topic names; its subscriptions come later (_subscribe_wheel)."""
         ctx = WheelContext(index=index, name=name, tracker=diag.ReferenceTracker(cfg.rmse_window))
-        for model in MODELS:
+        for model in contract.OUTPUTS:
             pub = self.create_publisher(WrenchStamped, contract.force_topic(name, model), self._qos)
             ctx.publishers[model] = pub
             ctx.output_topics[model] = pub.topic_name
@@ -223,17 +224,19 @@ class TyreNode(Node):
         if not evaluated:
             return
         try:
-            fused = bundle.fuse([(e.values, e.out) for e in evaluated])
+            fused, std = bundle.fuse([(e.values, e.out) for e in evaluated])
         except Exception as exc:  # noqa: BLE001 - no input may crash the node
             for e in evaluated:
                 e.ctx.state_model = None
                 self._drop(e.ctx, "non_finite_output", f"fusion failed: {exc}", bundle)
             return
         if bundle.config.fusion_method == "learned":
-            fused = friction_fallback(fused, [e.out.pacejka for e in evaluated],
-                                      [e.friction_observed for e in evaluated])
-        for e, wrench in zip(evaluated, fused, strict=True):
-            self._publish(e, wrench, bundle, recorder)
+            observed = [e.friction_observed for e in evaluated]
+            fused = friction_fallback(fused, [e.out.pacejka for e in evaluated], observed)
+            if std is not None:  # the Magic Formula's value has no calibrated std: none is published for it
+                std = [s if o else None for s, o in zip(std, observed, strict=True)]
+        for e, wrench, sigma in zip(evaluated, fused, std or [None] * len(fused), strict=True):
+            self._publish(e, wrench, sigma, bundle, recorder)
 
     def _evaluate(self, ctx: WheelContext, data: bytes, bundle: ModelBundle,
                   recorder: Any) -> "_Evaluated | None":
@@ -287,11 +290,12 @@ class TyreNode(Node):
             return None
         return _Evaluated(ctx, sec, nanosec, stamp_ns, parsed.values, out, ROAD_FRICTION_CHANNEL in names)
 
-    def _publish(self, e: "_Evaluated", fused: Sequence[float], bundle: ModelBundle,
-                 recorder: Any) -> None:
-        """Publish and record one evaluated state's three outputs (serialized once each)."""
+    def _publish(self, e: "_Evaluated", fused: Sequence[float], std: Sequence[float] | None,
+                 bundle: ModelBundle, recorder: Any) -> None:
+        """Publish and record one evaluated state's three outputs, and the fused force's standard
+        deviation when the method has one (serialized once each)."""
         ctx = e.ctx
-        if not math.isfinite(sum(fused)):
+        if not math.isfinite(sum(fused) if std is None else sum(fused) + sum(std)):
             ctx.state_model = None
             self._drop(ctx, "non_finite_output", "the fusion produced NaN/inf", bundle)
             return
@@ -307,6 +311,11 @@ class TyreNode(Node):
             publishers[model].publish(out)
             if recorder is not None:
                 recorder.write(topics[model], out, time.time_ns())
+        if std is not None:
+            out = pack(e.sec, e.nanosec, std)
+            publishers[FUSED_STD].publish(out)
+            if recorder is not None:
+                recorder.write(topics[FUSED_STD], out, time.time_ns())
         stats = ctx.stats
         stats.outputs += 1
         if e.out.limited:
@@ -484,7 +493,7 @@ class TyreNode(Node):
         for ctx in self._wheels:
             recorder.add_topic(ctx.state_topic, contract.STATE_TYPE, qos)
             recorder.add_topic(ctx.reference_topic, contract.WRENCH_TYPE, qos)
-            for model in MODELS:
+            for model in contract.OUTPUTS:
                 recorder.add_topic(ctx.output_topics[model], contract.WRENCH_TYPE, qos)
         recorder.add_topic(self._diag_pub.topic_name, contract.DIAGNOSTICS_TYPE, qos)
         recorder.add_topic(contract.PARAMETER_EVENTS_TOPIC, contract.PARAMETER_EVENT_TYPE,
