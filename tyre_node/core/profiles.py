@@ -70,8 +70,10 @@ def node_physics(profile: Path | None, tir: Path | None = None) -> tuple[Any, An
     profile = (default_profile() if profile is None else profile).expanduser().resolve()
     values = read_profile(profile)
     values["fusion.method"] = "pacejka"  # the physics only, never the profile's fusion
-    if tir is not None:
-        values["pacejka.tir_file"] = str(Path(tir).expanduser().resolve())
+    if tir is not None:  # named on the command line: its folder may hold model files, as a profile's does
+        tir_path = Path(tir).expanduser().resolve()
+        values["pacejka.tir_file"] = str(tir_path)
+        values["model_dirs"] = ":".join(d for d in (str(values.get("model_dirs") or ""), str(tir_path.parent)) if d)
     try:
         cfg = config_from_values(values)
         physics = build_physics(cfg, [profile.parent])
