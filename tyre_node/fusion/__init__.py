@@ -2,9 +2,11 @@
 
 Modules (only `network` and `train` import torch; the node's serving path never does):
 - `features`    operating point + model outputs -> friction-relative features, parities, normalisation.
-- `network`     the torch `FusionNet`: a residual on the Magic Formula with the physics guard.
+- `network`     the torch `FusionNet`: an ensemble of residuals on the Magic Formula (a symmetric part and
+                an asymmetric head under a prior) with the physics guard.
+- `uncertainty` the fused force's standard deviation: the ensemble's spread, calibrated post hoc.
 - `checkpoint`  safetensors + JSON checkpoints, validated on load (`CheckpointError`); never a pickle.
-- `inference`   `load_fusion(path) -> LearnedFusion`: numpy forward pass for the node's hot path.
+- `inference`   `load_fusion(path) -> LearnedFusion`: numpy forward pass (force and std) for the node's hot path.
 - `dataset`     bags -> per-wheel replay through `tyre_node.physics.wheel` -> paired samples.
 - `metrics`     RMSE, RMSE % of peak, R^2, max error, the dissertation's (restricted) accuracy.
 - `train`       deterministic, early-stopped training; single process or torchrun/DDP.

@@ -24,7 +24,8 @@ Each feature has a *parity*: which slip mirror flips its sign.
 - "k": the longitudinal mirror kappa -> -kappa (flips kappa and the models' Fx);
 - "a": the lateral mirror alpha, gamma, phit -> - (flips the models' Fy and Mz);
 - "":  even under both (load, speed, pressure, road friction).
-The network uses the parities to be exactly equivariant under both mirrors (see `network.py`).
+The network's symmetric part uses the parities to be exactly equivariant under both mirrors; an
+asymmetric head under a prior lets the data add what a real tyre's offsets need (see `network.py`).
 Odd features are normalised without centring (scale only), so that normalising commutes with the
 mirrors; even features are centred and scaled.
 """
