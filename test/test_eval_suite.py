@@ -99,15 +99,13 @@ def test_small_suite_through_the_cli(tmp_path, capsys):
     for model in ("pacejka", "brush", "linear", "sigmoid", "fused"):
         assert f"| {model} |" in report
     assert (out / "eval_ratios.png").stat().st_size > 10_000
-    # unknown road friction (item 3): part of the training data has the channel hidden, every fold is also
-    # scored on copies of its test bags without it, and there the served fused force is the MF's
+    # unknown road friction (item 3): every fold is also scored on copies of its test bags without the
+    # channel (trained on none of them by default), and there the served fused force is the MF's
     hidden = data["hidden_friction"]
     assert len(hidden) == len(data["folds"]) + len(data["overall"])
     for f in hidden:
         assert all(b.endswith("(no road_friction)") for b in f["test_bags"])
-        if f["train_bags"]:  # a fold (the pooled entries list none)
-            trained_hidden = [b for b in f["train_bags"] if b.endswith("(no road_friction)")]
-            assert 0 < len(trained_hidden) < len(f["train_bags"]) / 2 + 1
+        assert not [b for b in f["train_bags"] if b.endswith("(no road_friction)")]
         for ch in ("Fx", "Fy", "Mz"):
             assert f["metrics"]["fused"][ch]["rmse"] == f["metrics"]["pacejka"][ch]["rmse"]
             assert f["metrics"]["learned_unguarded"][ch]["rmse"] > 0

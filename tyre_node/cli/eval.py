@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import shlex
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 HELP = "cross-validate the learned fusion on simulator plants, manoeuvre families and roads it has not seen"
@@ -14,8 +15,8 @@ bag per (manoeuvre, road) cell of the size's grid, then trains the fusion once p
 manoeuvre family left out, and one road left out. Every model (pacejka, brush, linear, sigmoid,
 fused) is scored on the left-out bags: RMSE, excess RMSE over the plant's sensor-noise floor, the
 dissertation accuracy per bag and pooled, and the ratios of the acceptance rule (issue 16). Every
-bag is also recorded without road_friction: half of those copies are trained on, and every fold is
-scored on its test bags' copies too (unknown road friction). Writes eval.md, eval.json and
+bag is also recorded without road_friction, and every fold is scored on its test bags' copies too
+(unknown road friction; --train-on-hidden also trains on half of the copies). Writes eval.md, eval.json and
 eval_ratios.png into --output (bags under --output/bags).
 
 sizes:
@@ -41,13 +42,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seed of the bags and the training (default 0)")
     parser.add_argument("--plants", nargs="+", choices=tuple(PLANTS), default=None, metavar="PLANT",
                         help=f"plants to run (default: the size's; choose from {', '.join(PLANTS)})")
+    parser.add_argument("--train-on-hidden", action="store_true",
+                        help="also train each fold on the copies without road_friction of half its cells "
+                             "(measured to hurt the observed folds; see fusion/evaluate.py)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no per-fold lines")
 
 
 def run(args: argparse.Namespace) -> int:
     from tyre_node.fusion.evaluate import SIZES, run_suite, verdicts, write_report
 
-    size = SIZES[args.size]
+    size = replace(SIZES[args.size], train_on_hidden=args.train_on_hidden)
     out = args.output
     if out.exists() and not out.is_dir():
         print(f"tyre eval: error: {out} exists and is not a folder", file=sys.stderr)
@@ -59,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
     log = (lambda _m: None) if args.quiet else (lambda m: print(m, file=sys.stderr))
     result = run_suite(out, size, seed=args.seed, plants=args.plants, progress=not args.quiet, log=log)
     plants = f" --plants {' '.join(args.plants)}" if args.plants else ""
-    result.command = f"tyre eval --size {args.size} -o {shlex.quote(str(out))} --seed {args.seed}{plants}"
+    hidden = " --train-on-hidden" if args.train_on_hidden else ""
+    result.command = f"tyre eval --size {args.size} -o {shlex.quote(str(out))} --seed {args.seed}{plants}{hidden}"
     report = write_report(result, out)
     v = verdicts(result)
     print(f"{len(result.folds)} folds in {result.seconds:.0f} s; fusion loses in {len(v['losses'])} "

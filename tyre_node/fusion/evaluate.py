@@ -17,10 +17,14 @@ through the node's physics exactly as `tyre train` does):
   fused / best single model (excess), fused / linear and fused / sigmoid (RMSE), fused Mz / MF Mz.
   The report lists where the fusion loses as well as where it wins;
 - **unknown road friction** (issue 16 item 3, `SuiteSize.hidden_friction`): every bag is also recorded
-  without the road_friction channel (same run, same seed); each fold trains on its observed training
-  bags plus the hidden copies of half of them (a checkerboard over manoeuvre cell and road), and is
-  scored on the hidden copies of its test bags too: the network itself, and the fused force the node
-  serves there (the MF, `inference.friction_fallback`). The goal there: fused <= MF on every channel.
+  without the road_friction channel (same run, same seed), and each fold is scored on the hidden copies
+  of its test bags too: the network itself, and the fused force the node serves there (the MF,
+  `inference.friction_fallback`). The goal there: fused <= MF on every channel. The folds train on the
+  observed bags only: with `train_on_hidden` (`tyre eval --train-on-hidden`) they also train on the
+  hidden copies of half their cells (a checkerboard over manoeuvre cell and road). Measured on the
+  full suite's `scaling` plant (2026-12-17), that made the observed folds much worse (Fx fused / best
+  single on the dry-road fold 0.82 -> 2.05, wet 0.79 -> 2.57) while the fallback serves the MF for
+  hidden states anyway, so it is off by default.
 
 The acceptance rule the report checks (issue 16): fused / best single <= 0.5 in excess RMSE for Fx
 and Fy on every fold where the best single model's excess is above 2 x the noise floor, fused below
@@ -103,7 +107,8 @@ class SuiteSize:
     patience: int
     hidden: tuple[int, ...]
     plants: tuple[str, ...] = tuple(PLANTS)
-    hidden_friction: bool = True    # also bags without road_friction: half trained on, all tested (item 3)
+    hidden_friction: bool = True    # also score every fold on copies of its test bags without road_friction
+    train_on_hidden: bool = False   # and train on the copies of half the training cells (module docstring)
 
 
 _FAMILIES_FULL: dict[str, tuple[Cell, ...]] = {
@@ -363,9 +368,10 @@ def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[st
                 raise RuntimeError(f"{b.path}: no state paired with a reference")
             samples.append(s)
         observed = np.array([not b.hidden for b in bags])
-        # the trainer sees road_friction hidden on part of the data: the hidden copies of half the cells,
-        # a checkerboard over (manoeuvre cell, road), so every fold keeps some of each road and family
-        hidden_share = np.array([b.hidden and (b.cell + b.road_index) % 2 == 0 for b in bags])
+        # train_on_hidden: the hidden copies of half the cells, a checkerboard over (manoeuvre cell, road),
+        # so every fold keeps some of each road and family
+        hidden_share = np.array([size.train_on_hidden and b.hidden and (b.cell + b.road_index) % 2 == 0
+                                 for b in bags])
         for kind, keys in (("family", list(size.families)), ("road", list(size.roads))):
             runs: dict[str, list[Scored]] = {"observed": [], "hidden": []}
             for key in keys:
@@ -393,7 +399,7 @@ def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[st
                 hidden += [_pooled(runs["hidden"], bags, noise, name, kind, "hidden")]
     bar.close()
     return SuiteResult(size.name, seed, folds, overall, noise_by_plant, hidden=hidden,
-                       seconds=time.perf_counter() - start)
+                       seconds=time.perf_counter() - start, extra={"train_on_hidden": size.train_on_hidden})
 
 
 def _fmt(x: float | None, digits: int = 3) -> str:
@@ -505,8 +511,9 @@ def write_report(result: SuiteResult, out_dir: Path) -> Path:
         lines += _metrics_rows(f, result.noise[f.plant])
     if result.hidden:
         lines += ["", "## Unknown road friction (the test bags carry no road_friction)", "",
-                  "Each fold's network trained on its training cells with road_friction observed, plus the copies "
-                  "without it of every other training cell; it is scored here on the held-out cells' copies without "
+                  "Each fold's network (trained on its training cells with road_friction observed"
+                  + (", plus the copies without it of half of them" if size_train_on_hidden(result) else "")
+                  + ") is scored here on the held-out cells' copies without "
                   "road_friction (the node then uses `defaults.road_friction`, 1). *network* is the learned "
                   "correction itself; *fused* is what the node serves: the Magic Formula for such a state "
                   "(`fusion.inference.friction_fallback`; the network column is why). Goal: fused ≤ MF (RMSE) "
@@ -534,6 +541,10 @@ def write_report(result: SuiteResult, out_dir: Path) -> Path:
     report = out_dir / "eval.md"
     report.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return report
+
+
+def size_train_on_hidden(result: SuiteResult) -> bool:
+    return bool(result.extra.get("train_on_hidden", False))
 
 
 def _as_json(result: SuiteResult) -> dict[str, Any]:

@@ -19,7 +19,7 @@ Unknown road friction (issue 16 item 3): when a state carries no `road_friction`
 relative to the profile's `defaults.road_friction` (1), which may be far from the road's. The network
 cannot tell such a state from one on a road of that friction, and measured on the generalisation
 suite (`tyre eval`, "Unknown road friction"), its Fx was then worse than the Magic Formula's in the
-low-friction folds even when a part of the training data had the channel hidden. So the learned
+low-friction folds (and training on data with the channel hidden made the observed folds worse). So the learned
 fusion falls back to the Magic Formula for such a state (`friction_fallback`, applied by the node and
 by the suite): the fused force is never worse than the MF's when the friction is unknown.
 
