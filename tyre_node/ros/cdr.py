@@ -1,4 +1,8 @@
-"""CDR bytes of a geometry_msgs/WrenchStamped, packed directly (the node's hot path).
+"""The hot-path messages as CDR bytes, without rclpy's per-message conversion: WrenchStamped and
+JointState packed directly (`wrench_stamped_packer`, `joint_state_packer`: the node's outputs, the
+simulator's and the load generator's states), JointState states read directly
+(`decode_joint_state`, `read_stamp`, `screen_joint_state`, `joint_state_names`: the node's inputs;
+anything not plain goes to rclpy).
 
 The node publishes and records each output as serialized bytes. Going through rclpy
 (`serialize_message`) converts the Python message to a C struct and serializes it: tens of
