@@ -243,6 +243,50 @@ def callback_cost(n: int = 3000) -> tuple[float, float]:
     return node_us, batch_us, echo_us
 
 
+def events_main(ros_args: list[str]) -> int:
+    """The tyre node served by rclpy's EventsExecutor (rclpy.experimental) instead of its own
+    serving loop (`ros/serving.py`): the alternative issue 17 asks to measure side by side."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as `tyre node` does (cli/node.py)
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.experimental import EventsExecutor
+
+    from tyre_node.ros.node import TyreNode
+    rclpy.init(args=["tyre_node", "--ros-args", *ros_args])
+    node = TyreNode()
+    executor = EventsExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.close()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def compare_executors(seconds: float = SECONDS) -> None:
+    """echo, the node's own serving loop and the node on EventsExecutor at 4 x 1 kHz, one after the
+    other in one run (recording off): `python -m bench.bench_node executors`."""
+    py = sys.executable
+    args = ["-p", f"qos.depth:={DEPTH}", "-p", "record.enabled:=false"]
+    driver = Driver()
+    try:
+        echo = measure([py, "-m", "bench.bench_node", "echo"], (1000,), driver)
+        loop = measure([py, "-m", "tyre_node", "node", "--ros-args", *args], (1000,), driver)
+        events = measure([py, "-m", "bench.bench_node", "events", *args], (1000,), driver)
+        show("echo", echo)
+        show("own loop", loop)
+        show("events", events)
+        for label, r in (("own loop", loop[0]), ("events", events[0])):
+            print(f"  {label}: median {r.p50_ms / echo[0].p50_ms:.2f}x echo (goal <= 1.3), drops {r.drops} (goal 0)")
+        print(f"  (load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
+    finally:
+        driver.close()
+
+
 def main() -> None:
     node_us, batch_us, echo_us = callback_cost()
     print(f"in-process cost per state: node {node_us:.1f} us alone, {batch_us:.1f} us in a batch of "
@@ -283,4 +327,8 @@ def main() -> None:
 if __name__ == "__main__":
     if sys.argv[1:2] == ["echo"]:
         sys.exit(echo_main())
+    if sys.argv[1:2] == ["events"]:
+        sys.exit(events_main(sys.argv[2:]))
+    if sys.argv[1:2] == ["executors"]:
+        sys.exit(compare_executors())
     main()

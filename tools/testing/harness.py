@@ -175,6 +175,7 @@ class LoadDriver:
             for w in self.wheels:
                 self.subscribe(WrenchStamped, contract.force_topic(w, FUSED, self.ns),
                                lambda data, w=w: self._on_out(w, data), qos, raw=True)
+        self._outputs = [sub for sub, _, _ in self._polled[1:]]  # the force/fused readers
         self._running = True
         self._thread = threading.Thread(target=self._poll, name="load-driver", daemon=True)
         self._thread.start()
@@ -215,7 +216,7 @@ class LoadDriver:
         """Both directions this side can see are matched: the node's readers of our states, and
         our readers of every output publisher of the node (when outputs are collected)."""
         return all(p.get_subscription_count() > 0 for p in self.pubs.values()) and \
-            all(sub.get_publisher_count() > 0 for sub, _, _ in self._polled)
+            all(sub.get_publisher_count() > 0 for sub in self._outputs)
 
     def wait_ready(self, timeout: float = 30.0, alive: Callable[[], bool] = lambda: True) -> None:
         deadline = time.monotonic() + timeout

@@ -14,6 +14,14 @@ and serving goes on.
 
 The node's mutable serving state (trackers, recorder, counters) is touched under one lock, so
 that a node served by a multi-threaded executor instead is safe too.
+
+Why not rclpy's EventsExecutor (rclpy.experimental, the C++ one in Jazzy), measured 2026-12-17
+with `python -m bench.bench_node executors` (4 wheels x 1 kHz, 3 s, recording off, load average
+11.6 on 2 cores from other work): echo p50 1.07 ms, 0 drops; this loop p50 3.27 ms (3.05x echo
+under that load), 0 drops; the same TyreNode on EventsExecutor served none of 10340 states (every
+one a drop: its raw subscriptions' callbacks, which drain what is queued, produced no output) and
+did not stop on SIGINT within 10 s. So it does not hold the 4 x 1 kHz figures, and this loop stays;
+rerun that bench when rclpy's EventsExecutor leaves experimental.
 """
 from __future__ import annotations
 
