@@ -88,7 +88,7 @@ def test_bad_tir_and_use_mode(tmp_path):
     points.write_text(f"{INPUT_HEADER}\n4000,0,0,0,0,16,0\n")
     broken = tmp_path / "broken.tir"
     broken.write_text("[MODEL]\nFITTYP = 61\nLONGVL = fast\n")
-    for args, message in ((["--tir", str(broken)], "broken.tir:3: LONGVL: 'fast' is not a number"),
+    for args, message in ((["--tir", str(broken)], "broken.tir:3: LONGVL: the value is not a number: 'fast'"),
                           (["--tir", str(tmp_path / "none.tir")], "none.tir: cannot read:"),
                           (["--tir", str(TYRE), "--use-mode", "131"], "invalid use_mode 131")):
         done = _tyre("mf", *args, str(points), "-o", str(tmp_path / "o.csv"))
