@@ -175,6 +175,7 @@ class LoadDriver:
             for w in self.wheels:
                 self.subscribe(WrenchStamped, contract.force_topic(w, FUSED, self.ns),
                                lambda data, w=w: self._on_out(w, data), qos, raw=True)
+        self._outputs = [sub for sub, _, _ in self._polled[1:]]  # the force/fused readers
         self._running = True
         self._thread = threading.Thread(target=self._poll, name="load-driver", daemon=True)
         self._thread.start()
@@ -212,7 +213,10 @@ class LoadDriver:
             self.diagnostics.append(msg)
 
     def ready(self) -> bool:
-        return all(p.get_subscription_count() > 0 for p in self.pubs.values())
+        """Both directions this side can see are matched: the node's readers of our states, and
+        our readers of every output publisher of the node (when outputs are collected)."""
+        return all(p.get_subscription_count() > 0 for p in self.pubs.values()) and \
+            all(sub.get_publisher_count() > 0 for sub in self._outputs)
 
     def wait_ready(self, timeout: float = 30.0, alive: Callable[[], bool] = lambda: True) -> None:
         deadline = time.monotonic() + timeout
@@ -222,7 +226,9 @@ class LoadDriver:
             if time.monotonic() > deadline:
                 raise TimeoutError("the node did not subscribe to the state topics")
             time.sleep(0.05)
-        time.sleep(0.5)  # reverse discovery: the node's outputs to our subscriptions
+        # The one match this side cannot see, the node's writers matching our readers, follows
+        # ours within a discovery round; an output published before it would be lost (volatile).
+        time.sleep(0.2)
 
     def publish_tick(self, stamp_ns: int | None = None, wheels: Sequence[str] | None = None) -> int:
         """One state per wheel (values from `positions[wheel]`); returns the stamp (default: now)."""
@@ -292,8 +298,12 @@ class ForceClient:
 
     def __init__(self, wheels: Sequence[str] = WHEELS, namespace: str = "",
                  depth: int = 1000, node_name: str = NODE_NAME,
-                 on_output: Callable[[str, str, WrenchStamped], None] | None = None) -> None:
+                 on_output: Callable[[str, str, WrenchStamped], None] | None = None,
+                 outputs: Sequence[str] = MODELS) -> None:
+        """`outputs`: the `force/<output>` topics subscribed (add "fused_std" for the learned
+        fusion's standard deviation)."""
         self.wheels = list(wheels)
+        self.outputs = tuple(outputs)
         self.ns = namespace.rstrip("/")
         self.target = f"{self.ns}/{node_name}"
         self.context = Context()
@@ -302,7 +312,7 @@ class ForceClient:
         qos = reliable_qos(depth)
         self.lock = threading.Lock()
         self.received: dict[tuple[str, str], list[Received]] = {
-            (w, m): [] for w in self.wheels for m in MODELS}
+            (w, m): [] for w in self.wheels for m in self.outputs}
         self.diagnostics: list[DiagnosticArray] = []
         self._on_output = on_output
         self.state_pubs = {w: self.node.create_publisher(
@@ -312,7 +322,7 @@ class ForceClient:
         self._subs = [self.node.create_subscription(
             WrenchStamped, contract.force_topic(w, m, self.ns),
             lambda msg, w=w, m=m: self._on_wrench(w, m, msg), qos)
-            for w in self.wheels for m in MODELS]
+            for w in self.wheels for m in self.outputs]
         self._subs.append(self.node.create_subscription(
             DiagnosticArray, contract.DIAGNOSTICS_TOPIC, self._on_diagnostics, reliable_qos(100)))
         self.parameters = RemoteParameters(self.node, self.target)
@@ -370,7 +380,9 @@ class ForceClient:
                 all(s.get_publisher_count() > 0 for s in self._subs[:-1]) and \
                 self.parameters.ready()
         self.wait_until(ready, timeout, proc, what="the node to come up")
-        time.sleep(0.2)  # let the reverse discovery (node -> our subscriptions) settle too
+        # The one match this side cannot see, the node's writers matching our readers, follows
+        # ours within a discovery round; an output published before it would be lost (volatile).
+        time.sleep(0.2)
 
     def wait_until(self, predicate: Callable[[], bool], timeout: float,
                    proc: NodeProcess | None = None, what: str = "condition") -> None:
@@ -412,6 +424,22 @@ class ForceClient:
             return None
         self.wait_until(lambda: newest() is not None, timeout, what="/diagnostics")
         return newest()
+
+    def wait_for_diagnostics(self, predicate: Callable[[dict[str, dict[str, str]]], bool], timeout: float,
+                             proc: NodeProcess | None = None, what: str = "/diagnostics") -> DiagnosticArray:
+        """The first /diagnostics message whose {status: {key: value}} satisfies `predicate`: wait on
+        what the node reports instead of sleeping and hoping it has counted everything."""
+        seen = 0
+        found: list[DiagnosticArray] = []
+
+        def check() -> bool:
+            nonlocal seen
+            with self.lock:
+                new, seen = self.diagnostics[seen:], len(self.diagnostics)
+            found.extend(m for m in new if predicate(diagnostics_values(m)))
+            return bool(found)
+        self.wait_until(check, timeout, proc, what=what)
+        return found[0]
 
     # ------------------------------------------------------------------ parameters
     def set_parameters(self, values: Mapping[str, Any], atomic: bool = True,

@@ -1,9 +1,13 @@
 """Fusion checkpoints: safetensors weights plus a JSON sidecar; written and read without torch or pickle.
 
-`NAME.safetensors` holds everything that determines the fused output: the MLP weights, the feature
-normalisation (`norm.center`, `norm.scale`), the tyre constants the features are relative to
-(`tyre.constants` = FNOMIN, R0, NOMPRES) and the guard bounds (`guard.bounds` = B_F, B_M); its
-header metadata names the format, the feature list, the outputs, the hidden sizes and the outputs the
+`NAME.safetensors` holds everything that determines the fused output and its uncertainty: the
+weights of the K ensemble members (`mlp.<2l>.weight` (K, out, in), `mlp.<2l>.bias` (K, out), and the
+asymmetric head `asym.weight` (K, 6, H), `asym.bias` (K, 6)), the feature normalisation
+(`norm.center`, `norm.scale`), the tyre constants the features are relative to (`tyre.constants` =
+FNOMIN, R0, NOMPRES), the guard bounds (`guard.bounds` = B_F, B_M) and the uncertainty calibration
+(`calibration.std` (6, 2): per wrench component Fx, Fy, Fz, Mx, My, Mz the spread scale a >= 0 and
+the floor b > 0 of sigma^2 = a^2 var_members + b^2, see `uncertainty.py`); its header metadata
+names the format, the feature list, the outputs, the hidden sizes, the number of members and the outputs the
 training reference did not measure (`unmeasured`, a JSON list; absent in older files = none: the
 fused force is the Magic Formula's for those, `channels.py`). So the file's sha256 (which bags record
 as provenance) pins the model completely.
@@ -37,17 +41,19 @@ import numpy as np
 from tyre_node.files import FileRefused, read_regular_file
 from tyre_node.fusion.features import FEATURES, NET_OUTPUTS, OUTPUTS
 
-FORMAT = "tyre_node.fusion/1"
-ARCHITECTURE = "mf_gain_and_residual/mirror_average/tanh_mlp"
+FORMAT = "tyre_node.fusion/2"
+ARCHITECTURE = "mf_gain_and_residual/mirror_average_plus_asymmetric_head/tanh_mlp_ensemble"
 MAX_CHECKPOINT_BYTES = 64 * 1024 * 1024
 MAX_HEADER_BYTES = 1024 * 1024
 MAX_HIDDEN_WIDTH = 4096
 MAX_HIDDEN_LAYERS = 8
+MAX_MEMBERS = 64
 CONSTANT_TENSORS: dict[str, tuple[int, ...]] = {
     "norm.center": (len(FEATURES),),
     "norm.scale": (len(FEATURES),),
     "tyre.constants": (3,),  # FNOMIN, R0, NOMPRES
     "guard.bounds": (2,),    # B_F, B_M
+    "calibration.std": (6, 2),  # per wrench component: spread scale a, floor b
 }
 _PICKLE_OR_ZIP = (b"\x80", b"PK\x03\x04", b"PK\x05\x06")
 
@@ -67,6 +73,10 @@ class Checkpoint:
     unmeasured: tuple[str, ...] = ()  # outputs the training reference lacked: the fused force is the MF's
 
     @property
+    def members(self) -> int:
+        return int(self.tensors["mlp.0.weight"].shape[0])
+
+    @property
     def features(self) -> tuple[str, ...]:
         return FEATURES
 
@@ -75,14 +85,29 @@ def sidecar_path(path: Path | str) -> Path:
     return Path(path).with_suffix(".json")
 
 
-def mlp_shapes(hidden: tuple[int, ...]) -> dict[str, tuple[int, ...]]:
-    """Expected MLP tensor shapes (torch Linear layout: weight is (out, in))."""
+def mlp_shapes(hidden: tuple[int, ...], members: int) -> dict[str, tuple[int, ...]]:
+    """Expected network tensor shapes of a `members`-strong ensemble (per member the torch Linear
+    layout: weight is (out, in)), with the asymmetric head."""
     sizes = (len(FEATURES), *hidden, len(NET_OUTPUTS))
     shapes: dict[str, tuple[int, ...]] = {}
     for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
-        shapes[f"mlp.{2 * i}.weight"] = (n_out, n_in)
-        shapes[f"mlp.{2 * i}.bias"] = (n_out,)
+        shapes[f"mlp.{2 * i}.weight"] = (members, n_out, n_in)
+        shapes[f"mlp.{2 * i}.bias"] = (members, n_out)
+    shapes["asym.weight"] = (members, len(NET_OUTPUTS), sizes[-2])
+    shapes["asym.bias"] = (members, len(NET_OUTPUTS))
     return shapes
+
+
+def network_bytes(hidden: tuple[int, ...], members: int) -> int:
+    """Bytes of the network's float32 tensors (what dominates a checkpoint's size)."""
+    return 4 * sum(int(np.prod(shape)) for shape in mlp_shapes(hidden, members).values())
+
+
+def _members_of(path: Path, tensors: Mapping[str, np.ndarray]) -> int:
+    first = tensors.get("mlp.0.weight")
+    if first is None or np.ndim(first) != 3 or not 1 <= np.shape(first)[0] <= MAX_MEMBERS:
+        raise CheckpointError(f"{path}: mlp.0.weight must be (members, out, in) with 1..{MAX_MEMBERS} members")
+    return int(np.shape(first)[0])
 
 
 def save_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidden: tuple[int, ...],
@@ -113,19 +138,20 @@ def encode_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidde
     path = Path(path)
     if path.suffix != ".safetensors":
         raise CheckpointError(f"{path}: a checkpoint file name must end in .safetensors")
-    expected = {**mlp_shapes(tuple(hidden)), **CONSTANT_TENSORS}
+    members = _members_of(path, tensors)
+    expected = {**mlp_shapes(tuple(hidden), members), **CONSTANT_TENSORS}
     if set(tensors) != set(expected):
         raise CheckpointError(f"{path}: tensors {sorted(tensors)} differ from {sorted(expected)}")
-    arrays = {k: np.ascontiguousarray(v, dtype=np.float32 if k.startswith("mlp.") else np.float64)
+    arrays = {k: np.ascontiguousarray(v, dtype=np.float32 if k.startswith(("mlp.", "asym.")) else np.float64)
               for k, v in tensors.items()}
     metadata = {"format": FORMAT, "architecture": ARCHITECTURE, "features": json.dumps(list(FEATURES)),
                 "outputs": json.dumps(list(OUTPUTS)), "hidden": json.dumps(list(hidden)),
-                "unmeasured": json.dumps(list(unmeasured))}
+                "members": json.dumps(members), "unmeasured": json.dumps(list(unmeasured))}
     blob = save(arrays, metadata=metadata)
     digest = hashlib.sha256(blob).hexdigest()
     sidecar = {"format": FORMAT, "weights_file": path.name, "weights_sha256": digest,
                "features": list(FEATURES), "outputs": list(OUTPUTS), "hidden": list(hidden),
-               "unmeasured": list(unmeasured), **info}
+               "members": members, "unmeasured": list(unmeasured), **info}
     try:
         text = (json.dumps(sidecar, indent=2, sort_keys=False, allow_nan=False) + "\n").encode()
     except ValueError as err:  # NaN or inf: Python's json would read it back, but it is not JSON
@@ -161,14 +187,15 @@ def _decode(path: Path, blob: bytes, sidecar: Callable[[str], dict[str, Any]]) -
         raise CheckpointError(f"{path}: no tyre_node metadata in the safetensors header")
     _check_metadata(path, metadata)
     hidden = _parse_hidden(path, metadata.get("hidden"))
+    members = _parse_members(path, metadata.get("members"))
     unmeasured = _parse_unmeasured(path, metadata.get("unmeasured"))
     tensors = _load_tensors(path, blob)
-    _check_tensors(path, tensors, hidden)
+    _check_tensors(path, tensors, hidden, members)
     digest = hashlib.sha256(blob).hexdigest()
     info = sidecar(digest)
     if info.get("unmeasured", []) != list(unmeasured):
-        raise CheckpointError(f"{sidecar_path(path)}: unmeasured channels {info.get('unmeasured')} differ from "
-                              f"the weights' {list(unmeasured)}")
+        raise CheckpointError(f"{sidecar_path(path)}: its unmeasured channels differ from the weights' "
+                              f"{list(unmeasured)}")
     return Checkpoint(path, {k: v.astype(np.float64) for k, v in tensors.items()}, hidden, digest, info, unmeasured)
 
 
@@ -182,7 +209,7 @@ def _parse_unmeasured(path: Path, text: Any) -> tuple[str, ...]:
         names = None
     if (not isinstance(names, list) or not all(isinstance(n, str) and n in OUTPUTS for n in names)
             or len(set(names)) != len(names) or len(names) >= len(OUTPUTS)):
-        raise CheckpointError(f"{path}: invalid unmeasured channels {text!r} (a list of at most "
+        raise CheckpointError(f"{path}: invalid unmeasured channels (a list of at most "
                               f"{len(OUTPUTS) - 1} of {list(OUTPUTS)})")
     return tuple(ch for ch in OUTPUTS if ch in names)
 
@@ -240,17 +267,17 @@ def _error_position(err: UnicodeDecodeError | json.JSONDecodeError) -> int:
 
 def _check_metadata(path: Path, metadata: dict[str, Any]) -> None:
     if metadata.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: format {metadata.get('format')!r} is not {FORMAT!r}")
+        raise CheckpointError(f"{path}: the format is not {FORMAT!r}")
     if metadata.get("architecture") != ARCHITECTURE:
-        raise CheckpointError(f"{path}: architecture {metadata.get('architecture')!r} is not {ARCHITECTURE!r}")
+        raise CheckpointError(f"{path}: the architecture is not {ARCHITECTURE!r}")
     for key, ours in (("features", FEATURES), ("outputs", OUTPUTS)):
         try:
             theirs = json.loads(metadata.get(key, "null"))
         except (TypeError, json.JSONDecodeError):
             theirs = None
         if theirs != list(ours):
-            raise CheckpointError(f"{path}: incompatible {key}: the checkpoint has {theirs}, "
-                                  f"this tyre_node builds {list(ours)}")
+            raise CheckpointError(f"{path}: incompatible {key}: the checkpoint's differ from the ones "
+                                  f"this tyre_node builds, {list(ours)}")
 
 
 def _parse_hidden(path: Path, text: Any) -> tuple[int, ...]:
@@ -260,8 +287,19 @@ def _parse_hidden(path: Path, text: Any) -> tuple[int, ...]:
         hidden = None
     if (not isinstance(hidden, list) or not 1 <= len(hidden) <= MAX_HIDDEN_LAYERS
             or not all(isinstance(h, int) and 1 <= h <= MAX_HIDDEN_WIDTH for h in hidden)):
-        raise CheckpointError(f"{path}: invalid hidden layer sizes {text!r}")
+        raise CheckpointError(f"{path}: invalid hidden layer sizes (1..{MAX_HIDDEN_LAYERS} widths of "
+                              f"1..{MAX_HIDDEN_WIDTH})")
     return tuple(hidden)
+
+
+def _parse_members(path: Path, text: Any) -> int:
+    try:
+        members = json.loads(text)
+    except (TypeError, json.JSONDecodeError):
+        members = None
+    if not isinstance(members, int) or isinstance(members, bool) or not 1 <= members <= MAX_MEMBERS:
+        raise CheckpointError(f"{path}: invalid ensemble size {text!r} (1..{MAX_MEMBERS} members)")
+    return members
 
 
 def _load_tensors(path: Path, blob: bytes) -> dict[str, np.ndarray]:
@@ -270,14 +308,14 @@ def _load_tensors(path: Path, blob: bytes) -> dict[str, np.ndarray]:
     try:
         return load(blob)
     except Exception as err:  # noqa: BLE001 — safetensors raises several types for malformed files
-        raise CheckpointError(f"{path}: corrupt safetensors data: {err}") from None
+        raise CheckpointError(f"{path}: corrupt safetensors data ({type(err).__name__})") from None
 
 
-def _check_tensors(path: Path, tensors: dict[str, np.ndarray], hidden: tuple[int, ...]) -> None:
-    expected = {**mlp_shapes(hidden), **CONSTANT_TENSORS}
+def _check_tensors(path: Path, tensors: dict[str, np.ndarray], hidden: tuple[int, ...], members: int) -> None:
+    expected = {**mlp_shapes(hidden, members), **CONSTANT_TENSORS}
     if set(tensors) != set(expected):
         missing, extra = sorted(set(expected) - set(tensors)), sorted(set(tensors) - set(expected))
-        raise CheckpointError(f"{path}: wrong tensors (missing {missing}, unexpected {extra})")
+        raise CheckpointError(f"{path}: wrong tensors (missing {missing}, {len(extra)} unexpected)")
     for name, shape in expected.items():
         t = tensors[name]
         if t.dtype not in (np.float32, np.float64):
@@ -289,6 +327,9 @@ def _check_tensors(path: Path, tensors: dict[str, np.ndarray], hidden: tuple[int
     if np.any(tensors["norm.scale"] <= 0) or np.any(tensors["tyre.constants"] <= 0) \
             or np.any(tensors["guard.bounds"] <= 0):
         raise CheckpointError(f"{path}: normalisation scale, tyre constants and guard bounds must be > 0")
+    calibration = tensors["calibration.std"]
+    if np.any(calibration[:, 0] < 0) or np.any(calibration[:, 1] <= 0):
+        raise CheckpointError(f"{path}: calibration.std needs spread scales >= 0 and floors > 0")
 
 
 def _read_sidecar(path: Path, digest: str) -> dict[str, Any]:
@@ -304,7 +345,7 @@ def _parse_sidecar(side: Path, blob: bytes, digest: str, path: Path) -> dict[str
     try:
         info = json.loads(blob.decode("utf-8"))
     except UnicodeDecodeError as err:
-        raise CheckpointError(f"{side}: metadata is not UTF-8 text: {err}") from None
+        raise CheckpointError(f"{side}: metadata is not UTF-8 text (byte {err.start})") from None
     except json.JSONDecodeError as err:
         raise CheckpointError(f"{side}: corrupt JSON metadata: {err}") from None
     except RecursionError:
@@ -312,8 +353,8 @@ def _parse_sidecar(side: Path, blob: bytes, digest: str, path: Path) -> dict[str
     if not isinstance(info, dict):
         raise CheckpointError(f"{side}: metadata is not a JSON object")
     if info.get("weights_sha256") != digest:
-        raise CheckpointError(f"{path}: sha256 {digest[:12]}... does not match {side.name} "
-                              f"({str(info.get('weights_sha256'))[:12]}...): weights modified or metadata stale")
+        raise CheckpointError(f"{path}: sha256 {digest[:12]}... does not match the weights_sha256 of "
+                              f"{side.name}: weights modified or metadata stale")
     if info.get("features") != list(FEATURES):
-        raise CheckpointError(f"{side}: feature list {info.get('features')} differs from the weights'")
+        raise CheckpointError(f"{side}: its feature list differs from the weights', {list(FEATURES)}")
     return info

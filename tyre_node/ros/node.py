@@ -3,11 +3,13 @@
 Topics (relative, so they live in the node's namespace), per wheel `w` of the `wheels` parameter:
 `wheels/<w>/state` (in), `wheels/<w>/force/reference` (in, optional),
 `wheels/<w>/force/{pacejka,brush,fused}` (out, stamp copied from the state, frame_id =
-frame_prefix + w) and `/diagnostics` (out). All reliable, depth `qos.depth`.
+frame_prefix + w), `wheels/<w>/force/fused_std` (out, learned fusion only: one standard deviation
+per component of force/fused, same stamp) and `/diagnostics` (out). All reliable, depth `qos.depth`.
 
-The active models live in one immutable `ModelBundle`. A parameter change is validated and a
-complete new bundle built inside the set-parameters callback; only then is the single
-`self._bundle` reference replaced. Each state callback reads that reference once, so every
+The active models live in one immutable `ModelBundle`. A parameter change is validated, and a
+complete new bundle built, in the on-set parameters callback (a refusal leaves the parameters as
+they were); once rclpy has set them, the post-set callback replaces the single `self._bundle`
+reference. Each state callback reads that reference once, so every
 output comes entirely from the old or entirely from the new bundle.
 
 `run_node` serves the state and reference subscriptions with its own wait loop
@@ -18,6 +20,7 @@ OPENBLAS_NUM_THREADS=1 before numpy is imported, as `tyre node` does (see `cli/n
 """
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import math
@@ -49,7 +52,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from tyre_node import __version__, contract
-from tyre_node.contract import BRUSH, FUSED, MODELS, NODE_NAME, PACEJKA
+from tyre_node.contract import BRUSH, FUSED, FUSED_STD, NODE_NAME, PACEJKA
 from tyre_node.core.models import ModelBuildError, ModelBundle, ModelInfo, build_bundle
 from tyre_node.core.params import (
     PARAMETERS,
@@ -98,6 +101,14 @@ class WheelContext:
     wheel_state: Any = None
     state_model: Any = None  # the WheelModel `wheel_state` belongs to
     warned_unknown: set[str] = field(default_factory=set)  # at most MAX_REMEMBERED_UNKNOWN names
+
+
+class _Accepted(NamedTuple):
+    """A parameter change the on-set callback validated, with what it built, for the post-set one."""
+    names: list[str]
+    old: ModelBundle
+    bundle: ModelBundle
+    recorder: Any
 
 
 class _Evaluated(NamedTuple):
@@ -153,7 +164,9 @@ class TyreNode(Node):
                 ParameterEvent, contract.PARAMETER_EVENTS_TOPIC, self._on_parameter_event,
                 reliable_qos(1000))
             self._diag_timer = self.create_timer(cfg.diagnostics_period, self.publish_diagnostics)
-            self.add_on_set_parameters_callback(self._on_set_parameters)
+            self._accepted: _Accepted | None = None
+            self.add_on_set_parameters_callback(self._validate_parameters)
+            self.add_post_set_parameters_callback(self._apply_parameters)
         except BaseException:
             self.close()  # the recording (if any) is closed cleanly
             raise
@@ -169,7 +182,7 @@ class TyreNode(Node):
     def _make_wheel(self, index: int, name: str, cfg: NodeConfig) -> WheelContext:
         """A wheel's publishers and topic names; its subscriptions come later (_subscribe_wheel)."""
         ctx = WheelContext(index=index, name=name, tracker=diag.ReferenceTracker(cfg.rmse_window))
-        for model in MODELS:
+        for model in contract.OUTPUTS:
             pub = self.create_publisher(WrenchStamped, contract.force_topic(name, model), self._qos)
             ctx.publishers[model] = pub
             ctx.output_topics[model] = pub.topic_name
@@ -222,17 +235,19 @@ class TyreNode(Node):
         if not evaluated:
             return
         try:
-            fused = bundle.fuse([(e.values, e.out) for e in evaluated])
+            fused, std = bundle.fuse([(e.values, e.out) for e in evaluated])
         except Exception as exc:  # noqa: BLE001 - no input may crash the node
             for e in evaluated:
                 e.ctx.state_model = None
                 self._drop(e.ctx, "non_finite_output", f"fusion failed: {exc}", bundle)
             return
         if bundle.config.fusion_method == "learned":
-            fused = friction_fallback(fused, [e.out.pacejka for e in evaluated],
-                                      [e.friction_observed for e in evaluated])
-        for e, wrench in zip(evaluated, fused, strict=True):
-            self._publish(e, wrench, bundle, recorder)
+            observed = [e.friction_observed for e in evaluated]
+            fused = friction_fallback(fused, [e.out.pacejka for e in evaluated], observed)
+            if std is not None:  # the Magic Formula's value has no calibrated std: none is published for it
+                std = [s if o else None for s, o in zip(std, observed, strict=True)]
+        for e, wrench, sigma in zip(evaluated, fused, std or [None] * len(fused), strict=True):
+            self._publish(e, wrench, sigma, bundle, recorder)
 
     def _evaluate(self, ctx: WheelContext, data: bytes, bundle: ModelBundle,
                   recorder: Any) -> "_Evaluated | None":
@@ -286,11 +301,12 @@ class TyreNode(Node):
             return None
         return _Evaluated(ctx, sec, nanosec, stamp_ns, parsed.values, out, ROAD_FRICTION_CHANNEL in names)
 
-    def _publish(self, e: "_Evaluated", fused: Sequence[float], bundle: ModelBundle,
-                 recorder: Any) -> None:
-        """Publish and record one evaluated state's three outputs (serialized once each)."""
+    def _publish(self, e: "_Evaluated", fused: Sequence[float], std: Sequence[float] | None,
+                 bundle: ModelBundle, recorder: Any) -> None:
+        """Publish and record one evaluated state's three outputs, and the fused force's standard
+        deviation when the method has one (serialized once each)."""
         ctx = e.ctx
-        if not math.isfinite(sum(fused)):
+        if not math.isfinite(sum(fused) if std is None else sum(fused) + sum(std)):
             ctx.state_model = None
             self._drop(ctx, "non_finite_output", "the fusion produced NaN/inf", bundle)
             return
@@ -306,6 +322,11 @@ class TyreNode(Node):
             publishers[model].publish(out)
             if recorder is not None:
                 recorder.write(topics[model], out, time.time_ns())
+        if std is not None:
+            out = pack(e.sec, e.nanosec, std)
+            publishers[FUSED_STD].publish(out)
+            if recorder is not None:
+                recorder.write(topics[FUSED_STD], out, time.time_ns())
         stats = ctx.stats
         stats.outputs += 1
         if e.out.limited:
@@ -389,15 +410,30 @@ class TyreNode(Node):
                 recorder.write(contract.PARAMETER_EVENTS_TOPIC, msg, time.time_ns())
 
     # ------------------------------------------------------------------ switching
-    def _on_set_parameters(self, changed: list[Parameter]) -> SetParametersResult:
+    def _validate_parameters(self, changed: list[Parameter]) -> SetParametersResult:
+        """On-set: accept the change only if it makes a complete working node. The new model
+        bundle and recorder are built here (that is the validation of a .tir or checkpoint) and
+        kept for `_apply_parameters`; nothing the node serves changes yet. No parameter value of
+        any type may end the process, so whatever escapes is a refusal too."""
+        try:
+            return self._validate(changed)
+        except Exception as exc:  # noqa: BLE001 - nothing may escape the parameter service
+            self._accepted = None
+            reason = f"the change cannot be made: {type(exc).__name__}: {exc}"
+            self.get_logger().error(f"refused parameter change: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
+
+    def _validate(self, changed: list[Parameter]) -> SetParametersResult:
         values = self._parameter_values()
         for p in changed:
             values[p.name] = p.value
         names = sorted(p.name for p in changed)
         old = self._bundle
+        self._accepted = None
         try:
             cfg = config_from_values(values)
-            bundle = build_bundle(cfg, self._profile_dirs, old.version + 1, previous=old)
+            with _serving_first():
+                bundle = build_bundle(cfg, self._profile_dirs, old.version + 1, previous=old)
         except (ConfigError, ModelBuildError) as exc:
             self.get_logger().warning(f"refused parameter change {names}: {exc}")
             return SetParametersResult(successful=False, reason=str(exc))
@@ -410,19 +446,33 @@ class TyreNode(Node):
         except (ValueError, OSError) as exc:  # e.g. an unknown message type, a bad folder
             self.get_logger().warning(f"refused parameter change {names}: recording: {exc}")
             return SetParametersResult(successful=False, reason=f"recording: {exc}")
+        self._accepted = _Accepted(names, old, bundle, new_recorder)
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, changed: list[Parameter]) -> None:
+        """Post-set: the parameters are set; swap in what `_validate_parameters` built for them."""
+        accepted, self._accepted = self._accepted, None
+        if accepted is None or accepted.names != sorted(p.name for p in changed):
+            return  # not a change this node validated (cannot happen: one on-set callback)
+        try:
+            self._switch_to(accepted)
+        except Exception as exc:  # noqa: BLE001 - nothing may escape the parameter service
+            self.get_logger().error(f"applying the parameter change failed: {type(exc).__name__}: {exc}")
+
+    def _switch_to(self, accepted: _Accepted) -> None:
+        old, bundle, cfg = accepted.old, accepted.bundle, accepted.bundle.config
         model_changed = bundle.info != _same_version(old.info, bundle.version) \
             or bundle.physics is not old.physics or cfg.linear_w != old.config.linear_w \
             or (cfg.sigmoid_s, cfg.sigmoid_c) != (old.config.sigmoid_s, old.config.sigmoid_c)
-        self._swap_in(new_recorder, bundle)
+        self._swap_in(accepted.recorder, bundle)
         if model_changed:
+            names = ", ".join(accepted.names)
             self._switches += 1
-            self._last_switch = (f"{time.strftime('%Y-%m-%dT%H:%M:%S')} v{bundle.version} "
-                                 f"{', '.join(names)}")
+            self._last_switch = f"{time.strftime('%Y-%m-%dT%H:%M:%S')} v{bundle.version} {names}"
             self.get_logger().info(
-                f"model switch #{self._switches} ({', '.join(names)}): tir {bundle.info.tir_name} "
+                f"model switch #{self._switches} ({names}): tir {bundle.info.tir_name} "
                 f"({bundle.info.tir_sha256[:12]}), use_mode {cfg.use_mode}, brush {cfg.brush_mode}, "
                 f"fused = {cfg.fusion_method}")
-        return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ recording
     def _recorder_for(self, cfg: NodeConfig, old: ModelBundle | None, bundle: ModelBundle):
@@ -458,11 +508,11 @@ class TyreNode(Node):
 
     def _make_recorder(self, cfg: NodeConfig, bundle: ModelBundle):
         from tyre_node.bag.qos import qos_yaml_from_rclpy
-        from tyre_node.bag.recorder import Recorder, RecorderConfig
+        from tyre_node.bag.recorder import Recorder, RecorderConfig, writable_folder
 
         rec = cfg.record
         recorder = Recorder(
-            RecorderConfig(directory=Path(rec.directory).expanduser(), name=NODE_NAME,
+            RecorderConfig(directory=writable_folder(rec.directory), name=NODE_NAME,
                            max_bytes=rec.max_bytes, max_duration_s=rec.max_duration,
                            flush_period_s=rec.flush_period, queue_size=rec.queue_size,
                            compression=rec.compression),
@@ -472,7 +522,7 @@ class TyreNode(Node):
         for ctx in self._wheels:
             recorder.add_topic(ctx.state_topic, contract.STATE_TYPE, qos)
             recorder.add_topic(ctx.reference_topic, contract.WRENCH_TYPE, qos)
-            for model in MODELS:
+            for model in contract.OUTPUTS:
                 recorder.add_topic(ctx.output_topics[model], contract.WRENCH_TYPE, qos)
         recorder.add_topic(self._diag_pub.topic_name, contract.DIAGNOSTICS_TYPE, qos)
         recorder.add_topic(contract.PARAMETER_EVENTS_TOPIC, contract.PARAMETER_EVENT_TYPE,
@@ -519,6 +569,24 @@ def read_joint_state(data: bytes) -> tuple[int, int, Sequence[str], Sequence[flo
     return msg.header.stamp.sec, msg.header.stamp.nanosec, names, msg.position
 
 
+BUILD_SWITCH_INTERVAL_S = 0.0002
+
+
+@contextlib.contextmanager
+def _serving_first():
+    """While a model is built (in the housekeeping thread, holding the GIL for its pure-Python
+    parse), hand the GIL back to the serving thread within 0.2 ms instead of Python's 5 ms: each
+    publish of the serving thread releases the GIL, and waiting 5 ms to get it back after each one
+    made the p99 latency of 4 wheels x 100 Hz 64 ms while a 0.45 MB .tir was parsed (17 ms
+    otherwise)."""
+    previous = sys.getswitchinterval()
+    sys.setswitchinterval(BUILD_SWITCH_INTERVAL_S)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(previous)
+
+
 def _same_version(info: ModelInfo, version: int) -> ModelInfo:
     """`info` with another version number, to compare two bundles' model descriptions."""
     from dataclasses import replace
@@ -559,6 +627,8 @@ class StopSignals:
 
 def run_node(ros_args: Sequence[str]) -> int:
     """Run the node until SIGINT/SIGTERM/SIGHUP; 0 on a clean stop, 2 on a configuration error."""
+    from tyre_node.bag.recorder import RecordDirError
+
     stop = StopSignals()
     stop.install()  # before rclpy: its own handlers would shut the context mid-callback
     try:
@@ -574,7 +644,7 @@ def run_node(ros_args: Sequence[str]) -> int:
             node = TyreNode(profile_dirs=profile_dirs)
         except (KeyboardInterrupt, ExternalShutdownException):
             return 0  # stopped while starting up: nothing was served yet, a clean stop
-        except (ConfigError, ModelBuildError, OSError) as exc:
+        except (ConfigError, ModelBuildError, RecordDirError, OSError) as exc:
             print(f"tyre node: {exc}", file=sys.stderr)
             return 2
         except rclpy.exceptions.InvalidParameterValueException as exc:
