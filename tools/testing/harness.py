@@ -24,7 +24,6 @@ import rclpy.exceptions
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -34,7 +33,7 @@ from tyre_node.demo.procs import ChildProcess
 from tyre_node.ros.cdr import joint_state_packer, read_stamp
 from tyre_node.ros.diagnostics import status_values as diagnostics_values
 from tyre_node.ros.node import reliable_qos
-from tyre_node.ros.remote import RemoteParameters
+from tyre_node.ros.remote import ClientNode, RemoteParameters
 from tyre_node.ros.serving import take_one
 
 
@@ -306,9 +305,8 @@ class ForceClient:
         self.outputs = tuple(outputs)
         self.ns = namespace.rstrip("/")
         self.target = f"{self.ns}/{node_name}"
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = Node(f"tyre_client_{os.getpid()}_{id(self) % 10000}", context=self.context)
+        self._client = ClientNode(f"tyre_client_{os.getpid()}_{id(self) % 10000}")
+        self.node, self.context = self._client.node, self._client.context
         qos = reliable_qos(depth)
         self.lock = threading.Lock()
         self.received: dict[tuple[str, str], list[Received]] = {
@@ -326,16 +324,7 @@ class ForceClient:
         self._subs.append(self.node.create_subscription(
             DiagnosticArray, contract.DIAGNOSTICS_TOPIC, self._on_diagnostics, reliable_qos(100)))
         self.parameters = RemoteParameters(self.node, self.target)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, name="force-client", daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        try:
-            self.executor.spin()
-        except Exception:  # noqa: BLE001, S110 — the context was shut down while spinning
-            pass
+        self._client.spin("force-client")
 
     def _on_wrench(self, wheel: str, model: str, msg: WrenchStamped) -> None:
         rec = Received(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
@@ -453,10 +442,7 @@ class ForceClient:
         return self.parameters.get(names, timeout)
 
     def close(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=2.0)
-        self.node.destroy_node()
+        self._client.close()
 
     def __enter__(self) -> "ForceClient":
         return self

@@ -99,26 +99,18 @@ class DemoMonitor:
     """Subscriber to /diagnostics and sim/vehicle, and parameter client of the tyre node."""
 
     def __init__(self, namespace: str = "/vehicle", node_name: str = contract.NODE_NAME) -> None:
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import WrenchStamped
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
         from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import JointState
 
         from tyre_node.demo.drive import VEHICLE_TOPIC
-        from tyre_node.ros.remote import RemoteParameters
+        from tyre_node.ros.remote import ClientNode, RemoteParameters
 
         self.ns = namespace.rstrip("/")
         self.target = f"{self.ns}/{node_name}"
-        self.context = Context()
-        # no rclpy signal handlers in the demo process: the demo itself turns SIGINT / SIGTERM into
-        # KeyboardInterrupt and shuts this context down in order (see demo_procs.Children)
-        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = Node(f"tyre_demo_monitor_{os.getpid()}", namespace=self.ns or "/", context=self.context)
+        self._client = ClientNode(f"tyre_demo_monitor_{os.getpid()}", namespace=self.ns)
+        self.node = self._client.node
         self._lock = threading.Lock()
         self.diagnostics: list[DiagSample] = []
         self.vehicle: dict[str, float] = {}
@@ -134,16 +126,7 @@ class DemoMonitor:
             WrenchStamped, contract.force_topic(w, contract.FUSED_STD, self.ns),
             lambda msg, w=w: self._on_fused_std(w, msg), 10) for w in contract.WHEELS]
         self.parameters = RemoteParameters(self.node, self.target)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, name="demo-monitor", daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        try:
-            self.executor.spin()
-        except Exception:  # noqa: BLE001, S110 — the context was shut down while spinning
-            pass
+        self._client.spin("demo-monitor")
 
     def _on_diagnostics(self, msg: Any) -> None:
         sample = parse_diagnostics(msg, self.target, time.monotonic())
@@ -201,11 +184,7 @@ class DemoMonitor:
         return self.parameters.get(names, timeout)
 
     def close(self) -> None:
-        import rclpy
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=2.0)
+        self._client.close()
 
     def __enter__(self) -> "DemoMonitor":
         return self

@@ -1,14 +1,52 @@
-"""The tyre node's parameters seen from another rclpy node (the demo's monitor, the test client):
-rclpy's `AsyncParameterClient`, waited on with a timeout and answered as plain values. The one
-parameter client of the package and its tools."""
+"""The tyre node seen from inside another program (the demo's monitor, the test client): a client
+node of its own (`ClientNode`: own rclpy context, spun on a thread) and the tyre node's parameters
+through rclpy's `AsyncParameterClient` (`RemoteParameters`, the one parameter client of the package
+and its tools)."""
 from __future__ import annotations
 
+import threading
 import time
 from typing import Any, Sequence
 
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
+from rclpy.signals import SignalHandlerOptions
+
+
+class ClientNode:
+    """An rclpy node in a context of its own, spun by an executor on a daemon thread once `spin()`
+    is called; `close()` stops it. No rclpy signal handlers: the program keeps its own (the demo
+    turns SIGINT / SIGTERM into KeyboardInterrupt and closes its clients in order)."""
+
+    def __init__(self, name: str, namespace: str = "/") -> None:
+        self.context = Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = Node(name, namespace=namespace or "/", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self._thread: threading.Thread | None = None
+
+    def spin(self, thread_name: str) -> None:
+        """Serve the node's subscriptions and clients (created by now) on a thread."""
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, name=thread_name, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self.executor.spin()
+        except Exception:  # noqa: BLE001, S110 — the context was shut down while spinning
+            pass
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
 
 
 class RemoteParameters:
