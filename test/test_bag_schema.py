@@ -46,7 +46,7 @@ def test_msg_defs_file_equals_installed_share_file(type_name):
 @pytest.mark.parametrize("type_name", MSG_DEFS)
 def test_fields_match_the_rclpy_message_class(type_name):
     cls = _python_class(type_name)
-    ours = [f.name for f in schema.fields(type_name)]
+    ours = schema.field_names(type_name)
     theirs = list(cls.get_fields_and_field_types())
     if not theirs:
         theirs = ["structure_needs_at_least_one_member"]
@@ -132,3 +132,24 @@ def test_exact_cdr_length_matches_rosbags_serializer():
         assert list(decoded.name) == names and list(decoded.position) == positions
     assert not cdr_size.needs_trim("geometry_msgs/msg/WrenchStamped")
     assert cdr_size.needs_trim("rcl_interfaces/msg/ParameterEvent")
+
+
+def test_rosbag2_writes_msg_files_verbatim_and_rosbags_normalises():
+    """The measured reason message_definition stays ours. In the ParameterEvent schema a real
+    rosbag2 wrote (talker bag), the main text and the Parameter and ParameterValue sections are
+    our msg_defs/ files byte for byte (comments, blank lines; the 2020 writer dropped each
+    file's final newline); rosbags' generate_msgdef gives none of them (normalised text)."""
+    from mcap.reader import make_reader
+    type_name = "rcl_interfaces/msg/ParameterEvent"
+    with open(BAGS / "talker" / "talker.mcap", "rb") as f:
+        written = next(s for s in make_reader(f).get_summary().schemas.values() if s.name == type_name)
+    sections = written.data.decode().split("\n" + schema.SEPARATOR + "\n")
+    bodies = {sections[0]} | {section.split("\n", 1)[1] for section in sections[1:]}
+    generated = schema.typestore(type_name).generate_msgdef(type_name)[0]
+    rosbags_bodies = {generated.split("\n" + schema.SEPARATOR + "\n")[0]} | {
+        section.split("\n", 1)[1] for section in generated.split("\n" + schema.SEPARATOR + "\n")[1:]}
+    for t in (type_name, "rcl_interfaces/msg/Parameter", "rcl_interfaces/msg/ParameterValue"):
+        verbatim = schema.msg_text(t)
+        assert verbatim.rstrip("\n") in bodies, t
+        assert "#" in verbatim and verbatim.rstrip("\n") not in rosbags_bodies, t
+    assert not bodies & rosbags_bodies

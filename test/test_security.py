@@ -246,7 +246,7 @@ def test_bag_metadata_reader_refuses_hostile_yaml(tmp_path: Path) -> None:
 
 def test_qos_profile_text_refuses_hostile_yaml(tmp_path: Path) -> None:
     marker = tmp_path / "ran"
-    with pytest.raises(yaml.YAMLError):
+    with pytest.raises(ValueError, match="not a list of QoS profiles"):
         qos.v8_to_v9("- " + _hostile_yaml(marker))
     assert not marker.exists()
 

@@ -1,61 +1,43 @@
-"""ros2msg schema text and RIHS01 type hashes, built from the `.msg` files in `msg_defs/`.
+"""Message definitions from `msg_defs/`: the rosbags type store, RIHS01 hashes and ros2msg schema text.
 
-The schema text is the concatenated form rosbag2 (Jazzy, `LocalMessageDefinitionSource`) writes
-into MCAP `ros2msg` schemas: the main definition, then for every dependency (depth first, sorted,
-each type once) a newline, 80 `=`, `MSG: pkg/Type` and that type's .msg text.
+The parsing and hashing are rosbags': every `.msg` file in `msg_defs/` is parsed with
+`rosbags.typesys.get_types_from_msg` and registered in one `Typestore`, whose `hash_rihs01` gives
+the REP-2011 type hash (what `ros2 topic info -v` prints and rosbag2 stores as `topic_type_hash`).
+Types that are not in `msg_defs/` are read from `<prefix>/share/<pkg>/msg/` of AMENT_PREFIX_PATH
+as a fallback and registered on first use.
 
-The type hash is the RIHS01 hash of REP-2011 (what `ros2 topic info -v` prints and rosbag2 stores
-as `topic_type_hash`): sha256 over the compact JSON of the type description (fields with their
-FieldType ids, capacities and nested type names, plus all referenced types sorted by name).
+Kept here, with its measured reason: `message_definition`, the MCAP `ros2msg` schema text. rosbag2
+(Jazzy, `LocalMessageDefinitionSource`) writes the `.msg` files as they are, byte for byte: the
+main text, then for every dependency (depth first, sorted, each once) a newline, 80 `=`,
+`MSG: pkg/Type` and that type's verbatim text. rosbags' `Typestore.generate_msgdef` writes a
+normalised text instead (comments and blank lines dropped, constants and fields re-spelled, other
+section order). Measured on the rosbag2-written `test/data/bags/talker` and `cdr_test` bags:
+our text equals rosbag2's schema bytes for every schema, `generate_msgdef`'s equals none of them
+(test_bag_schema.py::test_schema_text_equals_rosbag2_bytes_and_rosbags_normalises).
 
-No rclpy here: this module runs where only the bag files and `msg_defs/` exist. Types that are not
-in `msg_defs/` are looked up under `<prefix>/share/<pkg>/msg/` of AMENT_PREFIX_PATH as a fallback.
+No rclpy here: this module runs where only the bag files and `msg_defs/` exist.
 """
 from __future__ import annotations
 
 import functools
-import hashlib
-import json
 import os
-import re
 import sys
-from dataclasses import dataclass
+import threading
 from pathlib import Path
+from typing import Any
+
+from rosbags.interfaces import Nodetype
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
 
 from tyre_node.resources import ResourceNotFound, package_share
 
 SEPARATOR = "=" * 80
-
-
-# type_description_interfaces/msg/FieldType constants.
-_PRIMITIVE_TYPE_IDS: dict[str, int] = {
-    "int8": 2, "uint8": 3, "int16": 4, "uint16": 5, "int32": 6, "uint32": 7,
-    "int64": 8, "uint64": 9, "float32": 10, "float64": 11, "char": 3,  # .msg char is uint8
-    "bool": 15, "byte": 16, "string": 17, "wstring": 18,
-}
-_NESTED_TYPE_ID = 1
-_BOUNDED_STRING_ID = {"string": 21, "wstring": 22}
-_ARRAY_OFFSET = 48            # T[N]
-_BOUNDED_SEQUENCE_OFFSET = 96  # T[<=N]
-_SEQUENCE_OFFSET = 144        # T[]
-
-_FIELD_TYPE_RE = re.compile(
-    r"^(?P<base>[A-Za-z][A-Za-z0-9_/]*)(?:<=(?P<strcap>\d+))?(?P<array>\[(?P<arrcap><=)?(?P<n>\d*)\])?$")
+_REGISTER_LOCK = threading.Lock()
 
 
 class UnknownMessageType(LookupError):
     """No .msg definition for a type name, in msg_defs/ or the installed share/ folders."""
-
-
-@dataclass(frozen=True)
-class FieldSpec:
-    """One field of a .msg file, in type-description terms."""
-
-    name: str
-    type_id: int
-    capacity: int
-    string_capacity: int
-    nested_type_name: str  # "pkg/msg/Type", or "" for primitives
 
 
 def normalize_type_name(type_name: str) -> str:
@@ -66,6 +48,17 @@ def normalize_type_name(type_name: str) -> str:
     if len(parts) == 3 and parts[1] == "msg":
         return "/".join(parts)
     raise UnknownMessageType(f"not a message type name: {type_name!r} (expected pkg/msg/Type)")
+
+
+def msg_defs_dir() -> Path:
+    """The package's msg_defs/ folder: a checkout's, or share/tyre_node/msg_defs/ of an install
+    (found like config/, by `tyre_node.resources.package_share`)."""
+    return package_share() / "msg_defs"
+
+
+def msg_defs_types() -> list[str]:
+    """Every type kept in the package's msg_defs/ folder."""
+    return sorted(f"{p.parent.parent.name}/msg/{p.stem}" for p in msg_defs_dir().glob("*/msg/*.msg"))
 
 
 def _search_roots() -> list[Path]:
@@ -94,73 +87,69 @@ def msg_text(type_name: str) -> str:
     return msg_file(type_name).read_text(encoding="utf-8")
 
 
-def _field_lines(text: str) -> list[tuple[str, str]]:
-    """(type token, field name) of every field line; constants (NAME=value) are skipped."""
-    fields = []
-    for raw in text.splitlines():
-        line = raw.split("#", 1)[0].strip() if not _is_string_constant(raw) else ""
-        if not line:
-            continue
-        tokens = line.split(None, 2)
-        if len(tokens) < 2 or "=" in tokens[1] or (len(tokens) > 2 and tokens[2].startswith("=")):
-            continue  # a constant: not part of the type description
-        fields.append((tokens[0], tokens[1]))
-    return fields
+def _parse_msg(text: str, type_name: str) -> dict:
+    """rosbags' .msg parse, with `char` read as rosidl reads it in a .msg file: uint8.
+
+    Measured reason: rosbags 0.11.9 keeps a .msg `char` as the IDL char (FieldType 13), so its
+    `hash_rihs01` of e.g. rmw_dds_common/msg/Gid (`char[16] data`) is RIHS01_a8e2f2bd... where
+    the installed Gid.json says RIHS01_ab6f21cf... (rosidl maps .msg char to uint8, id 3). Both
+    are one byte in CDR, so only the hash changes (test_type_hash_of_every_installed_message_type).
+    """
+    def as_uint8(desc: Any) -> Any:
+        node, rest = desc
+        if node == Nodetype.BASE:
+            return (node, ("uint8", rest[1])) if rest[0] == "char" else desc
+        if node in (Nodetype.ARRAY, Nodetype.SEQUENCE):
+            return (node, (as_uint8(rest[0]), rest[1]))
+        return desc
+
+    return {name: (consts, [(field, as_uint8(desc)) for field, desc in fields])
+            for name, (consts, fields) in get_types_from_msg(text, type_name).items()}
 
 
-def _is_string_constant(raw: str) -> bool:
-    # `string FOO="a # b"` must not be cut at the '#'; constants are skipped anyway.
-    tokens = raw.strip().split(None, 1)
-    return len(tokens) == 2 and tokens[0].startswith(("string", "wstring")) and "=" in tokens[1].split(None, 1)[0]
+@functools.lru_cache(maxsize=1)
+def _store() -> Typestore:
+    store = get_typestore(Stores.EMPTY)  # only rosbags' builtin_interfaces Time/Duration
+    types = {}
+    for type_name in msg_defs_types():
+        types.update(_parse_msg(msg_text(type_name), type_name))
+    store.register({k: v for k, v in types.items() if k not in store.fielddefs})
+    return store
 
 
-def _resolve_nested(base: str, package: str) -> str:
-    if "/" in base:
-        return normalize_type_name(base)
-    return f"{package}/msg/{base}"
+def typestore(*type_names: str) -> Typestore:
+    """The rosbags type store of msg_defs/, with type_names and their dependencies registered
+    (from share/ if msg_defs/ lacks them). Raises UnknownMessageType."""
+    store = _store()
+    pending = [normalize_type_name(t) for t in type_names]
+    while pending:
+        current = pending.pop()
+        if current not in store.fielddefs:
+            with _REGISTER_LOCK:
+                if current not in store.fielddefs:
+                    store.register(_parse_msg(msg_text(current), current))
+        pending += [d for d in direct_dependencies(current) if d not in store.fielddefs]
+    return store
 
 
-def _field_spec(type_token: str, name: str, package: str) -> FieldSpec:
-    match = _FIELD_TYPE_RE.match(type_token)
-    if not match:
-        raise ValueError(f"cannot parse field type {type_token!r} of field {name!r}")
-    base = match["base"]
-    string_capacity = int(match["strcap"]) if match["strcap"] else 0
-    if base in _PRIMITIVE_TYPE_IDS:
-        type_id = _BOUNDED_STRING_ID[base] if string_capacity else _PRIMITIVE_TYPE_IDS[base]
-        nested = ""
-    else:
-        type_id, nested = _NESTED_TYPE_ID, _resolve_nested(base, package)
-    capacity = 0
-    if match["array"]:
-        if match["arrcap"]:
-            type_id += _BOUNDED_SEQUENCE_OFFSET
-            capacity = int(match["n"])
-        elif match["n"]:
-            type_id += _ARRAY_OFFSET
-            capacity = int(match["n"])
-        else:
-            type_id += _SEQUENCE_OFFSET
-    return FieldSpec(name, type_id, capacity, string_capacity, nested)
-
-
-@functools.lru_cache(maxsize=None)
-def fields(type_name: str) -> tuple[FieldSpec, ...]:
-    """The fields of a message type as its type description lists them."""
+def field_names(type_name: str) -> list[str]:
+    """The field names of a message type, as rosidl lists them (an empty struct has a placeholder)."""
     full = normalize_type_name(type_name)
-    package = full.split("/")[0]
-    specs = tuple(_field_spec(t, n, package) for t, n in _field_lines(msg_text(full)))
-    if not specs:  # rosidl gives empty structs one placeholder member
-        specs = (FieldSpec("structure_needs_at_least_one_member", 3, 0, 0, ""),)
-    return specs
+    names = [name for name, _ in typestore(full).fielddefs[full][1]]
+    return names or ["structure_needs_at_least_one_member"]
 
 
 def direct_dependencies(type_name: str) -> list[str]:
     """Nested types used by the fields, in order of first use, each once."""
+    full = normalize_type_name(type_name)
+    store = _store()
+    if full not in store.fielddefs:
+        typestore(full)
     seen: dict[str, None] = {}
-    for spec in fields(type_name):
-        if spec.nested_type_name:
-            seen.setdefault(spec.nested_type_name, None)
+    for _, desc in store.fielddefs[full][1]:
+        element: Any = desc[1][0] if desc[0] in (Nodetype.ARRAY, Nodetype.SEQUENCE) else desc
+        if element[0] == Nodetype.NAME:
+            seen.setdefault(str(element[1]), None)
     return list(seen)
 
 
@@ -186,7 +175,7 @@ def _short_name(full: str) -> str:
 
 @functools.lru_cache(maxsize=None)
 def message_definition(type_name: str) -> str:
-    """The ros2msg schema text rosbag2 writes for a type (main text + `MSG:` sections).
+    """The ros2msg schema text rosbag2 writes for a type (verbatim main text + `MSG:` sections).
 
     Same walk as rosbag2's LocalMessageDefinitionSource::get_full_text: depth first, the
     dependencies of each type in sorted order, every dependency once.
@@ -204,41 +193,8 @@ def message_definition(type_name: str) -> str:
     return append_recursive(normalize_type_name(type_name))
 
 
-def _description(type_name: str) -> dict:
-    return {
-        "type_name": type_name,
-        "fields": [
-            {"name": f.name,
-             "type": {"type_id": f.type_id, "capacity": f.capacity,
-                      "string_capacity": f.string_capacity, "nested_type_name": f.nested_type_name}}
-            for f in fields(type_name)
-        ],
-    }
-
-
-def type_description(type_name: str) -> dict:
-    """The hashable type description (REP-2011): no default values, references sorted by name."""
-    root = normalize_type_name(type_name)
-    return {
-        "type_description": _description(root),
-        "referenced_type_descriptions": [_description(d) for d in sorted(all_dependencies(root))],
-    }
-
-
 @functools.lru_cache(maxsize=None)
 def type_hash(type_name: str) -> str:
-    """RIHS01 hash string of a type, e.g. 'RIHS01_8dc3de...'."""
-    canonical = json.dumps(type_description(type_name), ensure_ascii=True, allow_nan=False,
-                           separators=(", ", ": "), sort_keys=False)
-    return "RIHS01_" + hashlib.sha256(canonical.encode("utf-8")).hexdigest()
-
-
-def msg_defs_types() -> list[str]:
-    """Every type kept in the package's msg_defs/ folder."""
-    return sorted(f"{p.parent.parent.name}/msg/{p.stem}" for p in msg_defs_dir().glob("*/msg/*.msg"))
-
-
-def msg_defs_dir() -> Path:
-    """The package's msg_defs/ folder: a checkout's, or share/tyre_node/msg_defs/ of an install
-    (found like config/, by `tyre_node.resources.package_share`)."""
-    return package_share() / "msg_defs"
+    """RIHS01 hash string of a type, e.g. 'RIHS01_8dc3de...' (rosbags' `hash_rihs01`)."""
+    full = normalize_type_name(type_name)
+    return typestore(full).hash_rihs01(full)
