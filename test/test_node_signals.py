@@ -56,3 +56,24 @@ def test_a_signal_stops_the_node_cleanly_with_a_whole_bag(tmp_path, how):
     assert reader.closed_cleanly, (how, [r.error for r in reader.reports])
     states = sum(1 for _ in reader.messages(topics=["/wheels/fl/state"], decode=False))
     assert states == 50, (how, states)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
+def test_a_stop_signal_during_the_writers_start_up_cuts_nothing(tmp_path, sig):
+    """The writer process ignores the stop signals once its main() runs; one that arrives while it
+    is still importing (a Ctrl-C to the process group right after the node started) killed it and
+    left an empty bag folder. It starts with them blocked now."""
+    from tyre_node.bag.recorder import Recorder, RecorderConfig
+
+    recorder = Recorder(RecorderConfig(directory=tmp_path, flush_period_s=0.1), provenance={"test": "1"})
+    recorder.add_topic("/t", "std_msgs/msg/String")
+    recorder.start()
+    os.kill(recorder.writer_pid, sig)  # at once: the writer is still starting up
+    for i in range(10):
+        recorder.write("/t", b"\x00\x01\x00\x00" + (5).to_bytes(4, "little") + b"msg%d\x00" % i + b"\x00" * 2,
+                       time.time_ns())
+    status = recorder.close(timeout_s=30)
+    assert status.state == "stopped" and status.error is None, status
+    [folder] = [p for p in tmp_path.iterdir() if p.is_dir()]
+    reader = BagReader(folder)
+    assert reader.closed_cleanly and reader.message_count == 10, [r.error for r in reader.reports]

@@ -32,6 +32,7 @@ import fcntl
 import functools
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -43,7 +44,12 @@ from typing import Any, Callable
 
 from tyre_node.bag import cdr_size, frames, schema
 from tyre_node.bag.qos import qos_yaml as default_qos_yaml
-from tyre_node.bag.writer_process import COMPRESSION, PROFILE, PROVENANCE_RECORD  # noqa: F401 - re-exported
+from tyre_node.bag.writer_process import (  # noqa: F401 - re-exported
+    COMPRESSION,
+    PROFILE,
+    PROVENANCE_RECORD,
+    STOP_SIGNALS,
+)
 
 _IDLE_SLEEP_S = 0.02  # feeder poll period when the queue is empty: the latency to the pipe. Not
 # shorter: each wake-up takes the GIL from the serving loop (a 2 ms period cost it ~25 % of its time)
@@ -313,6 +319,12 @@ class Recorder:
             pass  # a smaller pipe only means an earlier backpressure
         env = dict(os.environ)
         env["PYTHONPATH"] = str(_PACKAGE_ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        # The writer ignores the stop signals (writer_process.STOP_SIGNALS), but only once its main()
+        # runs: a Ctrl-C to the process group during its start-up (imports take seconds on a loaded
+        # machine) killed it before, leaving an empty bag folder. So it starts with them blocked
+        # (the signal mask of the spawning thread is inherited across fork and exec), and unblocks
+        # them once they are ignored.
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
         try:
             self._proc = subprocess.Popen(  # noqa: S603 — our own interpreter and module, no shell
                 [sys.executable, "-m", "tyre_node.bag.writer_process", str(frames_r), str(status_w)],
@@ -321,6 +333,8 @@ class Recorder:
             for fd in (frames_r, frames_w, status_r, status_w):
                 os.close(fd)
             raise
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
         os.close(frames_r)  # the writer's copies only: its end of file is our exit, ours its stop
         os.close(status_w)
         self._frames_fd, self._status_fd = frames_w, status_r

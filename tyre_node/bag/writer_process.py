@@ -39,6 +39,9 @@ from tyre_node.bag.frames import Topic
 PROVENANCE_RECORD = "tyre_node"
 PROFILE = "ros2"
 COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+# Ignored by the writer process, and blocked from its start until then (Recorder._spawn_writer): a
+# Ctrl-C, a terminate or a closed terminal sent to the node's process group must not cut the file short.
+STOP_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM, signal.SIGHUP})
 _READ_SIZE = 1 << 20
 _SIZE_CHECK_EVERY = 64  # messages between file size checks
 # Flush a little before the period ends, so that chunk building and a late wake-up still keep
@@ -543,9 +546,9 @@ def main(argv: list[str] | None = None) -> int:
     if len(args) != 2:
         print("usage: python -m tyre_node.bag.writer_process <frames fd> <status fd>", file=sys.stderr)
         return 2
-    signal.signal(signal.SIGINT, signal.SIG_IGN)   # the end of the pipe is the stop signal
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    for sig in STOP_SIGNALS:  # the end of the pipe is the stop signal
+        signal.signal(sig, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)  # blocked by the parent until now (recorder.py)
     return run(int(args[0]), int(args[1]))
 
 
