@@ -78,6 +78,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "fitted by the steady stages (default 0.005)")
     parser.add_argument("--loss", default="soft_l1", choices=("linear", "soft_l1", "huber", "cauchy"),
                         help="least-squares loss (default soft_l1)")
+    parser.add_argument("--max-nfev", type=int, default=200, metavar="N",
+                        help="function evaluations per least-squares run before it counts as not converged "
+                             "(default 200)")
     parser.add_argument("--bootstrap", type=int, default=0, metavar="N",
                         help="also a block bootstrap over 1 s blocks with N resamples (CIs then from it)")
     parser.add_argument("--jobs", type=int, default=2, metavar="N", help="processes replaying bags (default 2)")
@@ -135,8 +138,8 @@ def _run(args: argparse.Namespace) -> int:
         raise UserError(f"the output must end in .tir, got {args.output}")
     if args.output.exists() and not args.force:
         raise UserError(f"{args.output} exists; give --force to overwrite it")
-    if args.max_samples < 100 or args.passes < 1 or args.bootstrap < 0 or args.jobs < 1:
-        raise UserError("--max-samples must be >= 100, --passes and --jobs >= 1, --bootstrap >= 0")
+    if args.max_samples < 100 or args.passes < 1 or args.bootstrap < 0 or args.jobs < 1 or args.max_nfev < 1:
+        raise UserError("--max-samples must be >= 100, --passes, --jobs and --max-nfev >= 1, --bootstrap >= 0")
     try:
         model, rules, tyre, profile = node_physics(args.profile, args.tir)
     except TrainError as err:
@@ -159,7 +162,8 @@ def _run(args: argparse.Namespace) -> int:
     except FitDataError as err:
         raise UserError(str(err)) from None
     config = FitConfig(max_samples=args.max_samples, loss=args.loss, seed=args.seed, passes=args.passes,
-                       force=args.force, bootstrap=args.bootstrap, progress=not args.quiet)
+                       force=args.force, bootstrap=args.bootstrap, progress=not args.quiet,
+                       max_nfev=args.max_nfev)
     outcome = fit(data, model.mf, model, chosen, config)
 
     fitted_tyre = tyre.with_overrides(**outcome.values) if outcome.values else tyre
@@ -207,6 +211,8 @@ def _run(args: argparse.Namespace) -> int:
 
 def _held_out(args: argparse.Namespace, model: Any, rules: Any, tyre: Any, written: Any) -> tuple[dict, Any, dict]:
     """Metrics on the --val bags of base MF, refit MF and (with --checkpoint) refit MF + fusion."""
+    import numpy as np
+
     from tyre_node.fit.data import FitDataError, fit_data, node_outputs
     from tyre_node.fusion.dataset import fxfymz
     from tyre_node.fusion.metrics import compare_models
@@ -227,6 +233,10 @@ def _held_out(args: argparse.Namespace, model: Any, rules: Any, tyre: Any, writt
         except CheckpointError as err:
             raise UserError(f"--checkpoint: {err}") from None
         predictions["refit MF + fusion"] = fusion.fuse_batch(samples.op, pacejka, brush, relaxed)
+    # scored where the MF applies: the fit's --min-speed (the low-speed slip damping is no MF's)
+    rows = np.abs(samples.op["Vx"]) >= args.min_speed
+    samples = samples.subset(np.flatnonzero(rows))
+    predictions = {name: pred[rows] for name, pred in predictions.items()}
     return compare_models(predictions, fxfymz(samples.reference)), samples, predictions
 
 

@@ -169,7 +169,7 @@ def write_report(output: Path, summary: dict[str, Any], outcome: Any, train: Any
     base_mf, refit_mf = MagicFormula(base, model.use_mode), MagicFormula(written, model.use_mode)
     if held_out is not None:
         metrics, samples, predictions = held_out
-        where = "held-out (--val) bags"
+        where = f"held-out (--val) bags, rows at |Vx| >= {summary['rows']['min_speed']:g} m/s"
     else:
         samples = train
         predictions = {"base MF": node_forces(model, base, train), "refit MF": node_forces(model, written, train)}

@@ -179,21 +179,24 @@ class _StageJob:
                 analysis = analyse(J, r, typical, self.clusters, x)
                 report.inflation = analysis.inflation
                 report.correlations = strong_pairs(analysis.correlation, names)
-                j, why = to_freeze(analysis, x, np.array([p.base for p in free]), typical)
+                held_now, why = to_freeze(analysis, x, np.array([p.base for p in free]), typical)
                 fits = [_parameter_fit(p, x[i], analysis.std[i], analysis.sensitivity[i], "fitted")
                         for i, p in enumerate(free)]
-                if j is None:
+                if not held_now:
                     break
                 if self.config.force:
                     base = np.array([p.base for p in free])
                     for f, status in zip(fits, classify(analysis, x, base, typical), strict=True):
                         f.status = "fitted" if status == "fitted" else f"forced ({status})"
                     break
-                p = free.pop(j)
-                frozen[p.name] = _parameter_fit(p, p.base, float(analysis.std[j]), float(analysis.sensitivity[j]), why)
                 start = {**start, **dict(zip(names, x, strict=True))}
-                start[p.name] = p.base
-                held[p.name] = p.base
+                for j in held_now:
+                    p = free[j]
+                    frozen[p.name] = _parameter_fit(p, p.base, float(analysis.std[j]),
+                                                    float(analysis.sensitivity[j]), why)
+                    start[p.name] = p.base
+                    held[p.name] = p.base
+                free = [p for j, p in enumerate(free) if j not in held_now]
         return report, fits + list(frozen.values())
 
     def _least_squares(self, fun: Callable[[np.ndarray], np.ndarray], free: list[FitParameter],

@@ -103,16 +103,20 @@ def classify(analysis: Analysis, x: np.ndarray, base: np.ndarray, typical: np.nd
     return status
 
 
-def to_freeze(analysis: Analysis, x: np.ndarray, base: np.ndarray, typical: np.ndarray) -> tuple[int | None, str]:
-    """The one value to hold at base next (and why), or (None, '') when all are identified: first
-    the least excited, then the least determined, then the weaker of the most correlated pair."""
+def to_freeze(analysis: Analysis, x: np.ndarray, base: np.ndarray, typical: np.ndarray) -> tuple[list[int], str]:
+    """The values to hold at base next (and why), or ([], '') when all are identified: every value the
+    data do not excite at once (they change nothing), else the least determined one, else the weaker
+    of the most correlated pair (one at a time: holding one often pins down the other)."""
     status = classify(analysis, x, base, typical)
-    for why, score in (("not excited", -analysis.sensitivity), ("not identified", analysis.std / typical),
+    unexcited = [j for j, s in enumerate(status) if s == "not excited"]
+    if unexcited:
+        return unexcited, "not excited"
+    for why, score in (("not identified", analysis.std / typical),
                        ("correlated", -np.abs(x - base) / np.maximum(analysis.std, 1e-300))):
         flagged = [j for j, s in enumerate(status) if s == why]
         if flagged:
-            return max(flagged, key=lambda j: score[j]), why
-    return None, ""
+            return [max(flagged, key=lambda j: score[j])], why
+    return [], ""
 
 
 def strong_pairs(correlation: np.ndarray, names: list[str]) -> list[tuple[str, str, float]]:

@@ -239,7 +239,9 @@ def load_bags(paths: Iterable[Path | str], model: Any, rules: StateRules,
 
     jobs > 1 replays the bags in that many processes; `physics` (a picklable callable returning
     (model, rules), e.g. a functools.partial of `cli.train.node_physics`-like code) then builds the
-    model in each worker, since a compiled model does not pickle. The result is the same, in order."""
+    model in each worker, since a compiled model does not pickle. The result is the same, in order.
+    (The workers hand their arrays back through the pool's pipe, between this program's own
+    processes; no file or message from outside is ever unpickled.)"""
     from tqdm import tqdm
 
     paths = [Path(p) for p in paths]
