@@ -10,6 +10,7 @@
   ros__parameters:
     wheels: [fl, fr, rl, rr]          # topics wheels/<w>/state, wheels/<w>/force/{pacejka,brush,fused}
     frame_prefix: "wheel_"            # output header.frame_id = frame_prefix + wheel name
+    model_dirs: ""                    # more folders model files may come from, ":"-separated (read-only)
     qos.depth: 100                    # reliable, keep-last depth of every topic
     diagnostics.period: 1.0           # s between /diagnostics messages
     diagnostics.rmse_window: 1000     # latest state/reference pairs per wheel in the live RMSE
@@ -32,6 +33,7 @@
     fusion.method: "learned"          # learned | linear | sigmoid | pacejka | brush
     fusion.checkpoint: "fusion/default.safetensors"  # safetensors + JSON, trained for the default
                                       # tyre by `tyre train --sim-default` (see config/fusion/README.md)
+    fusion.publish_std: true          # learned: also publish force/fused_std (its standard deviation)
     fusion.linear.w: 0.5              # linear: F = w*F_pacejka + (1-w)*F_brush
     fusion.sigmoid.s: 10.0            # sigmoid: w = 1/(1+exp(-s*(F_pacejka - c))), forces in N
     fusion.sigmoid.c: 0.5

@@ -3,7 +3,8 @@
 Topics (relative, so they live in the node's namespace), per wheel `w` of the `wheels` parameter:
 `wheels/<w>/state` (in), `wheels/<w>/force/reference` (in, optional),
 `wheels/<w>/force/{pacejka,brush,fused}` (out, stamp copied from the state, frame_id =
-frame_prefix + w) and `/diagnostics` (out). All reliable, depth `qos.depth`.
+frame_prefix + w), `wheels/<w>/force/fused_std` (out, learned fusion only: one standard deviation
+per component of force/fused, same stamp) and `/diagnostics` (out). All reliable, depth `qos.depth`.
 
 The active models live in one immutable `ModelBundle`. A parameter change is validated and a
 complete new bundle built inside the set-parameters callback; only then is the single
@@ -18,6 +19,7 @@ OPENBLAS_NUM_THREADS=1 before numpy is imported, as `tyre node` does (see `cli/n
 """
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import math
@@ -49,7 +51,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from tyre_node import __version__, contract
-from tyre_node.contract import BRUSH, FUSED, MODELS, NODE_NAME, PACEJKA
+from tyre_node.contract import BRUSH, FUSED, FUSED_STD, NODE_NAME, PACEJKA
 from tyre_node.core.models import ModelBuildError, ModelBundle, ModelInfo, build_bundle
 from tyre_node.core.params import (
     PARAMETERS,
@@ -59,6 +61,7 @@ from tyre_node.core.params import (
     config_from_values,
     params_files_from_ros_args,
 )
+from tyre_node.fusion.inference import ROAD_FRICTION_CHANNEL, friction_fallback
 from tyre_node.physics.state import DROP_REASONS, parse_state
 from tyre_node.ros import diagnostics as diag
 from tyre_node.ros.cdr import decode_joint_state, joint_state_names, screen_joint_state, wrench_stamped_packer
@@ -107,6 +110,7 @@ class _Evaluated(NamedTuple):
     stamp_ns: int
     values: Any   # the parsed StateValues
     out: Any      # its physics.wheel.WheelOutput
+    friction_observed: bool  # the state carried road_friction (else the learned fusion serves the MF)
 
 
 def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
@@ -167,7 +171,7 @@ class TyreNode(Node):
     def _make_wheel(self, index: int, name: str, cfg: NodeConfig) -> WheelContext:
         """A wheel's publishers and topic names; its subscriptions come later (_subscribe_wheel)."""
         ctx = WheelContext(index=index, name=name, tracker=diag.ReferenceTracker(cfg.rmse_window))
-        for model in MODELS:
+        for model in contract.OUTPUTS:
             pub = self.create_publisher(WrenchStamped, contract.force_topic(name, model), self._qos)
             ctx.publishers[model] = pub
             ctx.output_topics[model] = pub.topic_name
@@ -220,14 +224,19 @@ class TyreNode(Node):
         if not evaluated:
             return
         try:
-            fused = bundle.fuse([(e.values, e.out) for e in evaluated])
+            fused, std = bundle.fuse([(e.values, e.out) for e in evaluated])
         except Exception as exc:  # noqa: BLE001 - no input may crash the node
             for e in evaluated:
                 e.ctx.state_model = None
                 self._drop(e.ctx, "non_finite_output", f"fusion failed: {exc}", bundle)
             return
-        for e, wrench in zip(evaluated, fused, strict=True):
-            self._publish(e, wrench, bundle, recorder)
+        if bundle.config.fusion_method == "learned":
+            observed = [e.friction_observed for e in evaluated]
+            fused = friction_fallback(fused, [e.out.pacejka for e in evaluated], observed)
+            if std is not None:  # the Magic Formula's value has no calibrated std: none is published for it
+                std = [s if o else None for s, o in zip(std, observed, strict=True)]
+        for e, wrench, sigma in zip(evaluated, fused, std or [None] * len(fused), strict=True):
+            self._publish(e, wrench, sigma, bundle, recorder)
 
     def _evaluate(self, ctx: WheelContext, data: bytes, bundle: ModelBundle,
                   recorder: Any) -> "_Evaluated | None":
@@ -279,13 +288,14 @@ class TyreNode(Node):
             ctx.state_model = None
             self._drop(ctx, "non_finite_output", "the models produced NaN/inf", bundle)
             return None
-        return _Evaluated(ctx, sec, nanosec, stamp_ns, parsed.values, out)
+        return _Evaluated(ctx, sec, nanosec, stamp_ns, parsed.values, out, ROAD_FRICTION_CHANNEL in names)
 
-    def _publish(self, e: "_Evaluated", fused: Sequence[float], bundle: ModelBundle,
-                 recorder: Any) -> None:
-        """Publish and record one evaluated state's three outputs (serialized once each)."""
+    def _publish(self, e: "_Evaluated", fused: Sequence[float], std: Sequence[float] | None,
+                 bundle: ModelBundle, recorder: Any) -> None:
+        """Publish and record one evaluated state's three outputs, and the fused force's standard
+        deviation when the method has one (serialized once each)."""
         ctx = e.ctx
-        if not math.isfinite(sum(fused)):
+        if not math.isfinite(sum(fused) if std is None else sum(fused) + sum(std)):
             ctx.state_model = None
             self._drop(ctx, "non_finite_output", "the fusion produced NaN/inf", bundle)
             return
@@ -301,6 +311,11 @@ class TyreNode(Node):
             publishers[model].publish(out)
             if recorder is not None:
                 recorder.write(topics[model], out, time.time_ns())
+        if std is not None:
+            out = pack(e.sec, e.nanosec, std)
+            publishers[FUSED_STD].publish(out)
+            if recorder is not None:
+                recorder.write(topics[FUSED_STD], out, time.time_ns())
         stats = ctx.stats
         stats.outputs += 1
         if e.out.limited:
@@ -385,6 +400,16 @@ class TyreNode(Node):
 
     # ------------------------------------------------------------------ switching
     def _on_set_parameters(self, changed: list[Parameter]) -> SetParametersResult:
+        """Validate, build and swap in; no parameter value of any type may end the process, so
+        whatever escapes is a refusal too (the old models and recording keep running)."""
+        try:
+            return self._set_parameters(changed)
+        except Exception as exc:  # noqa: BLE001 - nothing may escape the parameter service
+            reason = f"the change cannot be made: {type(exc).__name__}: {exc}"
+            self.get_logger().error(f"refused parameter change: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
+
+    def _set_parameters(self, changed: list[Parameter]) -> SetParametersResult:
         values = self._parameter_values()
         for p in changed:
             values[p.name] = p.value
@@ -392,7 +417,8 @@ class TyreNode(Node):
         old = self._bundle
         try:
             cfg = config_from_values(values)
-            bundle = build_bundle(cfg, self._profile_dirs, old.version + 1, previous=old)
+            with _serving_first():
+                bundle = build_bundle(cfg, self._profile_dirs, old.version + 1, previous=old)
         except (ConfigError, ModelBuildError) as exc:
             self.get_logger().warning(f"refused parameter change {names}: {exc}")
             return SetParametersResult(successful=False, reason=str(exc))
@@ -453,11 +479,11 @@ class TyreNode(Node):
 
     def _make_recorder(self, cfg: NodeConfig, bundle: ModelBundle):
         from tyre_node.bag.qos import qos_yaml_from_rclpy
-        from tyre_node.bag.recorder import Recorder, RecorderConfig
+        from tyre_node.bag.recorder import Recorder, RecorderConfig, writable_folder
 
         rec = cfg.record
         recorder = Recorder(
-            RecorderConfig(directory=Path(rec.directory).expanduser(), name=NODE_NAME,
+            RecorderConfig(directory=writable_folder(rec.directory), name=NODE_NAME,
                            max_bytes=rec.max_bytes, max_duration_s=rec.max_duration,
                            flush_period_s=rec.flush_period, queue_size=rec.queue_size,
                            compression=rec.compression),
@@ -467,7 +493,7 @@ class TyreNode(Node):
         for ctx in self._wheels:
             recorder.add_topic(ctx.state_topic, contract.STATE_TYPE, qos)
             recorder.add_topic(ctx.reference_topic, contract.WRENCH_TYPE, qos)
-            for model in MODELS:
+            for model in contract.OUTPUTS:
                 recorder.add_topic(ctx.output_topics[model], contract.WRENCH_TYPE, qos)
         recorder.add_topic(self._diag_pub.topic_name, contract.DIAGNOSTICS_TYPE, qos)
         recorder.add_topic(contract.PARAMETER_EVENTS_TOPIC, contract.PARAMETER_EVENT_TYPE,
@@ -514,6 +540,24 @@ def read_joint_state(data: bytes) -> tuple[int, int, Sequence[str], Sequence[flo
     return msg.header.stamp.sec, msg.header.stamp.nanosec, names, msg.position
 
 
+BUILD_SWITCH_INTERVAL_S = 0.0002
+
+
+@contextlib.contextmanager
+def _serving_first():
+    """While a model is built (in the housekeeping thread, holding the GIL for its pure-Python
+    parse), hand the GIL back to the serving thread within 0.2 ms instead of Python's 5 ms: each
+    publish of the serving thread releases the GIL, and waiting 5 ms to get it back after each one
+    made the p99 latency of 4 wheels x 100 Hz 64 ms while a 0.45 MB .tir was parsed (17 ms
+    otherwise)."""
+    previous = sys.getswitchinterval()
+    sys.setswitchinterval(BUILD_SWITCH_INTERVAL_S)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(previous)
+
+
 def _same_version(info: ModelInfo, version: int) -> ModelInfo:
     """`info` with another version number, to compare two bundles' model descriptions."""
     from dataclasses import replace
@@ -554,6 +598,8 @@ class StopSignals:
 
 def run_node(ros_args: Sequence[str]) -> int:
     """Run the node until SIGINT/SIGTERM/SIGHUP; 0 on a clean stop, 2 on a configuration error."""
+    from tyre_node.bag.recorder import RecordDirError
+
     stop = StopSignals()
     stop.install()  # before rclpy: its own handlers would shut the context mid-callback
     try:
@@ -569,7 +615,7 @@ def run_node(ros_args: Sequence[str]) -> int:
             node = TyreNode(profile_dirs=profile_dirs)
         except (KeyboardInterrupt, ExternalShutdownException):
             return 0  # stopped while starting up: nothing was served yet, a clean stop
-        except (ConfigError, ModelBuildError, OSError) as exc:
+        except (ConfigError, ModelBuildError, RecordDirError, OSError) as exc:
             print(f"tyre node: {exc}", file=sys.stderr)
             return 2
         except rclpy.exceptions.InvalidParameterValueException as exc:

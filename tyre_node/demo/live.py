@@ -1,8 +1,9 @@
 """The demo's live view: a small rclpy monitor node in the demo process, and the one-line summary.
 
 `DemoMonitor` (own rclpy context, own executor thread) subscribes to `/diagnostics` (the tyre
-node's per-wheel live RMSE of each model against the reference, its active models and recorder)
-and to the demo driver's `sim/vehicle` record (speed, lateral acceleration); it is also the
+node's per-wheel live RMSE of each model against the reference, its active models and recorder),
+to every wheel's `force/fused_std` (the learned fusion's standard deviation, shown live next to the
+RMSE) and to the demo driver's `sim/vehicle` record (speed, lateral acceleration); it is also the
 parameter client that switches the node at run time (SetParameters / GetParameters services).
 
 Every /diagnostics message is kept as a `DiagSample` for the report's error-over-time plot. The
@@ -75,24 +76,19 @@ def _int(text: str) -> int:
 
 def parse_diagnostics(msg: Any, node_fqn: str, wall_s: float) -> DiagSample | None:
     """The tyre node's statuses (named '<fqn>: wheel <w>' and '<fqn>: node') of one message."""
+    from tyre_node.ros.diagnostics import node_statuses
+
+    node_values, wheel_values = node_statuses(msg, node_fqn)
+    node = node_values or {}
     wheels: dict[str, WheelDiag] = {}
-    node: dict[str, str] = {}
-    prefix = f"{node_fqn}: "
-    for status in msg.status:
-        if not status.name.startswith(prefix):
-            continue
-        values = {kv.key: kv.value for kv in status.values}
-        what = status.name[len(prefix):]
-        if what == "node":
-            node = values
-        elif what.startswith("wheel "):
-            wheels[what[len("wheel "):]] = WheelDiag(
-                rmse={m: {c: _float(values.get(contract.rmse_key(m, c), "")) for c in CHANNELS} for m in MODELS},
-                window=_int(values.get("rmse_window", "0")), pairs=_int(values.get("reference_pairs", "0")),
-                references=_int(values.get("references", "0")),
-                inputs=_int(values.get("inputs", "0")), dropped=_int(values.get("dropped", "0")),
-                input_rate_hz=_float(values.get("input_rate_hz", "")),
-                fusion_method=values.get("fusion_method", ""))
+    for wheel, values in wheel_values.items():
+        wheels[wheel] = WheelDiag(
+            rmse={m: {c: _float(values.get(contract.rmse_key(m, c), "")) for c in CHANNELS} for m in MODELS},
+            window=_int(values.get("rmse_window", "0")), pairs=_int(values.get("reference_pairs", "0")),
+            references=_int(values.get("references", "0")),
+            inputs=_int(values.get("inputs", "0")), dropped=_int(values.get("dropped", "0")),
+            input_rate_hz=_float(values.get("input_rate_hz", "")),
+            fusion_method=values.get("fusion_method", ""))
     if not wheels and not node:
         return None
     stamp = msg.header.stamp
@@ -102,10 +98,10 @@ def parse_diagnostics(msg: Any, node_fqn: str, wall_s: float) -> DiagSample | No
 class DemoMonitor:
     """Subscriber to /diagnostics and sim/vehicle, and parameter client of the tyre node."""
 
-    def __init__(self, namespace: str = "/vehicle", node_name: str = "tyre_node") -> None:
+    def __init__(self, namespace: str = "/vehicle", node_name: str = contract.NODE_NAME) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rcl_interfaces.srv import GetParameters, SetParameters
+        from geometry_msgs.msg import WrenchStamped
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
@@ -113,7 +109,8 @@ class DemoMonitor:
         from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import JointState
 
-        from tyre_node.cli.demo_drive import VEHICLE_TOPIC
+        from tyre_node.demo.drive import VEHICLE_TOPIC
+        from tyre_node.ros.remote import RemoteParameters
 
         self.ns = namespace.rstrip("/")
         self.target = f"{self.ns}/{node_name}"
@@ -126,13 +123,17 @@ class DemoMonitor:
         self.diagnostics: list[DiagSample] = []
         self.vehicle: dict[str, float] = {}
         self.vehicle_wall_s = 0.0
+        self.fused_std: dict[str, tuple[float, float, float]] = {}   # wheel -> latest sigma (Fx, Fy, Mz)
+        self.fused_std_wall_s = 0.0
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self._subs = [
             self.node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, self._on_diagnostics,
                                           reliable),
             self.node.create_subscription(JointState, f"{self.ns}/{VEHICLE_TOPIC}", self._on_vehicle, 10)]
-        self._set = self.node.create_client(SetParameters, f"{self.target}/set_parameters")
-        self._get = self.node.create_client(GetParameters, f"{self.target}/get_parameters")
+        self._subs += [self.node.create_subscription(
+            WrenchStamped, contract.force_topic(w, contract.FUSED_STD, self.ns),
+            lambda msg, w=w: self._on_fused_std(w, msg), 10) for w in contract.WHEELS]
+        self.parameters = RemoteParameters(self.node, self.target)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, name="demo-monitor", daemon=True)
@@ -149,6 +150,12 @@ class DemoMonitor:
         if sample is not None:
             with self._lock:
                 self.diagnostics.append(sample)
+
+    def _on_fused_std(self, wheel: str, msg: Any) -> None:
+        w = msg.wrench
+        with self._lock:
+            self.fused_std[wheel] = (w.force.x, w.force.y, w.torque.z)
+            self.fused_std_wall_s = time.monotonic()
 
     def _on_vehicle(self, msg: Any) -> None:
         with self._lock:
@@ -172,34 +179,26 @@ class DemoMonitor:
         with self._lock:
             return dict(self.vehicle) if self.vehicle_wall_s >= since_wall_s else {}
 
+    def latest_fused_std(self, since_wall_s: float = 0.0) -> tuple[float, float, float] | None:
+        """The mean over the wheels of the latest force/fused_std (sigma Fx, Fy, Mz), if one arrived
+        after `since_wall_s` (None: the node serves no learned fusion, or not yet)."""
+        with self._lock:
+            if self.fused_std_wall_s < since_wall_s or not self.fused_std:
+                return None
+            rows = list(self.fused_std.values())
+        return tuple(sum(r[i] for r in rows) / len(rows) for i in range(3))  # type: ignore[return-value]
+
     def node_ready(self) -> bool:
         """The node's parameter services are up (it has finished building its models)."""
-        return self._set.service_is_ready() and self._get.service_is_ready()
+        return self.parameters.ready()
 
     # ------------------------------------------------------------------ parameters
     def set_parameters(self, values: Sequence[tuple[str, Any]], timeout: float = 20.0) -> list[Any]:
         """SetParameters in the given order (one validation each); the list of results."""
-        from rcl_interfaces.srv import SetParameters
-        from rclpy.parameter import Parameter
-        request = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values])
-        return list(self._call(self._set, request, timeout).results)
+        return self.parameters.set(values, timeout=timeout)
 
     def get_parameters(self, names: Sequence[str], timeout: float = 10.0) -> dict[str, Any]:
-        from rcl_interfaces.srv import GetParameters
-        from rclpy.parameter import parameter_value_to_python
-        response = self._call(self._get, GetParameters.Request(names=list(names)), timeout)
-        return {n: parameter_value_to_python(v) for n, v in zip(names, response.values, strict=True)}
-
-    def _call(self, client: Any, request: Any, timeout: float) -> Any:
-        if not client.wait_for_service(timeout_sec=timeout):
-            raise TimeoutError(f"service {client.srv_name} is not available")
-        future = client.call_async(request)
-        deadline = time.monotonic() + timeout
-        while not future.done():
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"service {client.srv_name} did not answer within {timeout:.0f} s")
-            time.sleep(0.005)
-        return future.result()
+        return self.parameters.get(names, timeout)
 
     def close(self) -> None:
         import rclpy
@@ -220,8 +219,9 @@ def _fmt(value: float, width: int = 5) -> str:
 
 
 def summary_line(elapsed_s: float, phase: str, vehicle: Mapping[str, float], diag: DiagSample | None,
-                 legs: Sequence[str] = ()) -> str:
-    """`[  12 s] train random/dry t=10.0 s v=23.4 m/s ay=+3.2 | Fx/Fy RMSE N: pacejka 120/340 ...`"""
+                 legs: Sequence[str] = (), fused_std: tuple[float, float, float] | None = None) -> str:
+    """`[  12 s] train random/dry t=10.0 s v=23.4 m/s ay=+3.2 | Fx/Fy RMSE N: pacejka 120/340 ...
+    | fused sigma Fx/Fy [N]: 41/ 38` (the last part with the learned fusion's std only)."""
     parts = [f"[{elapsed_s:5.0f} s] {phase:<8}"]
     if vehicle:
         leg = int(vehicle.get("leg", -1))
@@ -239,4 +239,6 @@ def summary_line(elapsed_s: float, phase: str, vehicle: Mapping[str, float], dia
         drops = sum(w.dropped for w in diag.wheels.values())
         parts.append(f"| live RMSE Fx/Fy [N]: {errors} (fused={diag.fusion_method}) "
                      f"| {rate:4.0f} states/s, {drops} dropped")
+    if fused_std is not None:
+        parts.append(f"| fused sigma Fx/Fy [N]: {_fmt(fused_std[0], 4)}/{_fmt(fused_std[1], 4)}")
     return " ".join(parts)
