@@ -8,12 +8,12 @@ import pytest
 
 pytest.importorskip("sensor_msgs.msg")
 
-from tyre_node.cli.main import main  # noqa: E402
-from tyre_node.cli.train import node_physics  # noqa: E402
-from tyre_node.fit.data import FitDataError, fit_data  # noqa: E402
-from tyre_node.fusion.dataset import load_bags  # noqa: E402
-from tyre_node.fusion.simbags import write_sim_bag  # noqa: E402
-from tyre_node.physics.tir import read_tir  # noqa: E402
+from tyre_node.cli.main import main
+from tyre_node.cli.train import node_physics
+from tyre_node.fit.data import FitDataError, fit_data
+from tyre_node.fusion.dataset import load_bags
+from tyre_node.fusion.simbags import write_sim_bag
+from tyre_node.physics.tir import read_tir
 
 pytestmark = pytest.mark.timeout(120)
 TALKER = Path(__file__).resolve().parent / "data" / "bags" / "talker"

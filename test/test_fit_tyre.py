@@ -9,12 +9,12 @@ import pytest
 
 pytest.importorskip("sensor_msgs.msg")
 
-from tyre_node.cli.main import main  # noqa: E402
-from tyre_node.cli.train import node_physics  # noqa: E402
-from tyre_node.fit.tirwrite import render  # noqa: E402
-from tyre_node.fusion.simbags import write_sim_bag  # noqa: E402
-from tyre_node.physics.tir import read_tir  # noqa: E402
-from tyre_node.sim.plant import PlantConfig  # noqa: E402
+from tyre_node.cli.main import main
+from tyre_node.cli.train import node_physics
+from tyre_node.fit.tirwrite import render
+from tyre_node.fusion.simbags import write_sim_bag
+from tyre_node.physics.tir import read_tir
+from tyre_node.sim.plant import PlantConfig
 
 pytestmark = pytest.mark.timeout(1200)  # about 50 s of CPU; the wall time is the shared machine's
 BASE = Path(__file__).resolve().parents[1] / "config" / "tyres" / "PacejkaBook_Defaults.tir"
