@@ -107,7 +107,9 @@ def fit(data: FitData, mf: MagicFormula, model: WheelModel, chosen: list[FitPara
         if n_pass and values:
             data = with_relaxed(data, replayed(transient_model(model, VariedMF(mf, values)), data.samples)[0])
         stages = []
-        for stage_name, params in by_stage(chosen).items():
+        # after the first pass only the values it identified are refitted (the others stay held)
+        active = chosen if not n_pass else [p for p in chosen if results[p.name].fitted]
+        for stage_name, params in by_stage(active).items():
             job = _StageJob(_STAGE[stage_name], params, data, mf, model, config, label=f"pass {n_pass + 1}")
             report, fits = job.run(values)
             stages.append(report)
@@ -179,7 +181,7 @@ class _StageJob:
                 analysis = analyse(J, r, typical, self.clusters, x)
                 report.inflation = analysis.inflation
                 report.correlations = strong_pairs(analysis.correlation, names)
-                held_now, why = to_freeze(analysis, x, np.array([p.base for p in free]), typical)
+                held_now = to_freeze(analysis, x, np.array([p.base for p in free]), typical)
                 fits = [_parameter_fit(p, x[i], analysis.std[i], analysis.sensitivity[i], "fitted")
                         for i, p in enumerate(free)]
                 if not held_now:
@@ -190,13 +192,14 @@ class _StageJob:
                         f.status = "fitted" if status == "fitted" else f"forced ({status})"
                     break
                 start = {**start, **dict(zip(names, x, strict=True))}
-                for j in held_now:
+                for j, why in held_now:
                     p = free[j]
                     frozen[p.name] = _parameter_fit(p, p.base, float(analysis.std[j]),
                                                     float(analysis.sensitivity[j]), why)
                     start[p.name] = p.base
                     held[p.name] = p.base
-                free = [p for j, p in enumerate(free) if j not in held_now]
+                gone = {j for j, _ in held_now}
+                free = [p for j, p in enumerate(free) if j not in gone]
         return report, fits + list(frozen.values())
 
     def _least_squares(self, fun: Callable[[np.ndarray], np.ndarray], free: list[FitParameter],

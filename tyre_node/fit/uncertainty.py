@@ -103,20 +103,20 @@ def classify(analysis: Analysis, x: np.ndarray, base: np.ndarray, typical: np.nd
     return status
 
 
-def to_freeze(analysis: Analysis, x: np.ndarray, base: np.ndarray, typical: np.ndarray) -> tuple[list[int], str]:
-    """The values to hold at base next (and why), or ([], '') when all are identified: every value the
-    data do not excite at once (they change nothing), else the least determined one, else the weaker
-    of the most correlated pair (one at a time: holding one often pins down the other)."""
+def to_freeze(analysis: Analysis, x: np.ndarray, base: np.ndarray, typical: np.ndarray) -> list[tuple[int, str]]:
+    """The values to hold at base next, with why; [] when all are identified. Every value the data
+    do not excite or cannot pin down goes at once (refitting after each would cost one least-squares
+    run per name, and with 20+ coefficients per stage that is the whole time budget); of the
+    correlated pairs, only the weaker of the most correlated (holding one often pins down the other)."""
     status = classify(analysis, x, base, typical)
-    unexcited = [j for j, s in enumerate(status) if s == "not excited"]
-    if unexcited:
-        return unexcited, "not excited"
-    for why, score in (("not identified", analysis.std / typical),
-                       ("correlated", -np.abs(x - base) / np.maximum(analysis.std, 1e-300))):
-        flagged = [j for j, s in enumerate(status) if s == why]
-        if flagged:
-            return [max(flagged, key=lambda j: score[j])], why
-    return [], ""
+    loose = [(j, s) for j, s in enumerate(status) if s in ("not excited", "not identified")]
+    if loose:
+        return loose
+    correlated = [j for j, s in enumerate(status) if s == "correlated"]
+    if correlated:
+        moved = np.abs(x - base) / np.maximum(analysis.std, 1e-300)
+        return [(min(correlated, key=lambda j: moved[j]), "correlated")]
+    return []
 
 
 def strong_pairs(correlation: np.ndarray, names: list[str]) -> list[tuple[str, str, float]]:
