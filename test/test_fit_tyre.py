@@ -33,7 +33,7 @@ def test_pure_preset_halves_the_held_out_error_on_a_different_tyre(tmp_path):
     val = [write_sim_bag(tmp_path / "val", m, d, s, r, internal_rate=500.0, plant=plant) for m, d, s, r in HELD_OUT]
     out = tmp_path / "fitted" / "pure.tir"
     code = main(["fit", *map(str, train), "--val", *map(str, val), "--tir", str(BASE), "--params", "pure",
-                 "-o", str(out), "--max-samples", "20000", "--no-report", "--quiet"])
+                 "-o", str(out), "--max-samples", "12000", "--no-report", "--quiet"])
     assert code == 0
     held = json.loads(out.with_suffix(".json").read_text())["held_out"]
     for ch in ("Fx", "Fy"):

@@ -24,7 +24,7 @@ true), in stages as tyre engineers do:
 each by scipy.optimize.least_squares (trust-region reflective, physical bounds, soft_l1 loss),
 residuals in N and N m weighted by each channel's RMS, on a seeded subsample of at most
 --max-samples rows (the RMSE figures use all rows). Only the names the base file's FITTYP uses
-are fitted. Values the data do not excite, cannot pin down (95 % CI wider than half a 10 % change)
+are fitted. Values the data do not excite, cannot pin down (95 % CI wider than a 10 % change)
 or that correlate above 0.95 with another stay at the base value (unless --force) and are listed
 as such, with the manoeuvres that would identify them.
 

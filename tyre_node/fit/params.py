@@ -111,7 +111,10 @@ def bounds_of(name: str, base: float) -> tuple[float, float]:
 
 
 def typical_change(name: str, base: float) -> float:
-    """10 % for a scaling factor or a non-zero coefficient; 0.1 (a dimensionless unit's tenth) for a zero one."""
+    """10 % for a scaling factor or a non-zero coefficient, 0.1 for a zero one; 0.5 for a curvature
+    coefficient (PE*, RE*, QE*: E runs over about -2..1 between tyres, Pacejka TVD 4.3.2)."""
+    if name[:2] in ("PE", "RE", "QE"):
+        return max(0.5, 0.1 * abs(base))
     return 0.1 * abs(base) if base != 0.0 else 0.1
 
 

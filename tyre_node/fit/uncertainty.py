@@ -27,7 +27,8 @@ import numpy as np
 
 EXCITATION_FLOOR = 1e-3
 RESOLUTION = 0.005 / 1.959963984540054   # one standard error: a 95 % half-width of 0.5 %
-IDENTIFIED_SHARE = 0.5
+IDENTIFIED_SHARE = 1.0
+HOPELESS_SHARE = 2.0
 CORRELATION_LIMIT = 0.95
 Z95 = 1.959963984540054
 
@@ -105,13 +106,20 @@ def classify(analysis: Analysis, x: np.ndarray, base: np.ndarray, typical: np.nd
 
 def to_freeze(analysis: Analysis, x: np.ndarray, base: np.ndarray, typical: np.ndarray) -> list[tuple[int, str]]:
     """The values to hold at base next, with why; [] when all are identified. Every value the data
-    do not excite or cannot pin down goes at once (refitting after each would cost one least-squares
-    run per name, and with 20+ coefficients per stage that is the whole time budget); of the
-    correlated pairs, only the weaker of the most correlated (holding one often pins down the other)."""
+    do not excite, or whose CI is wider than `HOPELESS_SHARE` typical changes, goes at once (refitting
+    after each would cost one least-squares run per name, and with 20+ coefficients per stage that is
+    the whole time budget); then the loosest of the rest, then the weaker of the most correlated pair,
+    one at a time (holding one often pins down the other)."""
     status = classify(analysis, x, base, typical)
-    loose = [(j, s) for j, s in enumerate(status) if s in ("not excited", "not identified")]
+    share = Z95 * analysis.std / typical
+    # hopeless ones at once; of the merely loose ones only the loosest (holding it often pins the rest)
+    hopeless = [(j, s) for j, s in enumerate(status)
+                if s == "not excited" or (s == "not identified" and share[j] > HOPELESS_SHARE)]
+    if hopeless:
+        return hopeless
+    loose = [j for j, s in enumerate(status) if s == "not identified"]
     if loose:
-        return loose
+        return [(max(loose, key=lambda j: share[j]), "not identified")]
     correlated = [j for j, s in enumerate(status) if s == "correlated"]
     if correlated:
         moved = np.abs(x - base) / np.maximum(analysis.std, 1e-300)
