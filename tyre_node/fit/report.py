@@ -180,7 +180,7 @@ def write_report(output: Path, summary: dict[str, Any], outcome: Any, train: Any
     _plot_slip(Path(f"{stem}_slip.png"), outcome.data.samples, outcome.data.reference, base_mf, refit_mf)
     _plot_residuals(Path(f"{stem}_residuals.png"), reference, predictions, f"residuals on the {where}")
     _plot_ellipse(Path(f"{stem}_ellipse.png"), samples, reference, predictions)
-    held = [p for p in summary["parameters"] if not (p["status"] == "fitted" or p["status"].startswith("forced"))]
+    held = [p for p in summary["parameters"] if p["status"] != "fitted"]  # held at base, or fitted only by --force
     pairs = [f"- {a} ~ {b}: {r:+.3f} ({s['name']})" for s in summary["stages"] for a, b, r in s["correlations"]]
     lines = [f"# tyre fit: {output.name}", "",
              f"{summary['tool']}, {summary['date']}. Base `{Path(summary['base']).name}` (FITTYP {summary['fittyp']}), "

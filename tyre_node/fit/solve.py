@@ -267,7 +267,7 @@ def _bootstrap(parameters: list[ParameterFit], chosen: list[FitParameter], data:
         if p.name in fitted:
             low, high = np.percentile(draws[p.name], [2.5, 97.5])
             p.ci = (float(low), float(high))
-            p.method = f"block bootstrap ({config.bootstrap} x 1 s blocks)"
+            p.method = f"block bootstrap ({config.bootstrap} resamples of 1 s blocks)"
 
 
 def summary_rows(outcome: FitOutcome) -> list[dict[str, Any]]:
