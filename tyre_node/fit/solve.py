@@ -107,7 +107,9 @@ def fit(data: FitData, mf: MagicFormula, model: WheelModel, chosen: list[FitPara
         if n_pass and values:
             data = with_relaxed(data, replayed(transient_model(model, VariedMF(mf, values)), data.samples)[0])
         stages = []
-        for stage_name, params in by_stage(chosen).items():
+        # after the first pass only the values it identified are refitted (the others stay held)
+        active = chosen if not n_pass else [p for p in chosen if results[p.name].fitted]
+        for stage_name, params in by_stage(active).items():
             job = _StageJob(_STAGE[stage_name], params, data, mf, model, config, label=f"pass {n_pass + 1}")
             report, fits = job.run(values)
             stages.append(report)
@@ -179,21 +181,25 @@ class _StageJob:
                 analysis = analyse(J, r, typical, self.clusters, x)
                 report.inflation = analysis.inflation
                 report.correlations = strong_pairs(analysis.correlation, names)
-                j, why = to_freeze(analysis, x, np.array([p.base for p in free]), typical)
+                held_now = to_freeze(analysis, x, np.array([p.base for p in free]), typical)
                 fits = [_parameter_fit(p, x[i], analysis.std[i], analysis.sensitivity[i], "fitted")
                         for i, p in enumerate(free)]
-                if j is None:
+                if not held_now:
                     break
                 if self.config.force:
                     base = np.array([p.base for p in free])
                     for f, status in zip(fits, classify(analysis, x, base, typical), strict=True):
                         f.status = "fitted" if status == "fitted" else f"forced ({status})"
                     break
-                p = free.pop(j)
-                frozen[p.name] = _parameter_fit(p, p.base, float(analysis.std[j]), float(analysis.sensitivity[j]), why)
                 start = {**start, **dict(zip(names, x, strict=True))}
-                start[p.name] = p.base
-                held[p.name] = p.base
+                for j, why in held_now:
+                    p = free[j]
+                    frozen[p.name] = _parameter_fit(p, p.base, float(analysis.std[j]),
+                                                    float(analysis.sensitivity[j]), why)
+                    start[p.name] = p.base
+                    held[p.name] = p.base
+                gone = {j for j, _ in held_now}
+                free = [p for j, p in enumerate(free) if j not in gone]
         return report, fits + list(frozen.values())
 
     def _least_squares(self, fun: Callable[[np.ndarray], np.ndarray], free: list[FitParameter],
@@ -261,7 +267,7 @@ def _bootstrap(parameters: list[ParameterFit], chosen: list[FitParameter], data:
         if p.name in fitted:
             low, high = np.percentile(draws[p.name], [2.5, 97.5])
             p.ci = (float(low), float(high))
-            p.method = f"block bootstrap ({config.bootstrap} x 1 s blocks)"
+            p.method = f"block bootstrap ({config.bootstrap} resamples of 1 s blocks)"
 
 
 def summary_rows(outcome: FitOutcome) -> list[dict[str, Any]]:
