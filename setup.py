@@ -47,7 +47,7 @@ TESTS_REQUIRE = [
     "pytest-timeout>=2.4,<3",
     "hypothesis>=6.170,<7",
     "psutil>=7.2,<8",
-    "rosbags>=0.11.9,<0.12",  # the bag oracle; 0.x minor releases change its API
+    "rosbags>=0.11.9,<0.12",  # bag type store, RIHS01, QoS, CDR size; 0.x minor releases change its API
 ]
 LINT_REQUIRE = [  # `make lint`; a new ruff minor release adds rules, so it is held to 0.17
     "ruff>=0.17.5,<0.18",

@@ -8,7 +8,9 @@ Figures (medians of 3 runs, WrenchStamped CDR payloads, zstd chunks):
   message, i.e. what recording costs the node; end-to-end is messages / wall time from the first
   write() until close() returned (all on disk, metadata.yaml written, writer process exited);
 - recorder, rclpy objects: the same, serialized by the feeder thread in the caller's process;
-- rclpy serialize_message alone (the extra caller cost of handing over objects).
+- rclpy serialize_message alone (the extra caller cost of handing over objects);
+- exact-length cut of a JointState payload (cdr_size.trim: rosbags' generated getsize_cdr), the
+  per-message cost serialize_exact adds for the node's state messages.
 Goals (issue 4): caller cost well under 10 us/msg; >= 100 k msgs/s end-to-end.
 """
 from __future__ import annotations
@@ -79,6 +81,21 @@ def serialize_rate(n: int) -> float:
     return n / (time.perf_counter() - begin)
 
 
+def trim_cost(n: int) -> float:
+    """us per cdr_size.trim of a node-sized JointState (3 names, 3 positions, empty velocity)."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    from tyre_node.bag import cdr_size
+    msg = JointState(name=["slip_ratio", "slip_angle", "vertical_load"], position=[0.1, 0.02, 4e3])
+    data = serialize_message(msg)
+    cdr_size.trim("sensor_msgs/msg/JointState", msg, data)  # the per-type plan is built once
+    begin = time.perf_counter()
+    for _ in range(n):
+        cdr_size.trim("sensor_msgs/msg/JointState", msg, data)
+    return (time.perf_counter() - begin) / n * 1e6
+
+
 def _median(values) -> float:
     return statistics.median(list(values))
 
@@ -93,6 +110,7 @@ def main() -> None:
         raws.append(recorder_run([data], N))
         objs.append(recorder_run(objects, N // 4))
     ser = _median(serialize_rate(N // 4) for _ in range(RUNS))
+    trim_us = _median(trim_cost(N // 4) for _ in range(RUNS))
     floor_rate, floor_cpu = _median(f[0] for f in floors), _median(f[1] for f in floors)
     ratio = _median(r[0] / f[0] for r, f in zip(raws, floors, strict=True))
     raw_rate, raw_cpu, raw_writer = (_median(r[k] for r in raws) for k in range(3))
@@ -107,6 +125,7 @@ def main() -> None:
     print(f"recorder, rclpy objects: end-to-end -> disk  {obj_rate:10,.0f} msgs/s  (writer CPU {obj_writer:.2f} us/msg,"
           f" drops {max(r[3] for r in objs)})")
     print(f"rclpy serialize_message alone                {ser:10,.0f} msgs/s  ({1e6 / ser:.1f} us/msg)")
+    print(f"cdr_size.trim of a JointState (exact length) {trim_us:10.2f} us/msg")
 
 
 if __name__ == "__main__":
