@@ -18,7 +18,7 @@
   <exec_depend>diagnostic_msgs</exec_depend>
 
   <!-- Python dependencies under their rosdep keys (rosdep/python.yaml). The ones without a rosdep key
-       (torch, safetensors, mcap, mcap-ros2-support, zstandard, lz4, numba) come from pip: see the README's
+       (torch, safetensors, mcap, mcap-ros2-support, zstandard, lz4, numba, rosbags) come from pip: see the README's
        workspace section. test/test_packaging.py checks both lists. -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>

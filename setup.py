@@ -37,6 +37,7 @@ INSTALL_REQUIRES = [
     "mcap-ros2-support>=0.6,<1",
     "zstandard>=0.25,<1",
     "lz4>=4.4,<5",
+    "rosbags>=0.11.9,<0.12",  # bag type store, RIHS01, QoS, CDR size; 0.x minor releases change its API
     "pyyaml>=6.0,<7",
     # user-facing output
     "tqdm>=4.70,<5",
@@ -47,7 +48,6 @@ TESTS_REQUIRE = [
     "pytest-timeout>=2.4,<3",
     "hypothesis>=6.170,<7",
     "psutil>=7.2,<8",
-    "rosbags>=0.11.9,<0.12",  # bag type store, RIHS01, QoS, CDR size; 0.x minor releases change its API
 ]
 LINT_REQUIRE = [  # `make lint`; a new ruff minor release adds rules, so it is held to 0.17
     "ruff>=0.17.5,<0.18",
