@@ -40,7 +40,7 @@ def echo_main() -> int:
     """The floor: a bare rclpy node that republishes each state as a WrenchStamped."""
     import rclpy
     from geometry_msgs.msg import WrenchStamped
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
 
     from tyre_node.ros.node import reliable_qos
@@ -73,16 +73,25 @@ def echo_main() -> int:
                     return
                 echo_one(taken[0])
         keep.append(node.create_subscription(JointState, contract.state_topic(w), on_state, qos))
-    executor = SingleThreadedExecutor()
+    spin_until_stopped(SingleThreadedExecutor(), node)
+    return 0
+
+
+def spin_until_stopped(executor, node) -> None:
+    """Spin `node` on `executor` until Ctrl-C or shutdown, then close it (if it can) and shut rclpy down."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
     executor.add_node(node)
     try:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if hasattr(node, "close"):
+            node.close()
         node.destroy_node()
         rclpy.try_shutdown()
-    return 0
 
 
 @dataclass
@@ -248,22 +257,12 @@ def events_main(ros_args: list[str]) -> int:
     serving loop (`ros/serving.py`): the alternative issue 17 asks to measure side by side."""
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as `tyre node` does (cli/node.py)
     import rclpy
-    from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor
 
     from tyre_node.ros.node import TyreNode
     rclpy.init(args=["tyre_node", "--ros-args", *ros_args])
     node = TyreNode()
-    executor = EventsExecutor()
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.close()
-        node.destroy_node()
-        rclpy.try_shutdown()
+    spin_until_stopped(EventsExecutor(), node)
     return 0
 
 
