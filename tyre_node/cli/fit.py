@@ -9,6 +9,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from tyre_node.cli import UserError
+
 HELP = "refit the Magic Formula (scaling factors or coefficients) from recorded bags; writes a .tir"
 
 EPILOG = """\
@@ -41,10 +43,6 @@ examples:
   tyre fit bags/run1 --params pure -o out/pure.tir --bootstrap 50
   tyre fit bags/run1 --params LMUX,LMUY,LKY -o out/three.tir --force
 """
-
-
-class UserError(Exception):
-    """A problem with the command line or its files: reported without a traceback."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -126,7 +124,6 @@ def _selection(text: str) -> str | list[str]:
 
 def _run(args: argparse.Namespace) -> int:
     from tyre_node import __version__
-    from tyre_node.cli.train import UserError as TrainError
     from tyre_node.cli.train import node_physics
     from tyre_node.fit import params as fit_params
     from tyre_node.fit.data import FitDataError, fit_data, node_forces
@@ -140,10 +137,7 @@ def _run(args: argparse.Namespace) -> int:
         raise UserError(f"{args.output} exists; give --force to overwrite it")
     if args.max_samples < 100 or args.passes < 1 or args.bootstrap < 0 or args.jobs < 1 or args.max_nfev < 1:
         raise UserError("--max-samples must be >= 100, --passes, --jobs and --max-nfev >= 1, --bootstrap >= 0")
-    try:
-        model, rules, tyre, profile = node_physics(args.profile, args.tir)
-    except TrainError as err:
-        raise UserError(str(err)) from None
+    model, rules, tyre, profile = node_physics(args.profile, args.tir)
     if args.fittyp is not None and tyre.fittyp != args.fittyp:
         raise UserError(f"{tyre.name} is FITTYP {tyre.fittyp} (MF {tyre.mf_version}), not the {args.fittyp} asked for")
     try:

@@ -6,6 +6,7 @@ import math
 import sys
 
 from tyre_node import contract
+from tyre_node.cli import UserError
 from tyre_node.sim.maneuvers import MANEUVERS, describe_maneuvers
 from tyre_node.sim.plant import DEFAULT_NOISE_STD, DEFAULT_SCALING, ROADS
 
@@ -27,10 +28,6 @@ roads: %s
 """ % (contract.state_topic("<w>"), contract.STATE_TYPE, contract.reference_topic("<w>"), contract.WRENCH_TYPE,
        " ".join(contract.WHEELS), " ".join(f"{k}={v}" for k, v in DEFAULT_SCALING.items()),
        " ".join(f"{s:g}" for s in DEFAULT_NOISE_STD), ", ".join(ROADS))
-
-
-class UserError(Exception):
-    """A problem with the command line or its files: reported without a traceback."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

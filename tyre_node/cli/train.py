@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from tyre_node import contract
+from tyre_node.cli import UserError
 
 HELP = "train the learned fusion network from recorded bags (writes a checkpoint and a report)"
 
@@ -23,10 +24,6 @@ examples:
   torchrun --nproc-per-node 2 -m tyre_node train bags/run1 -o out/ddp.safetensors
   tyre train --sim-default -o config/fusion/default.safetensors   # the shipped checkpoint
 """ % (contract.state_topic("<w>", "<ns>"), contract.reference_topic("<w>", "<ns>"))
-
-
-class UserError(Exception):
-    """A problem with the command line or its files: reported without a traceback."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
