@@ -57,7 +57,10 @@ for _path in (str(REPO), str(REPO / "tools")):
 
 from testing.harness import WHEELS  # noqa: E402 - after the path set-up
 
-P99_FLOOR_S = 0.002
+# p99 stability: the worst window may be P99_FACTOR x the first, but never less than this floor. The node's
+# quiet p99 is now 2-3 ms, where one scheduler hiccup on the 2-core VM reaches 14 ms (seen once in a 60 s
+# run); a backlog, the failure this guards against, goes to hundreds of ms.
+P99_FLOOR_S = 0.020
 RSS_GROWTH_LIMIT = 0.05
 P99_FACTOR = 3.0
 
