@@ -75,7 +75,11 @@ def main() -> None:
     small = np.ones(4)
     floor = _per_call_us(lambda: small.dot(small), calls=20000)
     print(f"floor: one tiny numpy call (4-vector dot) {floor:.2f} us")
-    shipped = load_fusion(package_share() / "config" / "fusion" / "default.safetensors")
+    from tyre_node.physics.wheel import WheelModel
+    from tyre_node.resources import default_tir_path
+
+    shipped = load_fusion(package_share() / "config" / "fusion" / "default.safetensors",
+                          WheelModel.from_tir(default_tir_path()))
     fusions = [(f"K = {k} members", random_fusion(k)) for k in (1, 2, 4, 8)]
     fusions.append((f"shipped default (K = {shipped.members})", shipped))
     print("predict_many (fused force + std), median us per state:")

@@ -81,12 +81,10 @@ def bench_fuse() -> None:
     """The node's per-message learned fusion (numpy, one wheel) with the shipped checkpoint."""
     from tyre_node.fusion.inference import load_fusion
     from tyre_node.physics.wheel import WheelInput, WheelModel, WheelState, step
-    from tyre_node.resources import package_share
-
-    fusion = load_fusion(package_share() / "config" / "fusion" / "default.safetensors")
-    from tyre_node.resources import default_tir_path
+    from tyre_node.resources import default_tir_path, package_share
 
     model = WheelModel.from_tir(default_tir_path())
+    fusion = load_fusion(package_share() / "config" / "fusion" / "default.safetensors", model)
     inp = WheelInput(Fz=4000.0, kappa=-0.03, alpha=0.04, gamma=0.0, Vx=20.0, P=2.2e5, phit=0.0, road_friction=0.8)
     out = step(model, WheelState(), inp, 0)
     calls = 5000

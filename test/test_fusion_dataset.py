@@ -73,8 +73,8 @@ def bag(tmp_path_factory):
 
 
 def test_pairing_and_counts(bag, model):
-    samples, stats = load_bag(bag, model, StateRules())
-    assert stats.states == 43
+    samples, stats = load_bag(bag, model, StateRules(), keep_unknown_friction=True)
+    assert stats.states == 43 and stats.no_road_friction == 0
     assert dict(stats.invalid) == {"non_finite": 1, "negative_load": 1, "length_mismatch": 1}
     assert stats.paired == 30 and stats.skipped_no_reference == 10
     assert stats.orphan_references == 2 and stats.streams == 1
@@ -85,8 +85,33 @@ def test_pairing_and_counts(bag, model):
     np.testing.assert_array_equal(samples.reference[:, 0], 100.0 + i)
 
 
+def test_states_without_road_friction_are_replayed_but_not_paired(bag, model, tmp_path):
+    """The trainer's default: a state without the road_friction channel is counted, not trained on
+    (its features would be relative to the default friction), but it still carries the transient."""
+    samples, stats = load_bag(bag, model, StateRules())
+    assert samples is None and stats.paired == 0 and stats.no_road_friction == 30
+    assert stats.skipped_no_reference == 10 and stats.as_dict()["no_road_friction"] == 30
+    rec = Recorder(RecorderConfig(tmp_path), {"test": "dataset-friction"})
+    topic_s, topic_r = f"{NS}/wheels/fl/state", f"{NS}/wheels/fl/force/reference"
+    rec.add_topic(topic_s, "sensor_msgs/msg/JointState")
+    rec.add_topic(topic_r, "geometry_msgs/msg/WrenchStamped")
+    rec.start()
+    for i in range(20):  # the channel only on the odd states; the step steer at i = 5
+        stamp = T0 + i * DT
+        rec.write(topic_s, state(stamp, 0.0, 0.08 if i >= 5 else 0.0, extra={"road_friction": 0.9} if i % 2 else None),
+                  stamp)
+        rec.write(topic_r, reference(stamp, 100.0 + i), stamp)
+    path = rec.close().path
+    samples, stats = load_bag(path, model, StateRules())
+    assert stats.paired == 10 and stats.no_road_friction == 10
+    assert np.all((samples.stamp_ns - T0) // DT % 2 == 1) and np.all(samples.op["road_friction"] == 0.9)
+    kept, _ = load_bag(path, model, StateRules(), keep_unknown_friction=True)
+    # the dropped states were replayed: the relaxed slips of the kept ones are those of the full series
+    np.testing.assert_array_equal(kept.relaxed[1::2], samples.relaxed)
+
+
 def test_replay_is_the_wheel_evaluator_on_every_state_in_stamp_order(bag, model):
-    samples, _ = load_bag(bag, model, StateRules(ChannelDefaults(pressure=2.2e5)))
+    samples, _ = load_bag(bag, model, StateRules(ChannelDefaults(pressure=2.2e5)), keep_unknown_friction=True)
     stamps = T0 + np.arange(40) * DT
     alpha = np.where(np.arange(40) >= 5, 0.08, 0.0)
     inputs = {"Fz": np.full(40, 4000.0), "kappa": np.full(40, 0.01), "alpha": alpha, "gamma": np.zeros(40),
@@ -170,11 +195,11 @@ def test_drops_use_the_node_reasons_and_the_profile_limits(faulty_bag, model, tm
     node_model, rules, _tyre, _path = node_physics(profile)
     assert rules.limits.max_vertical_load == 5000.0
     assert (rules.defaults.road_friction, rules.defaults.turn_slip) == (0.5, 0.01)
-    samples, stats = load_bag(faulty_bag, node_model, rules)
+    samples, stats = load_bag(faulty_bag, node_model, rules, keep_unknown_friction=True)
     assert dict(stats.invalid) == {reason: 1 for reason in FAULTS}
     assert stats.paired == 1 and len(samples) == 1
     # the accepted state took the profile's defaults for its absent channels
     assert samples.op["road_friction"][0] == 0.5 and samples.op["phit"][0] == 0.01
     # with the built-in limits the 6 kN state is a tyre state again
-    _, stats = load_bag(faulty_bag, model, StateRules())
+    _, stats = load_bag(faulty_bag, model, StateRules(), keep_unknown_friction=True)
     assert "absurd_load" not in stats.invalid and stats.paired == 2

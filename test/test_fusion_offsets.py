@@ -61,7 +61,7 @@ def trained(tmp_path_factory):
     job = TrainJob(train, root / "out" / "offsets.safetensors", model, tyre, rules, held_out,
                    TrainConfig(seed=0, progress=False, threads=1), report=False, profile=profile)
     outcome = run_training(job)
-    return outcome, load_fusion(outcome.checkpoint), model, tir
+    return outcome, load_fusion(outcome.checkpoint, model), model, tir
 
 
 def zero_slip(model, tir, mu):

@@ -161,8 +161,11 @@ def trained_zero_mz(bags):
 def test_zero_mz_bags_train_and_report(trained_zero_mz, capfd):
     outcome = trained_zero_mz
     assert outcome.channels.unmeasured == ("Mz",) and "zero" in outcome.channels.reasons["Mz"]
-    ckpt = load_fusion(outcome.checkpoint)
-    assert ckpt.unmeasured == ("Mz",)
+    from tyre_node.cli.train import node_physics
+
+    model, _, _, _ = node_physics(None)
+    ckpt = load_fusion(outcome.checkpoint, model)
+    assert ckpt.unmeasured == ("Mz",) and "LTR" not in ckpt.refit  # the Mz stage was not refitted
     assert ckpt.info["reference_channels"]["unmeasured"] == ["Mz"]
     for model in ("pacejka", "brush", "fused"):
         assert outcome.metrics[model]["Mz"]["rmse"] is None and outcome.metrics[model]["Mz"]["samples"] == 0
@@ -187,11 +190,11 @@ def test_nan_mz_bags_train_through_the_cli(bags, tmp_path, capsys):
     assert rc == 0, captured.err
     assert "reference channel Mz is unmeasured (no finite value: NaN in every sample)" in captured.err
     assert "unmeas." in captured.out
-    assert load_fusion(target).unmeasured == ("Mz",)
+    assert load_checkpoint(target).unmeasured == ("Mz",)
     # declaring a channel by option: Fy too
     rc = main(["train", *map(str, train), "-o", str(tmp_path / "no_fy.safetensors"), "--epochs", "2",
                "--hidden", "16,16", "--quiet", "--no-report", "--unmeasured", "Fy"])
-    assert rc == 0 and load_fusion(tmp_path / "no_fy.safetensors").unmeasured == ("Fy", "Mz")
+    assert rc == 0 and load_checkpoint(tmp_path / "no_fy.safetensors").unmeasured == ("Fy", "Mz")
     with pytest.raises(SystemExit):
         main(["train", *map(str, train), "-o", str(tmp_path / "x.safetensors"), "--unmeasured", "Fz"])
     assert "invalid choice: 'Fz'" in capsys.readouterr().err

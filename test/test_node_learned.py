@@ -14,6 +14,7 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # DDS must never leav
 import numpy as np
 import pytest
 
+from tyre_node.fusion.checkpoint import load_checkpoint
 from tyre_node.fusion.inference import load_fusion
 from tyre_node.physics import wheel
 from tyre_node.physics.mf import MagicFormula
@@ -67,7 +68,7 @@ def _expected(states, stamps):
     """What the node must publish, from the physics layer and the inference module directly."""
     model = wheel.WheelModel(MagicFormula(read_tir(TIR), use_mode=111), brush="derived",
                              pacejka_transient=False, max_gap_s=0.1)
-    fusion = load_fusion(CHECKPOINT)
+    fusion = load_fusion(CHECKPOINT, model)
     state, out = wheel.WheelState(), []
     for ch, stamp in zip(states, stamps, strict=True):
         inp = wheel.WheelInput(
@@ -153,7 +154,7 @@ def test_learned_output_equals_the_inference_module(node):
     status = _node_status(client)
     assert status["fusion_method"] == "learned"
     _assert_recorded(proc, "fused_std")
-    assert status["checkpoint_sha256"] == load_fusion(CHECKPOINT).sha256[:12]
+    assert status["checkpoint_sha256"] == load_checkpoint(CHECKPOINT).sha256[:12]
 
 
 @pytest.mark.timeout(90)

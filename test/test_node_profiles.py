@@ -105,7 +105,7 @@ def test_default_profile_and_diagnostics_content():
                             "-p", "diagnostics.period:=0.3"])
     try:
         model = model_of(BOOK)
-        fusion = load_fusion(CHECKPOINT)
+        fusion = load_fusion(CHECKPOINT, model_of(BOOK))
         rng = np.random.default_rng(11)
         states, refs, outs = [], [], []
         for k in range(40):
@@ -187,7 +187,7 @@ def test_no_params_file_serves_the_default_checkpoint_from_any_folder(tmp_path):
         expected = {**default_profile_values(), "wheels": ["fl"], "diagnostics.period": 0.3}
         assert {k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in values.items()} \
             == expected
-        model, fusion = model_of(BOOK), load_fusion(CHECKPOINT)
+        model, fusion = model_of(BOOK), load_fusion(CHECKPOINT, model_of(BOOK))
         chs = [{"slip_ratio": 0.08, "slip_angle": -0.05, "vertical_load": 3500.0},
                {"slip_ratio": -0.15, "slip_angle": 0.1, "vertical_load": 5200.0}]
         for k, ch in enumerate(chs):

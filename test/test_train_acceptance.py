@@ -10,7 +10,7 @@ import pytest
 pytest.importorskip("sensor_msgs.msg")
 
 from tyre_node.core.profiles import node_physics
-from tyre_node.fusion.inference import load_fusion
+from tyre_node.fusion.checkpoint import load_checkpoint
 from tyre_node.fusion.report import acceptance_ratios
 from tyre_node.fusion.simbags import DEFAULT_EVALUATION, DEFAULT_TRAINING, write_sim_bags
 from tyre_node.fusion.train import TrainConfig, TrainJob, run_training
@@ -53,7 +53,7 @@ def test_checkpoint_report_and_metadata_written(outcome):
     assert len(info["training"]["bags"]) == len(DEFAULT_TRAINING)
     assert all(len(b["sha256"]) == 64 for b in info["training"]["bags"])
     assert info["versions"]["torch"]
-    assert load_fusion(ck).sha256 == info["weights_sha256"]
+    assert load_checkpoint(ck).sha256 == info["weights_sha256"]
     report = outcome.report.read_text()
     assert "| fused | Fx |" in report and "only |actual| > 5 % of peak" in report
     for png in ("transient", "errors", "scatter", "training"):

@@ -21,6 +21,7 @@ eval_ratios.png into --output (bags under --output/bags).
 
 sizes:
   full   3 plants x (3 families + 3 roads) = 18 folds, 8 s bags (make eval; ~15 min on 2 cores)
+  medium 3 plants x (3 families + 3 roads) = 18 folds, 4 s bags, a shorter training (iteration)
   small  2 plants x (2 families + 2 roads) = 8 folds, 2.5 s bags, tiny network (the test; ~1 min)
 
 examples:
@@ -32,6 +33,7 @@ examples:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from tyre_node.fusion.evaluate import PLANTS, SIZES
+    from tyre_node.fusion.refit import DEFAULT_REFIT, REFIT_CHOICES
 
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = EPILOG
@@ -45,13 +47,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--train-on-hidden", action="store_true",
                         help="also train each fold on the copies without road_friction of half its cells "
                              "(measured to hurt the observed folds; see fusion/evaluate.py)")
+    parser.add_argument("--refit", choices=REFIT_CHOICES, default=DEFAULT_REFIT,
+                        help="the Magic Formula refit each fold's network sits on, fitted on the fold's training "
+                             "bags (`tyre fit` presets; none: the base MF; default %(default)s)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no per-fold lines")
 
 
 def run(args: argparse.Namespace) -> int:
     from tyre_node.fusion.evaluate import SIZES, run_suite, verdicts, write_report
 
-    size = replace(SIZES[args.size], train_on_hidden=args.train_on_hidden)
+    size = replace(SIZES[args.size], train_on_hidden=args.train_on_hidden, refit=args.refit)
     out = args.output
     if out.exists() and not out.is_dir():
         print(f"tyre eval: error: {out} exists and is not a folder", file=sys.stderr)
@@ -64,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
     result = run_suite(out, size, seed=args.seed, plants=args.plants, progress=not args.quiet, log=log)
     plants = f" --plants {' '.join(args.plants)}" if args.plants else ""
     hidden = " --train-on-hidden" if args.train_on_hidden else ""
-    result.command = f"tyre eval --size {args.size} -o {shlex.quote(str(out))} --seed {args.seed}{plants}{hidden}"
+    result.command = (f"tyre eval --size {args.size} -o {shlex.quote(str(out))} --seed {args.seed}{plants}{hidden}"
+                      f" --refit {args.refit}")
     report = write_report(result, out)
     v = verdicts(result)
     print(f"{len(result.folds)} folds in {result.seconds:.0f} s; fusion loses in {len(v['losses'])} "

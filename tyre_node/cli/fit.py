@@ -223,7 +223,7 @@ def _held_out(args: argparse.Namespace, model: Any, rules: Any, tyre: Any, writt
         from tyre_node.fusion.inference import CheckpointError, load_fusion
 
         try:
-            fusion = load_fusion(args.checkpoint)
+            fusion = load_fusion(args.checkpoint, model)
         except CheckpointError as err:
             raise UserError(f"--checkpoint: {err}") from None
         predictions["refit MF + fusion"] = fusion.fuse_batch(samples.op, pacejka, brush, relaxed)

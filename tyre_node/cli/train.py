@@ -28,6 +28,7 @@ examples:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from tyre_node.fusion.features import DEFAULT_ASYMMETRY_PRIOR, DEFAULT_MEMBERS
+    from tyre_node.fusion.refit import DEFAULT_REFIT, REFIT_CHOICES
 
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = EPILOG
@@ -58,6 +59,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "metrics, the fused force is the Magic Formula's for them. A channel that is NaN or "
                              "exactly zero in every training sample is detected and treated so anyway. (The fused "
                              "Fz, Mx and My are always the Magic Formula's.)")
+    parser.add_argument("--refit", choices=REFIT_CHOICES, default=DEFAULT_REFIT,
+                        help="first refit the Magic Formula on the training bags with this `tyre fit` preset "
+                             "(identifiability rules: names the data do not pin down stay at base), then train the "
+                             "network on top of the refit MF; the checkpoint carries the fitted values "
+                             "(none: the network sits on the base MF; default %(default)s)")
     parser.add_argument("--sim-default", action="store_true",
                         help="first write the default checkpoint's simulator bags (see tyre_node/fusion/"
                              "simbags.py DEFAULT_TRAINING/DEFAULT_EVALUATION) into --sim-dir and train on them")
@@ -137,7 +143,7 @@ def _run(args: argparse.Namespace) -> int:
     config = TrainConfig(seed=args.seed, max_epochs=args.epochs, patience=args.patience,
                          batch_size=args.batch_size, learning_rate=args.lr, hidden=_hidden(args.hidden),
                          members=args.members, asymmetry_prior=args.asymmetry_prior,
-                         device=args.device, progress=not args.quiet)
+                         device=args.device, progress=not args.quiet, refit=args.refit)
     job = TrainJob(train_bags=train_bags, output=args.output, model=model, tyre=tyre, rules=rules,
                    eval_bags=val_bags, config=config, report=not args.no_report, profile=profile,
                    unmeasured=tuple(args.unmeasured))

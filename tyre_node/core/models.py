@@ -125,15 +125,16 @@ def _learned_function(learned: "LearnedFusion", publish_std: bool = True) -> Fus
     return fused
 
 
-def load_learned(cfg: NodeConfig, profile_dirs: Sequence[Path],
-                 tyre: TyreProperties) -> "LearnedFusion":
-    """Load and validate `fusion.checkpoint` for `tyre`; ModelBuildError with the reason."""
+def load_learned(cfg: NodeConfig, profile_dirs: Sequence[Path], physics: Physics) -> "LearnedFusion":
+    """Load and validate `fusion.checkpoint` for the physics' tyre (and the refit MF it carries, built
+    on that tyre and evaluated as its wheel model evaluates the MF); ModelBuildError with the reason."""
+    tyre = physics.tyre
     if not cfg.fusion_checkpoint:  # (fusion_function says so first; this keeps the contract by itself)
         raise ModelBuildError("fusion.method=learned needs a fusion.checkpoint")
     try:
         from tyre_node.fusion.inference import load_fusion
         path = resolve_model_path(cfg.fusion_checkpoint, profile_dirs, cfg.model_dirs)
-        learned = load_fusion(path)
+        learned = load_fusion(path, physics.wheel_model)  # with the refit MF of its `mf_refit`, if any
     except Exception as exc:  # noqa: BLE001 - CheckpointError, OSError, ...: an untrusted file
         raise ModelBuildError(f"fusion.checkpoint: {exc}") from None
     trained_on = (learned.info.get("tyre") or {}) if isinstance(learned.info, dict) else {}
@@ -265,7 +266,7 @@ def build_bundle(cfg: NodeConfig, profile_dirs: Sequence[Path], version: int,
     defaults = resolved_defaults(cfg, physics.tyre)
     learned = None
     if cfg.fusion_method == "learned":
-        learned = load_learned(cfg, profile_dirs, physics.tyre)
+        learned = load_learned(cfg, profile_dirs, physics)
         ckpt = learned.sha256
     else:
         ckpt = checkpoint_sha256(cfg, profile_dirs)

@@ -52,7 +52,7 @@ def offline_evaluation(bags: Sequence[Path], checkpoint: Path, profile: Path) ->
 
     model, defaults, _tyre, _profile = node_physics(profile)
     samples, stats, _hashes = load_bags(bags, model, defaults)
-    predictions = baseline_predictions(samples, load_fusion(checkpoint))
+    predictions = baseline_predictions(samples, load_fusion(checkpoint, model))
     reference = fxfymz(samples.reference)
     metrics = compare_models(predictions, reference)
     wheel_of_stream = np.array([name.rsplit("/", 1)[-1] for name in samples.streams])

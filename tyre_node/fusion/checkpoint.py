@@ -7,10 +7,12 @@ asymmetric head `asym.weight` (K, 6, H), `asym.bias` (K, 6)), the feature normal
 FNOMIN, R0, NOMPRES), the guard bounds (`guard.bounds` = B_F, B_M) and the uncertainty calibration
 (`calibration.std` (6, 2): per wrench component Fx, Fy, Fz, Mx, My, Mz the spread scale a >= 0 and
 the floor b > 0 of sigma^2 = a^2 var_members + b^2, see `uncertainty.py`); its header metadata
-names the format, the feature list, the outputs, the hidden sizes, the number of members and the outputs the
-training reference did not measure (`unmeasured`, a JSON list; absent in older files = none: the
-fused force is the Magic Formula's for those, `channels.py`). So the file's sha256 (which bags record
-as provenance) pins the model completely.
+names the format, the feature list, the outputs, the hidden sizes, the number of members, the outputs the
+training reference did not measure (`unmeasured`, a JSON list; absent = none: the
+fused force is the Magic Formula's for those, `channels.py`) and the refit Magic Formula the network
+sits on (`mf_refit`, a JSON map of .tir parameter names to the fitted values, applied to the base
+tyre; absent or empty = the base MF, `refit.py`). So the file's sha256 (which bags record as
+provenance) pins the model completely.
 
 `NAME.json` describes it: the weights' sha256, the feature list, the normalisation again (for
 people), training-bag hashes, metrics, seed, package/torch/numpy versions.
@@ -30,7 +32,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
+import re
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,13 +45,16 @@ import numpy as np
 from tyre_node.files import FileRefused, read_regular_file
 from tyre_node.fusion.features import FEATURES, NET_OUTPUTS, OUTPUTS
 
-FORMAT = "tyre_node.fusion/2"
+FORMAT = "tyre_node.fusion/3"
 ARCHITECTURE = "mf_gain_and_residual/mirror_average_plus_asymmetric_head/tanh_mlp_ensemble"
 MAX_CHECKPOINT_BYTES = 64 * 1024 * 1024
 MAX_HEADER_BYTES = 1024 * 1024
 MAX_HIDDEN_WIDTH = 4096
 MAX_HIDDEN_LAYERS = 8
 MAX_MEMBERS = 64
+MAX_REFIT_NAMES = 256
+MAX_REFIT_MAGNITUDE = 1.0e9
+_REFIT_NAME = re.compile(r"[A-Z][A-Z0-9_]{0,39}")
 CONSTANT_TENSORS: dict[str, tuple[int, ...]] = {
     "norm.center": (len(FEATURES),),
     "norm.scale": (len(FEATURES),),
@@ -71,6 +78,7 @@ class Checkpoint:
     sha256: str
     info: dict[str, Any] = field(default_factory=dict)
     unmeasured: tuple[str, ...] = ()  # outputs the training reference lacked: the fused force is the MF's
+    refit: dict[str, float] = field(default_factory=dict)  # the refit MF's values (`refit.py`); {}: the base MF
 
     @property
     def members(self) -> int:
@@ -111,11 +119,12 @@ def _members_of(path: Path, tensors: Mapping[str, np.ndarray]) -> int:
 
 
 def save_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidden: tuple[int, ...],
-                    info: Mapping[str, Any], unmeasured: tuple[str, ...] = ()) -> Checkpoint:
+                    info: Mapping[str, Any], unmeasured: tuple[str, ...] = (),
+                    refit: Mapping[str, float] | None = None) -> Checkpoint:
     """Validate, then write NAME.safetensors and NAME.json; returns the checkpoint as `load_checkpoint`
     sees it. Raises `CheckpointError`, and writes nothing, when the loader would refuse it."""
     path = Path(path)
-    checkpoint, blob, sidecar = encode_checkpoint(path, tensors, hidden, info, unmeasured)
+    checkpoint, blob, sidecar = encode_checkpoint(path, tensors, hidden, info, unmeasured, refit)
     write_checkpoint(path, blob, sidecar)
     return checkpoint
 
@@ -130,7 +139,8 @@ def write_checkpoint(path: Path | str, blob: bytes, sidecar: bytes) -> None:
 
 
 def encode_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidden: tuple[int, ...],
-                      info: Mapping[str, Any], unmeasured: tuple[str, ...] = ()) -> tuple[Checkpoint, bytes, bytes]:
+                      info: Mapping[str, Any], unmeasured: tuple[str, ...] = (),
+                      refit: Mapping[str, float] | None = None) -> tuple[Checkpoint, bytes, bytes]:
     """(checkpoint as the loader sees it, safetensors bytes, sidecar JSON bytes), validated by the loader's
     own checks, nothing written. Raises `CheckpointError` with the reason the loader would give."""
     from safetensors.numpy import save
@@ -147,11 +157,16 @@ def encode_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidde
     metadata = {"format": FORMAT, "architecture": ARCHITECTURE, "features": json.dumps(list(FEATURES)),
                 "outputs": json.dumps(list(OUTPUTS)), "hidden": json.dumps(list(hidden)),
                 "members": json.dumps(members), "unmeasured": json.dumps(list(unmeasured))}
+    refit = {str(k): float(v) for k, v in (refit or {}).items()}
+    try:
+        metadata["mf_refit"] = json.dumps(refit, allow_nan=False)
+    except ValueError:
+        raise CheckpointError(f"{path}: the refit MF holds a non-finite value") from None
     blob = save(arrays, metadata=metadata)
     digest = hashlib.sha256(blob).hexdigest()
     sidecar = {"format": FORMAT, "weights_file": path.name, "weights_sha256": digest,
                "features": list(FEATURES), "outputs": list(OUTPUTS), "hidden": list(hidden),
-               "members": members, "unmeasured": list(unmeasured), **info}
+               "members": members, "unmeasured": list(unmeasured), "mf_refit": refit, **info}
     try:
         text = (json.dumps(sidecar, indent=2, sort_keys=False, allow_nan=False) + "\n").encode()
     except ValueError as err:  # NaN or inf: Python's json would read it back, but it is not JSON
@@ -189,6 +204,7 @@ def _decode(path: Path, blob: bytes, sidecar: Callable[[str], dict[str, Any]]) -
     hidden = _parse_hidden(path, metadata.get("hidden"))
     members = _parse_members(path, metadata.get("members"))
     unmeasured = _parse_unmeasured(path, metadata.get("unmeasured"))
+    refit = _parse_refit(path, metadata.get("mf_refit"))
     tensors = _load_tensors(path, blob)
     _check_tensors(path, tensors, hidden, members)
     digest = hashlib.sha256(blob).hexdigest()
@@ -196,7 +212,28 @@ def _decode(path: Path, blob: bytes, sidecar: Callable[[str], dict[str, Any]]) -
     if info.get("unmeasured", []) != list(unmeasured):
         raise CheckpointError(f"{sidecar_path(path)}: its unmeasured channels differ from the weights' "
                               f"{list(unmeasured)}")
-    return Checkpoint(path, {k: v.astype(np.float64) for k, v in tensors.items()}, hidden, digest, info, unmeasured)
+    if info.get("mf_refit", {}) != refit:
+        raise CheckpointError(f"{sidecar_path(path)}: its mf_refit differs from the weights' {refit}")
+    return Checkpoint(path, {k: v.astype(np.float64) for k, v in tensors.items()}, hidden, digest, info, unmeasured,
+                      refit)
+
+
+def _parse_refit(path: Path, text: Any) -> dict[str, float]:
+    """The header's `mf_refit` map: at most MAX_REFIT_NAMES parameter names (TNO spelling) to finite
+    numbers; absent = none. Whether the tyre has those names is checked when the refit MF is built."""
+    if text is None:
+        return {}
+    try:
+        values = json.loads(text)
+    except (TypeError, json.JSONDecodeError):
+        values = None
+    if (not isinstance(values, dict) or len(values) > MAX_REFIT_NAMES
+            or not all(isinstance(k, str) and _REFIT_NAME.fullmatch(k) for k in values)
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                       and abs(v) <= MAX_REFIT_MAGNITUDE for v in values.values())):
+        raise CheckpointError(f"{path}: invalid mf_refit (a map of at most {MAX_REFIT_NAMES} upper-case "
+                              f"parameter names to finite numbers within +-{MAX_REFIT_MAGNITUDE:g})")
+    return {k: float(v) for k, v in values.items()}
 
 
 def _parse_unmeasured(path: Path, text: Any) -> tuple[str, ...]:

@@ -7,6 +7,10 @@ from message to message exactly as the node carries it. Each state is then paire
 `<ns>/wheels/<w>/force/reference` message of the same header stamp. States without a reference
 are skipped and counted; so are references without a state, states the node would drop (counted
 under the node's own reason names, `DROP_REASONS`), duplicated stamps and undecodable messages.
+States that carry no `road_friction` channel are replayed (they carry the transient state) but not
+paired, and counted (`no_road_friction`): their features would be relative to the profile's default
+friction, not the road's, and the node serves the Magic Formula for them anyway
+(`inference.friction_fallback`). `keep_unknown_friction` pairs them (the suite scores them so).
 
 Each state is read by exactly the node's `tyre_node.physics.state.parse_state`, with the node's
 `StateRules`: the profile's `defaults.*` (0 speed / pressure resolved to the .tir's LONGVL /
@@ -25,6 +29,7 @@ import numpy as np
 
 from tyre_node import contract
 from tyre_node.fusion.features import OPERATING_POINT
+from tyre_node.fusion.inference import ROAD_FRICTION_CHANNEL
 from tyre_node.physics.state import ChannelDefaults, InputLimits, parse_state
 from tyre_node.physics.wheel import WheelInput
 
@@ -50,17 +55,19 @@ class ReplayStats:
     undecodable: int = 0
     invalid: Counter = field(default_factory=Counter)
     streams: int = 0
+    no_road_friction: int = 0      # states without the road_friction channel, not paired (module docstring)
 
     def add(self, other: "ReplayStats") -> None:
         for name in ("states", "paired", "skipped_no_reference", "orphan_references", "duplicate_stamps",
-                     "undecodable", "streams"):
+                     "undecodable", "streams", "no_road_friction"):
             setattr(self, name, getattr(self, name) + getattr(other, name))
         self.invalid.update(other.invalid)
 
     def as_dict(self) -> dict[str, Any]:
         return {"states": self.states, "paired": self.paired, "skipped_no_reference": self.skipped_no_reference,
                 "orphan_references": self.orphan_references, "duplicate_stamps": self.duplicate_stamps,
-                "undecodable": self.undecodable, "invalid": dict(self.invalid), "streams": self.streams}
+                "undecodable": self.undecodable, "invalid": dict(self.invalid), "streams": self.streams,
+                "no_road_friction": self.no_road_friction}
 
 
 @dataclass
@@ -128,6 +135,7 @@ def _stamp_ns(header: Any) -> int:
 class _Stream:
     states: list[tuple[int, WheelInput]] = field(default_factory=list)
     references: dict[int, tuple[float, ...]] = field(default_factory=dict)
+    unknown_friction: set[int] = field(default_factory=set)   # stamps of states without road_friction
 
 
 def _read_streams(path: Path, rules: StateRules, stats: ReplayStats) -> dict[str, _Stream]:
@@ -149,7 +157,10 @@ def _read_streams(path: Path, rules: StateRules, stats: ReplayStats) -> dict[str
             if parsed.values is None:
                 stats.invalid[parsed.reason] += 1
                 continue
-            streams.setdefault(topic.stream, _Stream()).states.append((_stamp_ns(m.msg.header), parsed.values))
+            stream = streams.setdefault(topic.stream, _Stream())
+            stream.states.append((_stamp_ns(m.msg.header), parsed.values))
+            if ROAD_FRICTION_CHANNEL not in m.msg.name:
+                stream.unknown_friction.add(stream.states[-1][0])
         elif m.msg is None:
             stats.undecodable += 1
         else:
@@ -187,9 +198,10 @@ def replay_stream(model: Any, states: list[tuple[int, WheelInput]]) -> tuple[np.
     return stamps, cols, replay(model, inputs, stamps)
 
 
-def load_bag(path: Path | str, model: Any, rules: StateRules, bag_index: int = 0
-             ) -> tuple[SampleSet | None, ReplayStats]:
-    """Paired samples of one bag (None if it has none) and what happened to its messages."""
+def load_bag(path: Path | str, model: Any, rules: StateRules, bag_index: int = 0,
+             keep_unknown_friction: bool = False) -> tuple[SampleSet | None, ReplayStats]:
+    """Paired samples of one bag (None if it has none) and what happened to its messages (states
+    without road_friction are not paired unless `keep_unknown_friction`, module docstring)."""
     path = Path(path)
     stats = ReplayStats()
     parts: list[SampleSet] = []
@@ -203,9 +215,13 @@ def load_bag(path: Path | str, model: Any, rules: StateRules, bag_index: int = 0
         unique[1:] = stamps[1:] != stamps[:-1]
         stats.duplicate_stamps += int((~unique).sum())
         has_ref = np.array([s in stream.references for s in stamps.tolist()]) & unique
-        stats.paired += int(has_ref.sum())
         stats.skipped_no_reference += int((~has_ref & unique).sum())
         stats.orphan_references += len(set(stream.references) - set(stamps.tolist()))
+        if stream.unknown_friction and not keep_unknown_friction:
+            unknown = np.array([s in stream.unknown_friction for s in stamps.tolist()]) & has_ref
+            stats.no_road_friction += int(unknown.sum())
+            has_ref &= ~unknown
+        stats.paired += int(has_ref.sum())
         if not has_ref.any():
             continue
         idx = np.flatnonzero(has_ref)
@@ -263,5 +279,6 @@ def load_bags(paths: Iterable[Path | str], model: Any, rules: StateRules,
             sets.append(samples)
     if not sets:
         raise ValueError(f"no state paired with a reference in {', '.join(map(str, paths))} "
-                         f"(read {total.states} states, {total.orphan_references} unpaired references)")
+                         f"(read {total.states} states, {total.orphan_references} unpaired references, "
+                         f"{total.no_road_friction} states without road_friction not paired)")
     return SampleSet.concat(sets), total, hashes

@@ -109,6 +109,7 @@ class SuiteSize:
     plants: tuple[str, ...] = tuple(PLANTS)
     hidden_friction: bool = True    # also score every fold on copies of its test bags without road_friction
     train_on_hidden: bool = False   # and train on the copies of half the training cells (module docstring)
+    refit: str = "scaling"          # the MF refit under each fold's network (`refit.py`; "none": the base MF)
 
 
 _FAMILIES_FULL: dict[str, tuple[Cell, ...]] = {
@@ -119,6 +120,8 @@ _FAMILIES_FULL: dict[str, tuple[Cell, ...]] = {
 SIZES: dict[str, SuiteSize] = {s.name: s for s in (
     SuiteSize("full", _FAMILIES_FULL, ("dry", "wet", "snow"), duration=8.0, internal_rate=1000.0,
               epochs=60, patience=8, hidden=(32, 32)),
+    SuiteSize("medium", _FAMILIES_FULL, ("dry", "wet", "snow"), duration=4.0, internal_rate=500.0,
+              epochs=30, patience=6, hidden=(32, 32)),
     SuiteSize("small", {"longitudinal": (Cell("braking"),), "lateral": (Cell("step_steer"),)}, ("dry", "snow"),
               duration=2.5, internal_rate=500.0, epochs=2, patience=2, hidden=(8, 8),
               plants=("scaling", "other_tyre")),
@@ -149,6 +152,7 @@ class FoldResult:
     ratios: dict[str, dict[str, Any]]
     seconds: float = 0.0
     friction: str = "observed"     # "hidden": the test bags carry no road_friction (the node's default is used)
+    coverage: dict[str, float] = field(default_factory=dict)  # per learned channel: share within +-2 sigma
 
 
 @dataclass
@@ -273,22 +277,16 @@ def _noise(plant: PlantCase) -> dict[str, float]:
     return {ch: float(std[WRENCH_INDEX[ch]]) for ch in OUTPUTS}
 
 
-def train_fold(samples: Sequence[SampleSet], train: np.ndarray, constants: Any, train_config: Any,
-               unmeasured: Sequence[str] = ()) -> Any:
-    """A LearnedFusion (in memory, as `tyre train` would save it) trained on the bags in `train` (bool per bag)."""
-    from tyre_node.fusion.checkpoint import Checkpoint
-    from tyre_node.fusion.inference import LearnedFusion
-    from tyre_node.fusion.train import fit, prepare, split_blocks
+def train_fold(samples: Sequence[SampleSet], train: np.ndarray, model: Any, constants: Any,
+               train_config: Any, unmeasured: Sequence[str] = ()) -> Any:
+    """A LearnedFusion (in memory, as `tyre train` would save it: MF refit, then the network,
+    `train.train_samples`) trained on the bags in `train` (bool per bag)."""
+    from tyre_node.fusion.train import train_samples
 
     data = SampleSet.concat([s for s, t in zip(samples, train, strict=True) if t])
     plan = plan_channels(fxfymz(data.reference), unmeasured)
     config = replace(train_config, unmeasured=plan.unmeasured)
-    fit_idx, val_idx = split_blocks(data, 0.15, 1.0, config.seed)
-    result = fit(prepare(data.subset(fit_idx), constants), prepare(data.subset(val_idx), constants),
-                 constants, config)
-    return LearnedFusion(Checkpoint(Path("fold.safetensors"),
-                                    {k: np.asarray(v, float) for k, v in result.tensors.items()},
-                                    result.hidden, "", unmeasured=plan.unmeasured))
+    return train_samples(data, model, constants, config).fusion
 
 
 @dataclass
@@ -297,6 +295,7 @@ class Scored:
     predictions: dict[str, np.ndarray]
     reference: np.ndarray
     bag: np.ndarray
+    std: np.ndarray | None = None   # (N, 3) the fused sigma of Fx, Fy, Mz (observed friction only)
 
 
 def score_fold(fusion: Any, samples: Sequence[SampleSet], bags: Sequence[Bag], train: np.ndarray, test: np.ndarray,
@@ -313,10 +312,22 @@ def score_fold(fusion: Any, samples: Sequence[SampleSet], bags: Sequence[Bag], t
     reference = blank_unmeasured(fxfymz(held.reference), fusion.unmeasured)
     metrics = fold_metrics(predictions, reference, held.bag, noise)
     names = [_bag_name(b) for b in bags]
+    inside = {}
+    if friction == "observed":
+        std = fusion.predict_batch(held.op, held.pacejka, held.brush, held.relaxed)[1][:, [0, 1, 5]]
+        inside = coverage_of(predictions["fused"], std, reference)
     fold = FoldResult(plant, kind, left_out, [n for n, t in zip(names, test, strict=True) if t],
                       [n for n, t in zip(names, train, strict=True) if t], len(held), metrics,
-                      fold_ratios(metrics, noise), friction=friction)
-    return Scored(fold, predictions, reference, held.bag)
+                      fold_ratios(metrics, noise), friction=friction, coverage=inside)
+    return Scored(fold, predictions, reference, held.bag, std if friction == "observed" else None)
+
+
+def coverage_of(fused: np.ndarray, std: np.ndarray, reference: np.ndarray) -> dict[str, float]:
+    """Per channel of OUTPUTS with a reference: the share of samples within +-2 sigma of the fused force."""
+    from tyre_node.fusion.uncertainty import coverage
+
+    inside = coverage(reference - fused, std)
+    return {ch: float(inside[i]) for i, ch in enumerate(OUTPUTS) if np.isfinite(reference[:, i]).any()}
 
 
 def _bag_name(b: Bag) -> str:
@@ -330,8 +341,12 @@ def _pooled(scored: Sequence[Scored], bags: Sequence[Bag], noise: Mapping[str, f
     metrics = fold_metrics({m: np.concatenate([x.predictions[m] for x in scored]) for m in scored[0].predictions},
                            ref, bag, noise)
     tested = [n for x in scored for n in x.fold.test_bags]
+    inside = {}
+    if all(x.std is not None for x in scored):
+        inside = coverage_of(np.concatenate([x.predictions["fused"] for x in scored]),
+                             np.concatenate([x.std for x in scored]), ref)
     return FoldResult(plant, kind, "all (pooled folds)", tested, [], len(ref), metrics, fold_ratios(metrics, noise),
-                      friction=friction)
+                      friction=friction, coverage=inside)
 
 
 def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[str] | None = None,
@@ -347,7 +362,7 @@ def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[st
     model, rules, tyre, _ = node_physics(None)
     constants = TyreConstants.from_tir(tyre)
     train_config = TrainConfig(seed=seed, max_epochs=size.epochs, patience=size.patience, hidden=size.hidden,
-                               progress=False)
+                               progress=False, refit=size.refit)
     chosen = list(plants or size.plants)
     folds: list[FoldResult] = []
     overall: list[FoldResult] = []
@@ -363,7 +378,7 @@ def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[st
                              progress=(lambda m: bar.set_postfix_str(m[-40:])) if progress else None)
         samples = []
         for i, b in enumerate(bags):
-            s, _ = load_bag(b.path, model, rules, bag_index=i)
+            s, _ = load_bag(b.path, model, rules, bag_index=i, keep_unknown_friction=b.hidden)
             if s is None:
                 raise RuntimeError(f"{b.path}: no state paired with a reference")
             samples.append(s)
@@ -378,7 +393,7 @@ def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[st
                 in_fold = np.array([(b.family if kind == "family" else b.road) == key for b in bags])
                 train = ~in_fold & (observed | hidden_share)
                 t0 = time.perf_counter()
-                fusion = train_fold(samples, train, constants, train_config)
+                fusion = train_fold(samples, train, model, constants, train_config)
                 for friction, test in (("observed", in_fold & observed), ("hidden", in_fold & ~observed)):
                     if test.any():
                         runs[friction].append(score_fold(fusion, samples, bags, train, test, noise, name, kind, key,
@@ -389,6 +404,7 @@ def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[st
                 log(f"{name} / leave {kind} {key!r} out: " + ", ".join(
                     f"{ch} fused/best {_fmt(fold.ratios[ch].get('vs_best_single'))}" for ch in ("Fx", "Fy"))
                     + f", Mz fused/MF {_fmt(fold.ratios['Mz'].get('vs_pacejka'))}"
+                    + "; ±2σ " + "/".join(f"{100 * c:.1f}" for c in fold.coverage.values()) + " %"
                     + ("; without road_friction fused/MF " + ", ".join(
                         f"{ch} {_fmt(runs['hidden'][-1].fold.ratios[ch].get('vs_pacejka'))}" for ch in OUTPUTS)
                        if size.hidden_friction else ""))
@@ -497,6 +513,11 @@ def write_report(result: SuiteResult, out_dir: Path) -> Path:
     ]
     for f in result.folds + result.overall:
         lines += _ratio_rows(f, result.noise[f.plant])
+    lines += ["", "## Uncertainty: held-out ±2σ coverage of the fused force (goal 90–98 %)", "",
+              "| plant | fold (left out) | Fx | Fy | Mz |", "|---|---|---:|---:|---:|"]
+    for f in result.folds + result.overall:
+        cells = [f"{100 * f.coverage[ch]:.1f} %" if ch in f.coverage else "—" for ch in OUTPUTS]
+        lines.append(f"| {f.plant} | {f.kind}: {f.left_out} | " + " | ".join(cells) + " |")
     lines += ["", f"![ratios]({plot.name})", "", f"## Where the fusion loses ({len(v['losses'])})", "",
               *([f"- {x}" for x in v["losses"]] or ["- nowhere"]), "",
               f"## Goal not met ({len(v['failures'])})", "", *([f"- {x}" for x in v["failures"]] or ["- none"]), "",
@@ -551,7 +572,7 @@ def _as_json(result: SuiteResult) -> dict[str, Any]:
     def fold(f: FoldResult) -> dict[str, Any]:
         return {"plant": f.plant, "kind": f.kind, "left_out": f.left_out, "test_bags": f.test_bags,
                 "train_bags": f.train_bags, "samples": f.samples, "seconds": round(f.seconds, 2),
-                "friction": f.friction,
+                "friction": f.friction, "coverage_2sigma": f.coverage,
                 "metrics": f.metrics, "ratios": _json_safe(f.ratios)}
     return {"size": result.size, "seed": result.seed, "command": result.command, "seconds": round(result.seconds, 1),
             "noise": result.noise, "folds": [fold(f) for f in result.folds],

@@ -2,7 +2,9 @@
 
 A sample is one wheel state: the operating point (kappa, alpha, gamma, phit, Fz, Vx, p, road
 friction), the relaxed (transient) slips kappa', alpha' the physics carried to this state, and the
-Magic Formula and brush outputs (Fx, Fy, Mz) the physics layer computed for it.
+Magic Formula (the refit MF when the checkpoint carries one, `refit.py`) and brush outputs (Fx, Fy,
+Mz). The relaxation lag kappa - kappa' and tan(alpha) - tan(alpha') (friction-relative, saturating
+like the slips) tells the network how far from steady state the tyre is (docs/FUSION.md, item 2).
 
 Everything is made friction-relative before it reaches the network: every force is divided by
 the force scale S = max(mu_road * Fz, FORCE_SCALE_FLOOR), every moment by S * R0 (R0 = the .tir's
@@ -43,6 +45,7 @@ OPERATING_POINT: tuple[str, ...] = ("Fz", "kappa", "alpha", "gamma", "Vx", "P", 
 FEATURES: tuple[str, ...] = (
     "kappa_mu", "tan_alpha_mu", "kappa_relaxed_mu", "tan_alpha_relaxed_mu", "gamma", "phit", "Fz_rel", "P_rel",
     "pacejka_Fx_n", "pacejka_Fy_n", "pacejka_Mz_n", "brush_Fx_n", "brush_Fy_n", "brush_Mz_n",
+    "kappa_lag_mu", "tan_alpha_lag_mu",
 )
 FEATURE_PARITY: dict[str, str] = {
     "kappa_mu": "k", "tan_alpha_mu": "a", "kappa_relaxed_mu": "k", "tan_alpha_relaxed_mu": "a",
@@ -50,6 +53,7 @@ FEATURE_PARITY: dict[str, str] = {
     "Fz_rel": "", "P_rel": "",
     "pacejka_Fx_n": "k", "pacejka_Fy_n": "a", "pacejka_Mz_n": "a",
     "brush_Fx_n": "k", "brush_Fy_n": "a", "brush_Mz_n": "a",
+    "kappa_lag_mu": "k", "tan_alpha_lag_mu": "a",
 }
 # The fused outputs and their parity: Fx is odd in kappa, Fy and Mz are odd in the lateral slips.
 OUTPUTS: tuple[str, ...] = ("Fx", "Fy", "Mz")
@@ -129,6 +133,10 @@ def build_features(op: Mapping[str, np.ndarray], pacejka: np.ndarray, brush: np.
         Fz / consts.FNOMIN, np.asarray(op["P"], float) / consts.NOMPRES,
         pac[:, 0] / S, pac[:, 1] / S, pac[:, 2] / moment_scale,
         bru[:, 0] / S, bru[:, 1] / S, bru[:, 2] / moment_scale,
+        # the relaxation lag: the slips' distance from their relaxed values, which sets the transient's
+        # rate (d kappa'/dt = (Vx / sigma_kappa)(kappa - kappa')) without a history state
+        slip_feature(np.asarray(op["kappa"], float) - rel[:, 0], mu),
+        slip_feature(np.tan(np.asarray(op["alpha"], float)) - np.tan(rel[:, 1]), mu),
     ]
     return np.stack([np.broadcast_to(np.asarray(c, float), (n,)) for c in cols], axis=1)
 

@@ -79,7 +79,7 @@ def _fxfymz(forces: Sequence[float] | np.ndarray) -> np.ndarray:
 class LearnedFusion:
     """A validated checkpoint ready to fuse; immutable after construction."""
 
-    def __init__(self, checkpoint: Checkpoint) -> None:
+    def __init__(self, checkpoint: Checkpoint, model: Any = None) -> None:
         t = checkpoint.tensors
         self.path: Path = checkpoint.path
         self.sha256: str = checkpoint.sha256
@@ -112,6 +112,22 @@ class LearnedFusion:
         self._learned = list(LEARNED_COMPONENTS)
         self._folded = _FoldedEnsemble(self._weights, self._biases, self._asym_weight, self._asym_bias,
                                        self._center, self._inv_scale)
+        # physics first (`refit.py`): the network's residual sits on the refit MF, which needs the base tyre
+        self.refit: dict[str, float] = dict(checkpoint.refit)
+        self._refit_mf: Any = None
+        self._refit_point: Any = None
+        self._transient = bool(getattr(model, "pacejka_transient", False))
+        if self.refit:
+            if model is None:
+                raise CheckpointError(f"{checkpoint.path}: it carries a refit Magic Formula "
+                                      f"({len(self.refit)} values); load it with the node's wheel model (its tyre)")
+            from tyre_node.fusion.refit import REFIT_OUTPUTS, refit_mf
+
+            try:
+                self._refit_mf = refit_mf(model.mf.tp, self.refit, model.use_mode)
+            except ValueError as err:
+                raise CheckpointError(f"{checkpoint.path}: {err}") from None
+            self._refit_point = self._refit_mf.point_kernel(REFIT_OUTPUTS)
 
     @property
     def version(self) -> str:
@@ -130,16 +146,30 @@ class LearnedFusion:
         asymmetric = h[0] @ self._asym_weight + self._asym_bias[:, None, :]
         return (symmetric + asymmetric).transpose(1, 0, 2)
 
-    def combine(self, pacejka: np.ndarray, S: np.ndarray, correction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(fused (N, 3), std (N, 6)) from the MF's (Fx, Fy, Mz) (N, 3), the force scale (N,) and the
-        members' corrections (N, K, 6): each member's force, their guarded mean and calibrated spread."""
+    def combine(self, pacejka: np.ndarray, S: np.ndarray, correction: np.ndarray,
+                fallback: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(fused (N, 3), std (N, 6)) from the (refit) MF's (Fx, Fy, Mz) (N, 3), the force scale (N,) and
+        the members' corrections (N, K, 6): each member's force, their guarded mean and calibrated spread.
+        An unmeasured channel serves `fallback` (the base MF's; default `pacejka`)."""
         forces = self.member_forces(pacejka, S, correction)
         mean = forces.mean(axis=1)
         std = np.empty((len(S), 6))
         a, b = self.calibration[:, 0], self.calibration[:, 1]
         std[:] = b
         std[:, self._learned] = np.sqrt(a[self._learned] ** 2 * forces.var(axis=1) + b[self._learned] ** 2)
-        return np.where(self._measured, self._guard(mean, S), pacejka), std
+        return np.where(self._measured, self._guard(mean, S), pacejka if fallback is None else fallback), std
+
+    def mf_forces(self, op: Mapping[str, np.ndarray], pacejka: np.ndarray, relaxed: np.ndarray) -> np.ndarray:
+        """(N, 3) the MF the residual sits on: the refit MF at the node's slips (`refit.refit_forces`), or
+        the base MF's (Fx, Fy, Mz) `pacejka` when the checkpoint carries no refit."""
+        if self._refit_mf is None:
+            return _fxfymz(pacejka).reshape(-1, 3)
+        from tyre_node.fusion.refit import refit_forces
+
+        n = len(_fxfymz(pacejka).reshape(-1, 3))
+        full = {k: np.broadcast_to(np.asarray(op[k], float), (n,)) for k in ("Fz", "kappa", "alpha", "gamma", "phit",
+                                                                            "Vx", "P", "road_friction")}
+        return refit_forces(self._refit_mf, full, relaxed, self._transient)
 
     def member_forces(self, pacejka: np.ndarray, S: np.ndarray, correction: np.ndarray) -> np.ndarray:
         """Each member's unguarded (Fx, Fy, Mz), (N, K, 3), as `network.FusionNet.member_forces`."""
@@ -157,10 +187,11 @@ class LearnedFusion:
                       relaxed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(fused (N, 3) Fx, Fy, Mz; std (N, 6) Fx, Fy, Fz, Mx, My, Mz) for N samples: `op` maps
         OPERATING_POINT names to (N,) arrays, `relaxed` is (N, 2) kappa', alpha'."""
-        pac, bru = _fxfymz(pacejka).reshape(-1, 3), _fxfymz(brush).reshape(-1, 3)
+        base, bru = _fxfymz(pacejka).reshape(-1, 3), _fxfymz(brush).reshape(-1, 3)
+        pac = self.mf_forces(op, base, relaxed)
         x = build_features(op, pac, bru, relaxed, self.constants)
         S = force_scale(op["Fz"], op["road_friction"]) * np.ones(len(pac))
-        return self.combine(pac, S, self.correction(x))
+        return self.combine(pac, S, self.correction(x), base)
 
     def fuse_batch(self, op: Mapping[str, np.ndarray], pacejka: np.ndarray, brush: np.ndarray,
                    relaxed: np.ndarray) -> np.ndarray:
@@ -195,12 +226,13 @@ class LearnedFusion:
             std.append(s)
         return fused, std
 
-    def _combine_one(self, scales: tuple[float, float, float, float], correction: Sequence[float]
+    def _combine_one(self, scales: tuple[float, ...], correction: Sequence[float]
                      ) -> tuple[tuple[float, float, float], list[float]]:
         """`combine` for one sample on python floats: at the node's few samples per call a numpy
         pass over (N, K, 6) measured 3-4x slower than this loop (`bench_fusion`), because every numpy
-        call costs more than its arithmetic. `correction` is the sample's K x 6 values, member-major."""
-        S, pfx, pfy, pmz = scales
+        call costs more than its arithmetic. `correction` is the sample's K x 6 values, member-major;
+        `scales` is (S, the (refit) MF's Fx, Fy, Mz, the base MF's Fx, Fy, Mz)."""
+        S, pfx, pfy, pmz, bfx, bfy, bmz = scales
         tanh = math.tanh
         unit = (S, S, S * self.constants.R0)
         pac = (pfx, pfy, pmz)
@@ -223,7 +255,7 @@ class LearnedFusion:
         fused = (Fx * radial, Fy * radial, Mz)
         if True in self._fallback:
             fx, fy, fm = self._fallback
-            fused = (pfx if fx else fused[0], pfy if fy else fused[1], pmz if fm else fused[2])
+            fused = (bfx if fx else fused[0], bfy if fy else fused[1], bmz if fm else fused[2])
         (ax, bx), (ay, by), (_, bz), (_, bmx), (_, bmy), (am, bm) = self._calibration_rows
         sqrt = math.sqrt
         std = [sqrt(ax * ax * var[0] + bx * bx), sqrt(ay * ay * var[1] + by * by), bz, bmx, bmy,
@@ -231,25 +263,34 @@ class LearnedFusion:
         return fused, std
 
     def _features(self, inp: Any, pacejka: Sequence[float], brush: Sequence[float], kappa_relaxed: float,
-                  alpha_relaxed: float) -> tuple[list[float], tuple[float, float, float, float]]:
+                  alpha_relaxed: float) -> tuple[list[float], tuple[float, ...]]:
         """The raw features in FEATURES order (as build_features) and the constant 1 that carries the
-        bias; and (S, Pacejka Fx, Fy, Mz)."""
-        pfx, pfy, pmz = _three(pacejka)
+        bias; and (S, the (refit) MF's Fx, Fy, Mz, the base MF's Fx, Fy, Mz)."""
+        base = _three(pacejka)
         bfx, bfy, bmz = _three(brush)
         c = self.constants
         Fz, mu = float(inp.Fz), float(inp.road_friction)
+        if self._refit_point is None:
+            pfx, pfy, pmz = base
+        elif self._transient:  # one compiled MF point at the node's slips (`refit.refit_forces` for a batch)
+            pfx, pfy, pmz = self._refit_point(Fz, kappa_relaxed, alpha_relaxed, inp.gamma, inp.phit, inp.Vx, inp.P,
+                                              None, mu)
+        else:
+            pfx, pfy, pmz = self._refit_point(Fz, inp.kappa, inp.alpha, inp.gamma, inp.phit, inp.Vx, inp.P, None, mu)
         # Conditional expressions instead of max()/min(): a builtin max costs ~0.3 us here, more than
         # the arithmetic; each is written to return exactly what max/min would (NaN included).
         S = mu * Fz
         S = FORCE_SCALE_FLOOR if FORCE_SCALE_FLOOR > S else S             # max(mu Fz, floor)
         ms = S * c.R0
         slip_unit = (MU_FLOOR if MU_FLOOR > mu else mu) * SLIP_SCALE      # max(mu, MU_FLOOR) * SLIP_SCALE
-        atan = math.atan
-        features = [atan(inp.kappa / slip_unit), atan(math.tan(inp.alpha) / slip_unit),
-                    atan(kappa_relaxed / slip_unit), atan(math.tan(alpha_relaxed) / slip_unit),
+        atan, tan = math.atan, math.tan
+        tan_alpha, tan_relaxed = tan(inp.alpha), tan(alpha_relaxed)
+        features = [atan(inp.kappa / slip_unit), atan(tan_alpha / slip_unit),
+                    atan(kappa_relaxed / slip_unit), atan(tan_relaxed / slip_unit),
                     inp.gamma, inp.phit, Fz / c.FNOMIN, inp.P / c.NOMPRES,
-                    pfx / S, pfy / S, pmz / ms, bfx / S, bfy / S, bmz / ms, 1.0]
-        return features, (S, pfx, pfy, pmz)
+                    pfx / S, pfy / S, pmz / ms, bfx / S, bfy / S, bmz / ms,
+                    atan((inp.kappa - kappa_relaxed) / slip_unit), atan((tan_alpha - tan_relaxed) / slip_unit), 1.0]
+        return features, (S, pfx, pfy, pmz, *base)
 
 
 class _FoldedEnsemble:
@@ -343,6 +384,8 @@ def _three(forces: Sequence[float]) -> tuple[float, float, float]:
     raise ValueError(f"model output must have 6 (wrench) or 3 (Fx, Fy, Mz) entries, got {len(forces)}")
 
 
-def load_fusion(path: Path | str) -> LearnedFusion:
-    """Load and validate a checkpoint for serving; raises `CheckpointError` with the reason."""
-    return LearnedFusion(load_checkpoint(path))
+def load_fusion(path: Path | str, model: Any = None) -> LearnedFusion:
+    """Load and validate a checkpoint for serving; raises `CheckpointError` with the reason. A checkpoint
+    with a refit MF needs the node's wheel model (`physics.wheel.WheelModel`: its MF's tyre and use_mode,
+    and `pacejka_transient`, the slips the MF is evaluated at)."""
+    return LearnedFusion(load_checkpoint(path), model)

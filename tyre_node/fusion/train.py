@@ -49,6 +49,7 @@ from tyre_node.fusion.features import (
     force_scale,
 )
 from tyre_node.fusion.network import DEFAULT_HIDDEN, FusionNet, guard_bounds
+from tyre_node.fusion.refit import DEFAULT_REFIT
 
 
 @dataclass
@@ -68,6 +69,7 @@ class TrainConfig:
     threads: int | None = None
     progress: bool = True
     unmeasured: tuple[str, ...] = ()  # outputs without a reference (`channels.py`): no loss, MF fallback
+    refit: str = DEFAULT_REFIT        # the MF refit under the network (`refit.py`): a `tyre fit` preset or "none"
 
 
 @dataclass
@@ -100,8 +102,17 @@ class TrainResult:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def prepare(samples: SampleSet, constants: TyreConstants) -> Arrays:
-    pac, bru = fxfymz(samples.pacejka), fxfymz(samples.brush)
+def prepare(samples: SampleSet, constants: TyreConstants, mf: Any = None, transient: bool = False) -> Arrays:
+    """The arrays the network trains on; with `mf` (the refit MF, `refit.py`) the residual and the MF
+    features are of that MF (at the relaxed slips if `transient`, as the node's `pacejka.transient`),
+    else of the base MF the samples were replayed with."""
+    bru = fxfymz(samples.brush)
+    if mf is None:
+        pac = fxfymz(samples.pacejka)
+    else:
+        from tyre_node.fusion.refit import refit_forces
+
+        pac = refit_forces(mf, samples.op, samples.relaxed, transient)
     return Arrays(build_features(samples.op, pac, bru, samples.relaxed, constants), pac,
                   force_scale(samples.op["Fz"], samples.op["road_friction"]), fxfymz(samples.reference),
                   np.asarray(samples.reference, float), np.asarray(samples.pacejka, float)[:, 2:5])
@@ -328,6 +339,57 @@ def split_blocks(samples: SampleSet, fraction: float, block_s: float, seed: int)
     return np.flatnonzero(~is_val), np.flatnonzero(is_val)
 
 
+@dataclass
+class Trained:
+    """`train_samples`' result: the refit, the network, the split, and the fusion as it will serve."""
+    refit: Any            # refit.RefitOutcome
+    result: TrainResult
+    fit_idx: np.ndarray
+    val_idx: np.ndarray
+    fusion: Any           # inference.LearnedFusion (in memory, with the refit MF)
+
+
+def train_samples(samples: SampleSet, model: Any, constants: TyreConstants, config: TrainConfig,
+                  val_fraction: float = 0.15, block_s: float = 1.0, progress: bool = False) -> Trained:
+    """Physics first, network second (`refit.py`): split, refit the MF (`config.refit`) on the fit
+    split, train the residual network on top of it, and build the fusion the checkpoint will serve.
+    `tyre train` and every fold of `tyre eval` run exactly this."""
+    from tyre_node.fusion.checkpoint import Checkpoint
+    from tyre_node.fusion.inference import LearnedFusion
+    from tyre_node.fusion.refit import fit_refit, refit_mf
+
+    fit_idx, val_idx = split_validation(samples, val_fraction, block_s, config.seed)
+    train_part, val_part = samples.subset(fit_idx), samples.subset(val_idx)
+    refit = fit_refit(train_part, model, config.refit, config.seed, config.unmeasured, progress)
+    mf = refit_mf(model.mf.tp, refit.values, model.use_mode) if refit.values else None
+    transient = model.pacejka_transient
+    result = fit(prepare(train_part, constants, mf, transient), prepare(val_part, constants, mf, transient),
+                 constants, config)
+    fusion = LearnedFusion(Checkpoint(Path("draft.safetensors"), {k: np.asarray(v, float) for k, v in
+                                                                  result.tensors.items()},
+                                      result.hidden, "", unmeasured=config.unmeasured, refit=refit.values),
+                           model)
+    return Trained(refit, result, fit_idx, val_idx, fusion)
+
+
+# Below this many training bags the validation split is made of time blocks (`split_blocks`), not bags.
+MIN_BAGS_FOR_BAG_SPLIT = 5
+
+
+def split_validation(samples: SampleSet, fraction: float, block_s: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(fit index, validation index). With at least MIN_BAGS_FOR_BAG_SPLIT bags, whole bags (a seeded
+    `fraction` of them, at least one) go to validation: early stopping and the uncertainty calibration
+    then see manoeuvres the weights never trained on, which is what held-out data are. Fitted on a split
+    of time blocks of the training manoeuvres, the spread scale over-widened sigma on unseen ones (Fx
+    +-2 sigma held-out coverage 98.6 %, docs/FUSION.md). With fewer bags: `split_blocks`."""
+    bags = np.unique(samples.bag)
+    if len(bags) < MIN_BAGS_FOR_BAG_SPLIT:
+        return split_blocks(samples, fraction, block_s, seed)
+    chosen = np.random.default_rng(seed).choice(bags, size=max(1, int(round(fraction * len(bags)))), replace=False)
+    is_val = np.isin(samples.bag, chosen)
+    return np.flatnonzero(~is_val), np.flatnonzero(is_val)
+
+
 # --------------------------------------------------------------------------- the tyre train pipeline
 @dataclass
 class TrainJob:
@@ -415,7 +477,7 @@ def portable_path(path: str) -> str:
 
 def run_training(job: TrainJob) -> TrainOutcome:
     """Replay, split, fit, evaluate every model on held-out data, write checkpoint (+ report)."""
-    from tyre_node.fusion.checkpoint import Checkpoint, encode_checkpoint, write_checkpoint
+    from tyre_node.fusion.checkpoint import encode_checkpoint, write_checkpoint
     from tyre_node.fusion.dataset import load_bags
     from tyre_node.fusion.inference import LearnedFusion
     from tyre_node.fusion.metrics import as_json, compare_models
@@ -426,20 +488,25 @@ def run_training(job: TrainJob) -> TrainOutcome:
     samples, train_stats, train_hashes = load_bags(job.train_bags, job.model, job.rules, progress=show)
     plan = plan_channels(fxfymz(samples.reference), job.unmeasured)  # before the fit: say what is left out
     if my_rank == 0:
+        if train_stats.no_road_friction:
+            print(f"tyre train: note: {train_stats.no_road_friction} of {train_stats.states} training states carry "
+                  "no road_friction: not trained on (their features would be relative to the default friction; "
+                  "the node serves the Magic Formula for such states)", file=sys.stderr)
         for line in plan.messages():
             print(f"tyre train: note: {line}", file=sys.stderr)
     config = replace(job.config, unmeasured=plan.unmeasured)
-    fit_idx, val_idx = split_blocks(samples, job.val_fraction, job.block_s, job.config.seed)
-    result = fit(prepare(samples.subset(fit_idx), constants), prepare(samples.subset(val_idx), constants),
-                 constants, config)
+    trained = train_samples(samples, job.model, constants, config, job.val_fraction, job.block_s,
+                            progress=show)
+    result, fit_idx, val_idx = trained.result, trained.fit_idx, trained.val_idx
+    if my_rank == 0 and trained.refit.note:
+        print(f"tyre train: note: MF refit: {trained.refit.note}", file=sys.stderr)
     if job.eval_bags:
         held_out, eval_stats, eval_hashes = load_bags(job.eval_bags, job.model, job.rules, progress=show)
         label = "held-out bags: " + ", ".join(p.name for p in job.eval_bags)
     else:
         held_out, eval_stats, eval_hashes = samples.subset(val_idx), None, []
         label = "the early-stopping blocks of the training bags (no --val bags given)"
-    draft = LearnedFusion(Checkpoint(job.output, {k: np.asarray(v, float) for k, v in result.tensors.items()},
-                                     result.hidden, "", unmeasured=plan.unmeasured))
+    draft = trained.fusion
     predictions = baseline_predictions(held_out, draft)
     metrics = as_json(compare_models(predictions, blank_unmeasured(fxfymz(held_out.reference), plan.unmeasured)))
     uncertainty = held_out_coverage(held_out, draft)
@@ -460,6 +527,7 @@ def run_training(job: TrainJob) -> TrainOutcome:
         "guard": {"force_bound": float(result.tensors["guard.bounds"][0]),
                   "moment_bound": float(result.tensors["guard.bounds"][1])},
         "reference_channels": {"unmeasured": list(plan.unmeasured), "reasons": plan.reasons},
+        "refit": {"preset": config.refit, **trained.refit.as_json()},
         "metrics": {"data": label, "samples": len(held_out), "models": metrics},
         "uncertainty": uncertainty,
         "versions": _versions(),
@@ -467,8 +535,10 @@ def run_training(job: TrainJob) -> TrainOutcome:
     outcome = TrainOutcome(job.output, metrics, predictions, held_out, label, result, replay, channels=plan)
     if my_rank == 0:
         # validated and checked in memory first: a checkpoint the node would refuse is never written
-        checkpoint, blob, sidecar = encode_checkpoint(job.output, result.tensors, result.hidden, info, plan.unmeasured)
-        served = LearnedFusion(checkpoint).fuse_batch(held_out.op, held_out.pacejka, held_out.brush, held_out.relaxed)
+        checkpoint, blob, sidecar = encode_checkpoint(job.output, result.tensors, result.hidden, info, plan.unmeasured,
+                                                      trained.refit.values)
+        served = LearnedFusion(checkpoint, job.model).fuse_batch(
+            held_out.op, held_out.pacejka, held_out.brush, held_out.relaxed)
         if not np.allclose(served, predictions["fused"], rtol=1e-9, atol=1e-6):
             raise RuntimeError("the encoded checkpoint does not reproduce the evaluated predictions; nothing written")
         write_checkpoint(job.output, blob, sidecar)

@@ -1,0 +1,102 @@
+"""Physics first, network second (issue 16; `fusion/refit.py`): the checkpoint carries the refit MF's
+values, the served fusion builds the refit MF from the base tyre and them, and with a zero correction
+the fused force is that refit MF at the slips the node's MF is evaluated at (kinematic, or relaxed with
+`pacejka.transient`), checked against an independently built MagicFormula; the node's per-state path
+equals the batch path; a malformed map is refused."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tyre_node.fusion.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from tyre_node.fusion.inference import load_fusion
+from tyre_node.physics.mf import MagicFormula
+from tyre_node.physics.tir import read_tir
+from tyre_node.physics.wheel import WheelModel
+from tyre_node.resources import default_tir_path
+
+from _fusion_helpers import random_operating_points, random_relaxed, random_tensors
+
+HIDDEN = (16, 16)
+REFIT = {"LMUX": 1.07, "LKY": 0.85, "LTR": 1.2}
+
+
+@pytest.fixture(scope="module")
+def tyre():
+    return read_tir(default_tir_path())
+
+
+def _zero_correction(seed: int) -> dict[str, np.ndarray]:
+    """Random tensors whose last layers are zero: correction 0, gain 1 (the fused force is the MF's)."""
+    t = random_tensors(seed, HIDDEN)
+    for name in ("mlp.4.weight", "mlp.4.bias", "asym.weight", "asym.bias"):
+        t[name] = np.zeros_like(t[name])
+    t["guard.bounds"] = np.array([50.0, 50.0])  # far outside: the guard does not clip
+    return t
+
+
+def _sample(rng: np.random.Generator, n: int, tyre) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
+    op = random_operating_points(rng, n)
+    op["Fz"] = rng.uniform(1000.0, 6000.0, n)
+    op["kappa"], op["alpha"] = rng.uniform(-0.15, 0.15, n), rng.uniform(-0.12, 0.12, n)
+    relaxed = random_relaxed(rng, op)
+    base = MagicFormula(tyre).evaluate(op["Fz"], op["kappa"], op["alpha"], op["gamma"], op["phit"], op["Vx"],
+                                       op["P"], None, op["road_friction"])
+    pacejka = np.stack([base.Fx, base.Fy, base.Fz, base.Mx, base.My, base.Mz], axis=1)
+    return op, pacejka, pacejka * 0.9, relaxed
+
+
+@pytest.mark.parametrize("transient", [False, True])
+def test_checkpoint_carries_the_refit_and_the_fusion_serves_the_refit_mf(tmp_path, tyre, transient):
+    path = tmp_path / "refit.safetensors"
+    save_checkpoint(path, _zero_correction(1), HIDDEN, {}, refit=REFIT)
+    assert load_checkpoint(path).refit == REFIT
+    assert json.loads(path.with_suffix(".json").read_text())["mf_refit"] == REFIT
+    with pytest.raises(CheckpointError, match="refit Magic Formula"):
+        load_fusion(path)  # the refit needs the base tyre
+    fusion = load_fusion(path, WheelModel(MagicFormula(tyre), pacejka_transient=transient))
+    op, pacejka, brush, relaxed = _sample(np.random.default_rng(2), 200, tyre)
+    fused = fusion.fuse_batch(op, pacejka, brush, relaxed)
+    # independent: the refit tyre's MF at the node's slips
+    kappa, alpha = (relaxed[:, 0], relaxed[:, 1]) if transient else (op["kappa"], op["alpha"])
+    r = MagicFormula(tyre.with_overrides(**REFIT)).evaluate(op["Fz"], kappa, alpha, op["gamma"],
+                                                            op["phit"], op["Vx"], op["P"], None, op["road_friction"])
+    np.testing.assert_allclose(fused, np.stack([r.Fx, r.Fy, r.Mz], axis=1), rtol=1e-9, atol=1e-9)
+    assert np.abs(fused[:, 0] - pacejka[:, 0]).max() > 50.0  # not the base MF
+    # the node's per-state path (compiled point kernel) agrees with the batch path
+    class _In:
+        def __init__(self, i: int) -> None:
+            for k in op:
+                setattr(self, k, float(op[k][i]))
+    many, _ = fusion.predict_many([(_In(i), pacejka[i], brush[i], relaxed[i, 0], relaxed[i, 1]) for i in range(20)])
+    np.testing.assert_allclose(np.array(many), fused[:20], rtol=1e-9, atol=1e-6)
+
+
+def test_without_refit_the_fusion_sits_on_the_base_mf(tmp_path, tyre):
+    path = tmp_path / "base.safetensors"
+    save_checkpoint(path, _zero_correction(3), HIDDEN, {})
+    fusion = load_fusion(path)  # no tyre needed
+    assert fusion.refit == {}
+    op, pacejka, brush, relaxed = _sample(np.random.default_rng(4), 50, tyre)
+    np.testing.assert_allclose(fusion.fuse_batch(op, pacejka, brush, relaxed), pacejka[:, [0, 1, 5]], rtol=1e-12)
+
+
+@pytest.mark.parametrize("refit, match", [
+    ({"LMUX": float("nan")}, "non-finite"),
+    ({"lmux": 1.0}, "invalid mf_refit"),
+    ({"LMUX": 1e12}, "invalid mf_refit"),
+])
+def test_a_malformed_refit_is_refused_and_nothing_written(tmp_path, refit, match):
+    path = tmp_path / "bad.safetensors"
+    with pytest.raises(CheckpointError, match=match):
+        save_checkpoint(path, _zero_correction(5), HIDDEN, {}, refit=refit)
+    assert not path.exists()
+
+
+def test_a_refit_naming_a_parameter_the_tyre_lacks_is_refused(tmp_path, tyre):
+    path = tmp_path / "unknown.safetensors"
+    save_checkpoint(path, _zero_correction(6), HIDDEN, {}, refit={"NOT_A_PARAMETER": 1.0})
+    with pytest.raises(CheckpointError, match="does not have"):
+        load_fusion(path, WheelModel(MagicFormula(tyre)))

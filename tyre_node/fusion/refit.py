@@ -1,0 +1,121 @@
+"""Physics first, network second: the Magic Formula refit the fusion's residual network sits on.
+
+The plants the fusion meets differ from the node's tyre by MF scaling factors or are another tyre.
+A network extrapolates poorly in slip (measured on the generalisation suite: with the longitudinal
+family left out, fused Fx was 1.54x the best single model on the different-tyre plant), while a
+refit of the Magic Formula's own factors carries to slips and manoeuvres it was not fitted on,
+because it is the tyre's equations. So `tyre train` first refits the MF on the training bags
+(issue 15's `tyre fit`: `fit.solve.fit`, a preset such as `scaling`, a bounded subsample, and the
+fit's identifiability rules, which hold unexcited or unidentified names at the base value), and the
+network then learns the residual on top of the refit MF (`docs/FUSION.md`, "Physics first").
+
+The refit MF is evaluated at the slips the node's own MF is evaluated at: the kinematic ones, or the
+relaxed ones with `pacejka.transient: true` (`WheelModel.pacejka_transient`), so the refit is a drop-in
+for the base MF under the network and the relaxation stays the base tyre's. Measured (the suite's
+bags, 2026-12-18): on the scaling plant, the MF at the node's relaxed slips was 3x worse in braking Fx
+than at the kinematic ones (RMSE 289 N against 92 N), the simulator's slip being already the tyre's;
+`tyre fit` fits only near-steady rows, where both agree. The node's `force/pacejka` output stays the
+base .tir: it is the "best single" baseline, and the value the fusion falls back to (unknown road
+friction, unmeasured channels).
+
+The checkpoint carries the fitted values as a name -> value map in its header metadata
+(`checkpoint.py`, `mf_refit`), so the file's sha256 pins them; `refit_mf` builds the refit model
+from the base tyre and that map, in the trainer and in the node alike.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from tyre_node.fusion.dataset import SampleSet
+
+# What `tyre train --refit` fits by default: the scaling factors (recover a plant's factors within 2 %,
+# test_fit_recovery) on at most REFIT_SAMPLES rows per stage, one pass (the relaxed slips are the base
+# tyre's, as the node carries them, so a second replay would change nothing the node serves).
+DEFAULT_REFIT = "scaling"
+REFIT_CHOICES = ("none", "scaling", "pure", "scaling+pure")
+REFIT_SAMPLES = 20_000
+REFIT_OUTPUTS: tuple[str, ...] = ("Fx", "Fy", "Mz")
+
+
+@dataclass
+class RefitOutcome:
+    """The fitted values (name -> value; empty: the base MF) and what was held, with why."""
+    values: dict[str, float]
+    held: dict[str, str]
+    note: str = ""
+    seconds: float = 0.0
+
+    def as_json(self) -> dict[str, Any]:
+        return {"values": dict(self.values), "held": dict(self.held), "note": self.note,
+                "seconds": round(self.seconds, 2)}
+
+
+def refit_mf(tyre: Any, values: Mapping[str, float], use_mode: int = 111) -> Any:
+    """The MagicFormula of `tyre` with `values` in place of its parameters (the base MF for none).
+    Raises ValueError for a name the tyre does not have."""
+    from tyre_node.physics.mf import MagicFormula
+
+    try:
+        tp = tyre.with_overrides(**dict(values)) if values else tyre
+    except KeyError as err:
+        raise ValueError(f"the refit names a parameter {tyre.name} does not have: {err}") from None
+    return MagicFormula(tp, use_mode=use_mode)
+
+
+def refit_forces(mf: Any, op: Mapping[str, np.ndarray], relaxed: np.ndarray, transient: bool) -> np.ndarray:
+    """(N, 3) Fx, Fy, Mz of the refit MF at the relaxed slips (`transient`) or the kinematic ones (the
+    batch path; the node's per-state path is `inference.LearnedFusion._features`, the same inputs
+    through the compiled point kernel)."""
+    rel = np.asarray(relaxed, float).reshape(-1, 2)
+    kappa, alpha = (rel[:, 0], rel[:, 1]) if transient else (op["kappa"], op["alpha"])
+    r = mf.evaluate(op["Fz"], kappa, alpha, op["gamma"], op["phit"], op["Vx"], op["P"], None,
+                    op["road_friction"], outputs=REFIT_OUTPUTS)
+    return np.stack([np.asarray(getattr(r, c), float) for c in REFIT_OUTPUTS], axis=1).reshape(-1, 3)
+
+
+def fit_refit(samples: SampleSet, model: Any, preset: str, seed: int = 0, unmeasured: Sequence[str] = (),
+              progress: bool = False, max_samples: int = REFIT_SAMPLES) -> RefitOutcome:
+    """Refit the node's MF (`model.mf`) on the training `samples` with the `tyre fit` machinery.
+
+    A stage whose channels the reference does not measure is left out (its names stay at base), and
+    such a channel's reference is replaced by the base MF's own value so that the fit's checks (no NaN,
+    no all-zero channel) hold for what it does fit. Data the fit cannot use (too few steady rows)
+    give no refit, said in `note`: the network then sits on the base MF, as before."""
+    import time
+
+    from tyre_node.fit.data import FitDataError, fit_data
+    from tyre_node.fit.params import STAGES, resolve
+    from tyre_node.fit.solve import FitConfig, fit
+
+    start = time.perf_counter()
+    if preset == "none":
+        return RefitOutcome({}, {}, "no refit asked for (--refit none)")
+    chosen, _ = resolve(preset, model.mf)
+    skipped = {s.name for s in STAGES if set(s.channels) & set(unmeasured)}
+    chosen = [p for p in chosen if p.stage not in skipped]
+    if unmeasured:
+        samples = _with_mf_reference(samples, model, unmeasured)
+    try:
+        data = fit_data(samples, "training")
+    except FitDataError as err:
+        return RefitOutcome({}, {}, f"no refit: {err}", time.perf_counter() - start)
+    config = FitConfig(max_samples=max_samples, seed=seed, passes=1, progress=progress)
+    outcome = fit(data, model.mf, model, chosen, config)
+    held = {p.name: p.status for p in outcome.parameters if not p.fitted}
+    note = "" if outcome.converged else "a refit stage did not converge; its values are kept as fitted"
+    if skipped:
+        note = (note + "; " if note else "") + f"stages without a measured reference left at base: {sorted(skipped)}"
+    return RefitOutcome(dict(outcome.values), held, note, time.perf_counter() - start)
+
+
+def _with_mf_reference(samples: SampleSet, model: Any, unmeasured: Sequence[str]) -> SampleSet:
+    """The samples with each unmeasured channel's reference replaced by the base MF's value there."""
+    reference = np.array(samples.reference, float)
+    base = refit_forces(model.mf, samples.op, samples.relaxed, transient=True)  # where `tyre fit` evaluates
+    for ch in unmeasured:
+        reference[:, (0, 1, 5)[REFIT_OUTPUTS.index(ch)]] = base[:, REFIT_OUTPUTS.index(ch)]
+    return dataclasses.replace(samples, reference=reference)
