@@ -226,6 +226,11 @@ def _held_out(args: argparse.Namespace, model: Any, rules: Any, tyre: Any, writt
             fusion = load_fusion(args.checkpoint)
         except CheckpointError as err:
             raise UserError(f"--checkpoint: {err}") from None
+        trained_on = fusion.info.get("tyre") if isinstance(fusion.info, dict) else None
+        if isinstance(trained_on, dict) and trained_on.get("sha256") == tyre.sha256:
+            print(f"tyre fit: warning: --checkpoint {args.checkpoint.name} was trained on the base tyre "
+                  f"{tyre.name}: it corrects the base MF, so 'refit MF + fusion' is not the fusion a refit "
+                  "would get (train one with `tyre train --profile` naming the fitted file)", file=sys.stderr)
         predictions["refit MF + fusion"] = fusion.fuse_batch(samples.op, pacejka, brush, relaxed)
     # scored where the MF applies: the fit's --min-speed (the low-speed slip damping is no MF's)
     rows = np.abs(samples.op["Vx"]) >= args.min_speed
