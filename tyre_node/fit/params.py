@@ -112,9 +112,14 @@ def bounds_of(name: str, base: float) -> tuple[float, float]:
 
 def typical_change(name: str, base: float) -> float:
     """10 % for a scaling factor or a non-zero coefficient, 0.1 for a zero one; 0.5 for a curvature
-    coefficient (PE*, RE*, QE*: E runs over about -2..1 between tyres, Pacejka TVD 4.3.2)."""
+    coefficient (PE*, RE*, QE*: E runs over about -2..1 between tyres, Pacejka TVD 4.3.2); 50 % for a
+    carcass stiffness (relaxation lengths differ by a factor 2 between tyres, loads and pressures,
+    Pacejka TVD 7.2; a 10 % change moves Fy by only ~0.1 % of its RMS on driving data, the whole
+    excitation floor, so 10 % judged an excited stiffness "not excited" by the choice of streams)."""
     if name[:2] in ("PE", "RE", "QE"):
         return max(0.5, 0.1 * abs(base))
+    if name in ("LONGITUDINAL_STIFFNESS", "LATERAL_STIFFNESS"):
+        return 0.5 * abs(base)
     return 0.1 * abs(base) if base != 0.0 else 0.1
 
 

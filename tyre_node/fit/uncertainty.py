@@ -78,7 +78,8 @@ def analyse(J: np.ndarray, residual: np.ndarray, typical: np.ndarray, clusters: 
     if x is not None:
         floor = RESOLUTION * np.maximum(np.abs(x), 10.0 * typical)
         std = np.sqrt(std ** 2 + floor ** 2)
-    correlation = np.nan_to_num(correlation)
+    # a value with no standard error (a zero Jacobian column) correlates with nothing: 0, not +-inf
+    correlation = np.nan_to_num(correlation, nan=0.0, posinf=0.0, neginf=0.0)
     np.fill_diagonal(correlation, 1.0)
     sensitivity = np.sqrt(np.mean(J ** 2, axis=0)) * typical
     finite = ratio[np.isfinite(ratio)]

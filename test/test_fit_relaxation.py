@@ -1,0 +1,77 @@
+"""The `relaxation` preset of `tyre fit` on transient simulator bags whose plant relaxes differently
+from the node's tyre: the plant runs the default .tir with other carcass stiffnesses
+(LONGITUDINAL_STIFFNESS, LATERAL_STIFFNESS; MF 6.1 sigma = K/C, Besselink 2010 eq. 19), so its
+relaxation lengths are 2x (softer carcass) or 0.5x (stiffer) the node's, and nothing else differs.
+
+The fit must move LATERAL_STIFFNESS the right way, to within 15 % of the plant's value (not exactly:
+the plant's relaxation length also shrinks in sliding, chord form, `sim/plant.py`; the node's does
+not, so the best single stiffness is a little stiffer than the plant's linear one), and cut the
+held-out transient (sine with dwell) Fy RMSE to <= 0.6x the base file's. Longitudinal slip changes
+slowly in these manoeuvres (sigma_kappa / Vx ~ 10 ms), so LONGITUDINAL_STIFFNESS must be reported as
+not fitted, not moved.
+
+The stiffer plant has relaxation times of 1.5-3 samples at 100 Hz: its bags are recorded at 500 Hz
+(at 100 and 200 Hz the fit still moves LATERAL_STIFFNESS the right way, but 22-26 % past the plant's
+value, measured; at 500 Hz 13 %).
+"""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+pytest.importorskip("sensor_msgs.msg")
+
+from tyre_node.cli.main import main
+from tyre_node.fit.tirwrite import render
+from tyre_node.fusion.simbags import write_sim_bag
+from tyre_node.physics.tir import read_tir
+from tyre_node.resources import default_tir_path
+from tyre_node.sim.plant import PlantConfig
+
+pytestmark = pytest.mark.timeout(600)
+BASE = default_tir_path()
+TRAIN = [("slalom", None, 1, "dry"), ("step_steer", None, 3, "dry"), ("braking", None, 5, "dry"),
+         ("random", 10.0, 7, "dry")]
+HELD_OUT = [("sine_with_dwell", None, 101, "dry")]
+
+
+@pytest.mark.parametrize("stiffness, rate, max_samples", [
+    (0.5, 100.0, 8000),    # softer carcass: relaxation lengths twice the node's
+    (2.0, 500.0, 30000),   # stiffer: half the node's
+], ids=["longer", "shorter"])
+def test_relaxation_preset_moves_the_carcass_stiffness_and_lowers_the_transient_error(
+        tmp_path, stiffness, rate, max_samples):
+    base = read_tir(BASE)
+    true = {"LONGITUDINAL_STIFFNESS": stiffness * base["LONGITUDINAL_STIFFNESS"],
+            "LATERAL_STIFFNESS": stiffness * base["LATERAL_STIFFNESS"]}
+    plant_tir = tmp_path / "plant.tir"
+    plant_tir.write_bytes(render(BASE.read_bytes(), true, base, ["plant of test_fit_relaxation"]))
+    plant = PlantConfig(tir_path=str(plant_tir), scaling={})
+    train = [write_sim_bag(tmp_path / "train", m, d, s, r, rate=rate, internal_rate=500.0, plant=plant)
+             for m, d, s, r in TRAIN]
+    val = [write_sim_bag(tmp_path / "val", m, d, s, r, rate=rate, internal_rate=500.0, plant=plant)
+           for m, d, s, r in HELD_OUT]
+    out = tmp_path / "out" / "relaxed.tir"
+    code = main(["fit", *map(str, train), "--val", *map(str, val), "--tir", str(BASE), "--params", "relaxation",
+                 "-o", str(out), "--max-samples", str(max_samples), "--no-report", "--quiet"])
+    assert code == 0
+    summary = json.loads(out.with_suffix(".json").read_text())
+    rows = {p["name"]: p for p in summary["parameters"]}
+
+    lateral = rows["LATERAL_STIFFNESS"]
+    assert lateral["status"] == "fitted", lateral
+    assert (lateral["value"] - lateral["base"]) * (stiffness - 1.0) > 0, lateral   # the right way
+    assert abs(lateral["value"] / true["LATERAL_STIFFNESS"] - 1.0) <= 0.15, lateral
+    assert lateral["ci95"][0] <= lateral["value"] <= lateral["ci95"][1]
+    assert read_tir(out)["LATERAL_STIFFNESS"] == lateral["value"]
+
+    longitudinal = rows["LONGITUDINAL_STIFFNESS"]
+    assert longitudinal["status"] in ("not excited", "not identified"), longitudinal
+    assert read_tir(out)["LONGITUDINAL_STIFFNESS"] == base["LONGITUDINAL_STIFFNESS"]
+
+    held = summary["held_out"]
+    assert held["refit MF"]["Fy"]["rmse"] <= 0.6 * held["base MF"]["Fy"]["rmse"], held
+    assert held["refit MF"]["Fx"]["rmse"] <= 1.01 * held["base MF"]["Fx"]["rmse"], held
+    train_rmse = summary["rmse_train"]   # the transient rows are in "all rows" only
+    assert train_rmse["refit (all rows)"]["Fy"] < train_rmse["base (all rows)"]["Fy"], train_rmse
