@@ -144,7 +144,9 @@ def test_a_child_ignoring_sigint_and_sigterm_is_killed_with_its_whole_group(tmp_
     t0 = time.monotonic()
     code, how = child.stop(grace_s=0.5, term_s=0.5)
     assert how == "SIGKILL" and code == -signal.SIGKILL and time.monotonic() - t0 < 5
-    time.sleep(0.2)
+    deadline = time.monotonic() + 5  # the orphaned grandchild is reaped by init, not by us
+    while processes_mentioning(marker) and time.monotonic() < deadline:
+        time.sleep(0.05)
     assert processes_mentioning(marker) == []
 
 
@@ -201,7 +203,9 @@ def test_sigterm_during_recording_stops_the_demo_and_every_child(tmp_path: Path)
             if "driving 2 leg(s)" in line or time.monotonic() > deadline:
                 break
         assert any("driving 2 leg(s)" in line for line in lines), "".join(lines)
-        time.sleep(1.0)   # node and driver are both running now
+        deadline = time.monotonic() + 20  # until node and driver are both running
+        while len(processes_mentioning(str(out))) < 2 and time.monotonic() < deadline:
+            time.sleep(0.1)
         assert len(processes_mentioning(str(out))) >= 2
         proc.send_signal(signal.SIGTERM)
         rest, _ = proc.communicate(timeout=40)

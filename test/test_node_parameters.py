@@ -64,8 +64,8 @@ def test_no_parameter_value_of_any_type_ends_the_node_or_leaks_a_file(tmp_path):
             assert not r.successful and all(w in r.reason for w in words), (value, r.reason)
             assert PARAM_SECRET not in r.reason, r.reason
         # a record.dir that cannot be written is refused with the reason; the old recording goes on
-        # (an accepted record.* value above, and its setting back, each started a new one)
-        time.sleep(0.5)
+        # (an accepted record.* value above, and its setting back, each started a new one; the node
+        # swapped the last one in before it answered, so the first report from now on names it)
         recording = _recorder(client)
         for value in ("~nosuchuser/bags", "/tmp/" + "n" * 300 + "/bags", "/proc/x", "/dev/null",
                       str(models / "regular_file"), ""):

@@ -256,7 +256,7 @@ def test_relative_paths_resolve_against_the_profile_folder(tmp_path):
     assert code == 0
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(90)
 @pytest.mark.parametrize("body, words", [
     ('pacejka.tir_file: "no_such.tir"', ["pacejka.tir_file", "no_such.tir"]),
     ('fusion.method: "learned"\n    fusion.checkpoint: ""', ["learned", "fusion.checkpoint"]),
@@ -270,12 +270,14 @@ def test_relative_paths_resolve_against_the_profile_folder(tmp_path):
 def test_bad_profile_exits_2_with_the_reason(tmp_path, body, words):
     profile = tmp_path / "bad.yaml"
     profile.write_text(f"/**:\n  ros__parameters:\n    {body}\n")
-    t0 = time.monotonic()
+    # No wall-clock bound beyond the timeout: the node exits by itself (it never starts serving), and
+    # the time it takes is start-up cost, not the behaviour under test. A refusal that needs the MF
+    # (another tyre's checkpoint) compiles the numba kernel first, 12-30 s when its cache is cold, and
+    # a loaded 2-core machine took more than the old 15 s bound. A hang still fails (the timeout).
     run = subprocess.run([sys.executable, "-m", "tyre_node", "node", "--ros-args", "--params-file",
-                          str(profile)], capture_output=True, text=True, timeout=30,
+                          str(profile)], capture_output=True, text=True, timeout=55,
                          cwd=tmp_path)  # were it to start, its recording stays out of the repo
     assert run.returncode == 2, run.stderr + run.stdout
-    assert time.monotonic() - t0 < 15
     assert "Traceback" not in run.stderr
     for word in words:
         assert word in run.stderr, run.stderr

@@ -267,7 +267,7 @@ def fuzz(n_messages: int, seed: int = 0, raw_share: float = 0.2, progress: bool 
             # in flight, or be repaired by the reliable protocol's heartbeat/NACK (seconds)
             expected_inputs = sum(delivered.values())
             wait_for_count(lambda: sum(_node_inputs(driver, diag_counters).values()), expected_inputs, proc.alive)
-            values = diag_counters(_fresh_diagnostics(driver, time.time_ns()))
+            values = diag_counters(driver.latest_diagnostics(time.time_ns(), timeout_s=10.0))
             for name, kv in values.items():
                 if ": wheel " in name:
                     result.node_inputs += int(kv.get("inputs", 0))
@@ -290,17 +290,6 @@ def fuzz(n_messages: int, seed: int = 0, raw_share: float = 0.2, progress: bool 
 
 
 EMPTY_PROBE_STATES = 50
-
-
-def _fresh_diagnostics(driver, after_ns: int, timeout_s: float = 10.0):
-    """The first /diagnostics report stamped after `after_ns` (reports lag on a busy machine)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        msg = driver.latest_diagnostics(after_ns)
-        if msg is not None:
-            return msg
-        time.sleep(0.05)
-    raise TimeoutError(f"no /diagnostics report within {timeout_s} s")
 
 
 def _probe_empty_payload(driver, valid_bytes: bytes, proc, diag_counters) -> tuple[int, int]:

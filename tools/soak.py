@@ -197,13 +197,13 @@ def soak(seconds: float, window_s: float = 60.0, rate_hz: float = 1000.0, warmup
             # late is not lost: wait for the last outputs (latency is judged by p99, loss by this count)
             wait_for_count(driver.total_received, warmup_published + published, alive=proc.alive,
                            stall_s=5.0, timeout_s=120.0)
-            time.sleep(1.2)  # one more /diagnostics
+            answered_ns = time.time_ns()  # a report stamped after this counts every state answered
             result.published = published
             # exact: every state published (warm-up included) against every output received
             result.warmup_published = warmup_published
             result.unanswered = warmup_published + published - driver.total_received()
             result.received = published - result.unanswered
-            values = diag_counters(driver.latest_diagnostics(time.time_ns() - int(1.2e9)))
+            values = diag_counters(driver.latest_diagnostics(answered_ns, timeout_s=10.0))
             result.node_dropped, result.recorder_dropped, result.recorder_state = node_drops(values)
             inputs = sum(int(v.get("inputs", 0) or 0) for name, v in values.items() if ": wheel " in name)
             result.never_reached_node = warmup_published + published - inputs

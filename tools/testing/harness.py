@@ -260,12 +260,21 @@ class LoadDriver:
         with self.lock:
             return sum(self.received.values())
 
-    def latest_diagnostics(self, after_ns: int = 0) -> DiagnosticArray | None:
-        with self.lock:
-            for msg in reversed(self.diagnostics):
-                if msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec > after_ns:
-                    return msg
-        return None
+    def latest_diagnostics(self, after_ns: int = 0, timeout_s: float = 0.0) -> DiagnosticArray | None:
+        """The newest /diagnostics report stamped after `after_ns` (ROS time of the node). With a
+        timeout, wait for one that long (reports lag on a busy machine) and raise TimeoutError
+        without one; without, None."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            with self.lock:
+                for msg in reversed(self.diagnostics):
+                    if msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec > after_ns:
+                        return msg
+            if time.monotonic() >= deadline:
+                if timeout_s > 0.0:
+                    raise TimeoutError(f"no /diagnostics report within {timeout_s} s")
+                return None
+            time.sleep(0.05)
 
     def close(self) -> None:
         self._running = False

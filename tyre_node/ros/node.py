@@ -6,11 +6,14 @@ Topics (relative, so they live in the node's namespace), per wheel `w` of the `w
 frame_prefix + w), `wheels/<w>/force/fused_std` (out, learned fusion only: one standard deviation
 per component of force/fused, same stamp) and `/diagnostics` (out). All reliable, depth `qos.depth`.
 
-The active models live in one immutable `ModelBundle`. A parameter change is validated, and a
-complete new bundle built, in the on-set parameters callback (a refusal leaves the parameters as
-they were); once rclpy has set them, the post-set callback replaces the single `self._bundle`
-reference. Each state callback reads that reference once, so every
-output comes entirely from the old or entirely from the new bundle.
+The active models live in one immutable `ModelBundle`. Parameter changes use Jazzy's callbacks as
+they are meant: the on-set callback validates, and its validation is building the complete new
+bundle (parsing a .tir and a checkpoint is what proves them valid); it changes nothing the node
+serves, and a refusal leaves the parameters as they were. The post-set callback, called only once
+rclpy has set them, swaps in what on-set built (the single `self._bundle` reference). No pre-set
+callback: it exists to change the list being set, and no parameter here implies another. Each state
+callback reads the bundle reference once, so every output comes entirely from the old or entirely
+from the new bundle.
 
 `run_node` serves the state and reference subscriptions with its own wait loop
 (:mod:`tyre_node.ros.serving`), which polls the executor for the rest. A node that is only added
@@ -43,7 +46,7 @@ from rcl_interfaces.msg import (
     ParameterEvent,
     SetParametersResult,
 )
-from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -626,11 +629,16 @@ class StopSignals:
 
 
 def run_node(ros_args: Sequence[str]) -> int:
-    """Run the node until SIGINT/SIGTERM/SIGHUP; 0 on a clean stop, 2 on a configuration error."""
+    """Run the node until SIGINT/SIGTERM/SIGHUP; 0 on a clean stop, 2 on a configuration error.
+
+    This is `rclpy.spin(node)` with three changes, each for a reason measured or tested: the stop
+    signals are the node's own (`StopSignals`: rclpy's handlers shut the context down inside a
+    callback, and leave SIGHUP alone), the wheels are served by `ServingLoop` (ros/serving.py), and
+    the start-up objects are frozen out of the cyclic garbage collector."""
     from tyre_node.bag.recorder import RecordDirError
 
     stop = StopSignals()
-    stop.install()  # before rclpy: its own handlers would shut the context mid-callback
+    stop.install()  # before rclpy.init: a signal from now on is a requested stop
     try:
         rclpy.init(args=[NODE_NAME, *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001 — rclpy raises its own RCLError types for bad --ros-args
@@ -638,31 +646,25 @@ def run_node(ros_args: Sequence[str]) -> int:
         return 2
     node = None
     try:
-        profile_dirs = [f.parent for f in params_files_from_ros_args(ros_args)]
         try:
-            executor = SingleThreadedExecutor()
-            node = TyreNode(profile_dirs=profile_dirs)
-        except (KeyboardInterrupt, ExternalShutdownException):
-            return 0  # stopped while starting up: nothing was served yet, a clean stop
-        except (ConfigError, ModelBuildError, RecordDirError, OSError) as exc:
-            print(f"tyre node: {exc}", file=sys.stderr)
-            return 2
-        except rclpy.exceptions.InvalidParameterValueException as exc:
+            node = TyreNode(profile_dirs=[f.parent for f in params_files_from_ros_args(ros_args)])
+        except KeyboardInterrupt:
+            return 0  # a second stop signal while starting up: nothing was served yet
+        except (ConfigError, ModelBuildError, RecordDirError, OSError,
+                rclpy.exceptions.InvalidParameterValueException) as exc:
             print(f"tyre node: {exc}", file=sys.stderr)
             return 2
         except rclpy.exceptions.InvalidParameterTypeException as exc:
             print(f"tyre node: {exc} (write floats with a decimal point)", file=sys.stderr)
             return 2
+        executor = SingleThreadedExecutor()
         executor.add_node(node)
-        serving = node.serving_loop(executor)
         # Start-up objects (modules, models, rclpy) are never garbage: freezing them keeps the
         # cyclic collector's full passes short (unfrozen, one took 84 ms and stalled serving).
         gc.collect()
         gc.freeze()
-        try:
-            serving.run(lambda: not stop.requested)
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
+        with contextlib.suppress(KeyboardInterrupt):  # a second stop signal: stop at once
+            node.serving_loop(executor).run(lambda: not stop.requested)
         return 0
     finally:
         if node is not None:
