@@ -9,6 +9,7 @@ brush are published by the node with no subscriber here, so the driver does not 
 bottleneck). Latency = receive time - publish time (the stamp carries the publish time).
 
     python -m bench node             (all)      python -m bench.bench_node echo   (the echo node)
+    python -m bench.bench_node startup          (process start to the first served force, cold and warm)
 """
 from __future__ import annotations
 
@@ -321,9 +322,47 @@ def main() -> None:
         print(f"  (load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
     finally:
         driver.close()
+    show_start_up(start_up())
+
+
+def start_up(runs: int = 2) -> dict[str, list[float]]:
+    """Seconds from `tyre node` process start to the first force/fused received, default profile
+    (learned fusion), recording off: with an empty numba cache (the first start on a machine, or after
+    an equation module changed: kernel.point is compiled) and with that cache filled. Each run is a
+    fresh process with its own NUMBA_CACHE_DIR: `python -m bench.bench_node startup`."""
+    from testing.harness import ForceClient, NodeProcess
+
+    times: dict[str, list[float]] = {"cold": [], "warm": []}
+    state = {"slip_ratio": 0.03, "slip_angle": 0.02, "vertical_load": 4000.0}
+    for _ in range(runs):
+        with tempfile.TemporaryDirectory(prefix="bench_numba_") as cache, ForceClient(("fl",)) as client:
+            for kind in ("cold", "warm"):
+                client.clear()
+                env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+                t0 = time.monotonic()
+                with NodeProcess(["-p", "record.enabled:=false", "-p", "wheels:=[fl]"], env=env) as proc:
+                    # publish until answered: the node subscribes only once its models are built
+                    stamp = 10**9
+                    while client.count("fl", contract.FUSED) == 0:
+                        if not proc.alive():
+                            raise RuntimeError(f"the node exited:\n{proc.log_text()[-2000:]}")
+                        client.publish_state("fl", state, stamp_ns=stamp)
+                        stamp += 10**6
+                        time.sleep(0.01)
+                    times[kind].append(time.monotonic() - t0)
+    return times
+
+
+def show_start_up(times: dict[str, list[float]]) -> None:
+    for kind, label in (("cold", "empty numba cache (compiles kernel.point)"), ("warm", "numba cache filled")):
+        print(f"  start-up to the first served force, {label}: median {statistics.median(times[kind]):.1f} s "
+              f"(runs {', '.join(f'{t:.1f}' for t in times[kind])})")
+    print(f"  (load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
 
 
 if __name__ == "__main__":
+    if sys.argv[1:2] == ["startup"]:
+        sys.exit(show_start_up(start_up()))
     if sys.argv[1:2] == ["echo"]:
         sys.exit(echo_main())
     if sys.argv[1:2] == ["events"]:

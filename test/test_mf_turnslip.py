@@ -98,3 +98,20 @@ def test_mzr_is_continuous_where_zeta7_turns_complex():
     steps = np.abs(np.diff(r.Mzr))
     assert np.all(np.isfinite(r.Mzr))
     assert steps.max() < 3.0 * np.median(steps)
+
+
+@pytest.mark.parametrize("use_mode", [112, 212])
+def test_mfevals_kzgr0_singularity_at_fnomin_is_flagged(use_mode):
+    """MFeval's Kzgr0 = Fz*R0*(QDZ8*QDZ9*dfz + QDZ10 + ...) vanishes at dfz = 0 on this file (no QDZ10):
+    |Mzp90/Drp| grows without bound towards that load (turnslip.py docstring). Every point of MFeval's
+    complex zeta7, the singularity's neighbourhood included, is flagged `limited`; at phit = 0 nothing is."""
+    mf = MagicFormula(MF52, use_mode)
+    Fz0 = MF52["FNOMIN"] * MF52.get("LFZO", 1.0)
+    near = mf.evaluate(Fz0 + np.array([0.0, 1.0, 10.0, 100.0]), 0.05, 0.1, 0.02, 0.2)
+    assert abs(near.Mzr[0]) > 1e100 and abs(near.Mzr[1]) > abs(near.Mzr[2]) > abs(near.Mzr[3])
+    assert np.all(near.limited) and mf.evaluate_point(Fz0, 0.05, 0.1, 0.02, 0.2).limited
+    still = mf.evaluate(Fz0, 0.05, 0.1, 0.02, 0.0)
+    assert np.isfinite(still.Mz) and not still.limited
+    x = _random_points(2000, seed=7)
+    complex_zeta7 = mf.evaluate(**x).limited & ~MagicFormula(MF52, use_mode - 1).evaluate(**x).limited
+    assert complex_zeta7.mean() > 0.3  # the share of complex zeta7 (test_mz_follows_mfeval_complex_zeta7)

@@ -19,6 +19,13 @@ not by the equation modules it pulls in. So the record's dtype carries a field n
 of the equation sources: an edited equation changes the argument type, and numba compiles afresh
 instead of loading stale machine code.
 
+Where the cache lives: numba writes it next to this file (``__pycache__``) when that can be written,
+else in the user's cache folder (``~/.cache/numba``), or in ``NUMBA_CACHE_DIR`` when that is set. An
+install that can write neither (a read-only site-packages run by a user without a home, e.g. a
+service account or a read-only container) made numba refuse the decoration, and so the import of
+this module ("cannot cache function: no locator available"). `_compiled` then caches in a private
+per-user folder of the temporary directory (`fallback_cache_dir`) instead.
+
 ``error_model="numpy"``: 1/0 gives inf and 0/0 NaN, as on the array path, instead of raising; the
 compiled and the array path give the same numbers (test_mf_subset.py, test_mf_properties.py).
 Costs (README, performance): importing numba ~0.5 s; compiling `point` ~10-20 s the first time on a
@@ -28,10 +35,15 @@ from __future__ import annotations
 
 import hashlib
 import inspect
+import os
+import stat
+import tempfile
 import types
 from functools import lru_cache
-from typing import Any, Iterable
+from pathlib import Path
+from typing import Any, Callable, Iterable
 
+import numba
 import numpy as np
 from numba import njit
 from numba.core import types as nbtypes
@@ -99,7 +111,31 @@ def _record_dtype(fields: tuple[tuple[str, bool], ...]) -> np.dtype:
     return np.dtype([(name, np.bool_ if is_flag else np.float64) for name, is_flag in fields])
 
 
-@njit(cache=True, error_model="numpy")
+def fallback_cache_dir() -> Path:
+    """A cache folder only this user can write: numba's cache files are pickles, so a folder another
+    user could plant files in (a fixed name in a shared /tmp) must not be used; then a fresh one."""
+    folder = Path(tempfile.gettempdir()) / f"tyre_node-numba-{os.getuid()}"
+    try:
+        folder.mkdir(mode=0o700, exist_ok=True)
+        st = folder.lstat()
+        if stat.S_ISDIR(st.st_mode) and st.st_uid == os.getuid() and not st.st_mode & 0o077:
+            return folder
+    except OSError:
+        pass
+    return Path(tempfile.mkdtemp(prefix="tyre_node-numba-"))
+
+
+def _compiled(function: Callable[..., Any]) -> Any:
+    """`function` under ``njit(cache=True)``; cached in `fallback_cache_dir` where numba finds no
+    writable cache folder of its own (module docstring)."""
+    try:
+        return njit(cache=True, error_model="numpy")(function)
+    except RuntimeError:  # numba: "cannot cache function ...: no locator available for file ..."
+        numba.config.CACHE_DIR = str(fallback_cache_dir())  # type: ignore[attr-defined]  # set by numba.config from the environment
+        return njit(cache=True, error_model="numpy")(function)
+
+
+@_compiled
 def point(record: np.ndarray, Fz: float, kappa: float, alpha: float, gamma: float, phit: float, Vx: float,
           P: float, omega: float, road_friction: float, radii: bool) -> tuple:
     """`solver.solve` at one operating point (floats; omega 0 = solve it): OUTPUT_COLUMNS + limited."""

@@ -56,6 +56,7 @@ def solve(p, m, Fz, kappa, alpha, gamma, phit, Vx, P, omega_given, road_friction
 
     if m.turn_slip:
         zetas = mz_zetas(p, Fz_mz, dfz, gamma, phit, phi, muy, G_yk, eps_gamma, z2)
+        limited = limited | (zetas.zeta7_imag > 0.0)  # MFeval's complex zeta7 (turnslip.py docstring)
     else:
         zetas = no_spin()
     coefficients = mz_coefficients(p, m.limits, Fz_mz, gamma, Vx, b, lateral, zetas)

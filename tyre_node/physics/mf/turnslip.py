@@ -12,6 +12,20 @@ part exactly: Re cos((Cr + i*Ci)*y) = cos(Cr*y)*cosh(Ci*y) (the sign of Ci does 
 even). That is what makes Mz and Mzr match MFeval in modes 112/212 (issue 13 item 5: before, r was
 clamped to [-1, 1] and Mz differed from MFeval on ~2/3 of random MF 5.2 points).
 
+MFeval's turn-slip camber stiffness of the residual moment, Kzgr0 = Fz*R0*(QDZ8*QDZ9*dfz + (QDZ10 +
+QDZ11*dfz*|gamma|))*LKZC (4.99 as MFeval 4.0 Solver.calculateMz0 writes it; MATLAB Coder's C of it
+reads the same), is ported as written. It multiplies QDZ8 by QDZ9 where the camber term of Dr
+(4.E47), whose stiffness Kzgr0 is, adds them: Fz*R0*(QDZ8 + QDZ9*dfz)*LKZC at gamma = 0. So for a
+file without QDZ10 (MF 5.2 files) Kzgr0, and with it Drp, vanish at dfz = 0 (Fz = FNOMIN*LFZO):
+r = Mzp90/|Drp| grows without bound near there (Mzr -495 N m at FNOMIN + 1 N, -2e4 N m at + 1 mN on
+the MF 5.2 example file) and is x/0 at it, which MFeval returns as Inf/NaN and this port, through
+its 0/0 guard, as about -3e161. With QDZ9 = QDZ10 = 0 (PacejkaBook_Defaults) Drp is 0 at every load,
+harmlessly there, since that file's Dr is 0 too. This is MFeval's formula, not the port's, and it is
+kept: the MFeval agreement is the package's reference, and the book's form would need its own
+reference data. The outputs flag it: `limited` is set wherever zeta7 is complex (|r| > 1, MFeval's
+continuation beyond acos's domain, which includes the whole neighbourhood of the singularity), and
+the node counts those states in /diagnostics (docs/DESIGN.md, "Known defects of the reference").
+
 One deliberate departure from MFeval remains: at phit = 0, r is 0/0 (MFeval's Mz is NaN there);
 here the 0/0 reads as r = 0 (Cr = 1, Ci = 0), which makes turn-slip mode at phit = gamma = 0 equal the
 non-turn-slip result.
@@ -97,7 +111,7 @@ def mz_zetas(p, Fz, dfz, gamma, phit, phi, muy, Gyk, epsilon_gamma, zeta2):
     BDrp = Kzgr0 / (CDrp * DDrp * (1.0 - epsilon_gamma))
     Drp = DDrp * sin(CDrp * atan(BDrp * R0 * phit))
     Mzp90 = Mzp_inf * (2.0 / PI) * atan(p.QCRP2 * R0 * abs(phit)) * Gyk  # (4.103)
-    ratio = Mzp90 / (abs(Drp) + _TINY)  # 0/0 at phit = 0 reads as 0 (module docstring)
+    ratio = Mzp90 / (abs(Drp) + _TINY)  # 0/0 at phit = 0 reads as 0 (module docstring); x/0 as x/1e-300
     zeta7 = (2.0 / PI) * acos(minimum(maximum(ratio, -1.0), 1.0))  # real part of (2/pi)*acos(ratio)
     zeta7_imag = (2.0 / PI) * acosh(maximum(abs(ratio), 1.0))  # its imaginary part, 0 inside [-1, 1]
     zeta8 = 1.0 + Drp
