@@ -25,7 +25,6 @@ or any rosbag2 MCAP bag.
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = _DESCRIPTION
-    parser.formatter_class = argparse.RawDescriptionHelpFormatter
     sub = parser.add_subparsers(dest="bag_command", metavar="ACTION", required=True)
     info = sub.add_parser("info", help="summarize a recording")
     info.add_argument("path", nargs="+", type=Path, help="recording folder or .mcap file(s)")

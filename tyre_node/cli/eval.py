@@ -33,8 +33,6 @@ examples:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from tyre_node.fusion.evaluate import PLANTS, SIZES
 
-    parser.formatter_class = argparse.RawDescriptionHelpFormatter
-    parser.epilog = EPILOG
     parser.add_argument("--size", choices=tuple(SIZES), default="full", help="suite size (default full)")
     parser.add_argument("-o", "--output", type=Path, default=Path("out/eval"), metavar="DIR",
                         help="report folder (default out/eval)")

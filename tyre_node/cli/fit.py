@@ -46,8 +46,6 @@ examples:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.formatter_class = argparse.RawDescriptionHelpFormatter
-    parser.epilog = EPILOG
     parser.add_argument("bags", nargs="+", type=Path, metavar="BAG", help="training bags (folders or .mcap files)")
     parser.add_argument("--val", nargs="+", type=Path, default=[], metavar="BAG",
                         help="held-out bags: the report's table of base MF, refit MF (and fused) on them")

@@ -1,7 +1,8 @@
 """The `tyre` command: one subcommand per module in this package (the demo's is `tyre_node.demo.main`).
 
-Each subcommand module defines `HELP` (one line), `add_arguments(parser)` and
-`run(args) -> int`. Modules are imported only when their subcommand runs.
+Each subcommand module defines `run(args) -> int` and, when it has them, `add_arguments(parser)` and
+an `EPILOG` (shown verbatim after the options by `--help`). Modules are imported only when their
+subcommand runs.
 """
 from __future__ import annotations
 
@@ -31,9 +32,13 @@ def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"tyre_node {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in SUBCOMMANDS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        p = sub.add_parser(name, help=help_text, description=help_text,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
         if name == selected:
-            importlib.import_module(module).add_arguments(p)
+            command = importlib.import_module(module)
+            p.epilog = getattr(command, "EPILOG", None)
+            if hasattr(command, "add_arguments"):
+                command.add_arguments(p)
     return parser
 
 

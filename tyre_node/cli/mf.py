@@ -29,8 +29,12 @@ class CsvInputError(ValueError):
     """A problem with the user's CSV (reported without a traceback)."""
 
 
+EPILOG = ("useMode digits (MFeval): hundreds 1 = limit checks on, 2 = off; tens 1 = no alpha*, "
+          "2 = alpha*; units 1 = combined slip, 2 = combined + turn slip.\n"
+          "example: tyre mf --tir config/tyres/PacejkaBook_Defaults.tir points.csv -o forces.csv")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.description = (
         f"{HELP}.\n\n"
         "INPUT.csv needs the columns Fz,kappa,alpha,gamma,phit,Vx,P (SI units, ISO-W axes: N, -, rad,\n"
@@ -40,9 +44,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "  Fx,Fy,Fz,Mx,My,Mz,kappa,alpha,gamma,phit,Vx,P,Re,rho,2a,t,mux,muy,omega,Rl,2b,Mzr,\n"
         "  Cx,Cy,Cz,Kya,sigmax,sigmay,Kxk\n"
         "Use '-' for stdin / stdout.")
-    parser.epilog = ("useMode digits (MFeval): hundreds 1 = limit checks on, 2 = off; tens 1 = no alpha*, "
-                     "2 = alpha*; units 1 = combined slip, 2 = combined + turn slip.\n"
-                     "example: tyre mf --tir config/tyres/PacejkaBook_Defaults.tir points.csv -o forces.csv")
     parser.add_argument("--tir", metavar="FILE",
                         help="tyre property file (.tir); default: the node's default tyre, "
                              "PacejkaBook_Defaults.tir (205/60R15, MF 6.1) from the package's config/")

@@ -30,11 +30,6 @@ it like SIGTERM.
 """ % contract.topic_table()
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.formatter_class = argparse.RawDescriptionHelpFormatter
-    parser.epilog = EPILOG
-
-
 def run(args: argparse.Namespace) -> int:
     # Before numpy loads OpenBLAS: the node's matrix products are tiny (a wake-up's states x 16
     # features), and an OpenBLAS worker thread, which spin-waits between them, burned 60 % of a

@@ -31,8 +31,6 @@ roads: %s
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.formatter_class = argparse.RawDescriptionHelpFormatter
-    parser.epilog = EPILOG
     parser.add_argument("--list", action="store_true", help="list the manoeuvres, one line each, and exit")
     parser.add_argument("--maneuver", "-m", default="random", metavar="NAME",
                         help=f"manoeuvre to drive (default: random); one of {', '.join(MANEUVERS)}")

@@ -29,8 +29,6 @@ examples:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from tyre_node.fusion.features import DEFAULT_ASYMMETRY_PRIOR, DEFAULT_MEMBERS
 
-    parser.formatter_class = argparse.RawDescriptionHelpFormatter
-    parser.epilog = EPILOG
     parser.add_argument("bags", nargs="*", type=Path, metavar="BAG", help="training bags (folders or .mcap files)")
     parser.add_argument("--val", nargs="+", type=Path, default=[], metavar="BAG",
                         help="held-out evaluation bags (never trained on)")

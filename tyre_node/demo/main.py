@@ -58,9 +58,10 @@ class DemoError(RuntimeError):
     """A stage failed; the message says what and why (no traceback needed)."""
 
 
+EPILOG = __doc__.split("\n\n", 1)[1]
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.formatter_class = argparse.RawDescriptionHelpFormatter
-    parser.epilog = __doc__.split("\n\n", 1)[1]
     parser.add_argument("--out", type=Path, default=None,
                         help="report folder (default: out/demo-<YYYYmmdd-HHMMSS>)")
     parser.add_argument("--quick", action="store_true",

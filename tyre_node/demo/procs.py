@@ -150,9 +150,6 @@ class Children:
         while self.children:
             self.children.pop().stop(grace_s=5.0)
 
-    def pids(self) -> list[int]:
-        return [c.pid for c in self.children if c.proc is not None]
-
     def __enter__(self) -> "Children":
         for sig in (signal.SIGTERM, signal.SIGHUP):
             try:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -190,16 +189,6 @@ def plot_live_error(path: Path, history: Sequence[DiagSample], title: str,
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
-
-
-def copy_figures(source: Path, target: Path, pattern: str = "*.png") -> list[Path]:
-    target.mkdir(parents=True, exist_ok=True)
-    out = []
-    for png in sorted(source.glob(pattern)):
-        if png.parent.resolve() != target.resolve():
-            shutil.copy2(png, target / png.name)
-        out.append(target / png.name)
-    return out
 
 
 # ------------------------------------------------------------------------------------------ markdown

@@ -161,6 +161,30 @@ def screen_joint_state(data: bytes, max_bytes: int, max_channels: int) -> tuple[
     return None
 
 
+def _name_sequence(data: bytes, end: int, u32: struct.Struct,
+                   read: Callable[[bytes, int, int], tuple[str, int] | None]) -> tuple[tuple[str, ...], int] | None:
+    """(names, offset after them) of a JointState's header.frame_id and `name` sequence from byte 12,
+    every string read by `read(data, offset, end)`; None if they are not readable."""
+    item = read(data, 12, end)                     # header.frame_id (not used, but must be readable)
+    if item is None:
+        return None
+    off = item[1] + -(item[1] - 4) % 4
+    if off + 4 > end:
+        return None
+    (count,) = u32.unpack_from(data, off)
+    off += 4
+    if 5 * count > end - off:                      # a string is >= 5 bytes: bound before looping
+        return None
+    names = []
+    for _ in range(count):
+        item = read(data, off, end)
+        if item is None:
+            return None
+        names.append(item[0])
+        off = item[1]
+    return tuple(names), off
+
+
 def joint_state_names(data: bytes) -> tuple[str, ...] | None:
     """The `name` strings of JointState CDR bytes (little or big endian) exactly as received, or
     None if they cannot be read. rclpy ends a string at its first NUL, so `slip_ratio\\0junk`
@@ -170,24 +194,12 @@ def joint_state_names(data: bytes) -> tuple[str, ...] | None:
     if end < 16 or data[0] != 0:
         return None
     u32 = _U32 if data[1] & 1 else _U32_BE
-    item = _raw_string_at(data, 12, end, u32)          # header.frame_id
-    if item is None:
-        return None
-    off = item[1] + -(item[1] - 4) % 4
-    if off + 4 > end:
-        return None
-    (count,) = u32.unpack_from(data, off)
-    off += 4
-    if 5 * count > end - off:
-        return None
-    names = []
-    for _ in range(count):
+
+    def read(data: bytes, off: int, end: int) -> tuple[str, int] | None:
         item = _raw_string_at(data, off, end, u32)
-        if item is None:
-            return None
-        names.append(item[0].decode("utf-8", "surrogateescape"))
-        off = item[1]
-    return tuple(names)
+        return None if item is None else (item[0].decode("utf-8", "surrogateescape"), item[1])
+    found = _name_sequence(data, end, u32, read)
+    return None if found is None else found[0]
 
 
 # (bytes 12.. up to the end of `name`, names) of recently decoded messages: a sender's frame_id and
@@ -201,28 +213,13 @@ def _names(data: bytes, end: int) -> tuple[tuple[str, ...], int] | None:
     for prefix, names in _NAME_PREFIXES:
         if data.startswith(prefix, 12):
             return names, 12 + len(prefix)
-    item = _string_at(data, 12, end)               # header.frame_id (not used, but must be plain)
-    if item is None:
+    found = _name_sequence(data, end, _U32, _string_at)
+    if found is None:
         return None
-    off = item[1] + -(item[1] - 4) % 4
-    if off + 4 > end:
-        return None
-    (count,) = _U32.unpack_from(data, off)
-    off += 4
-    if 5 * count > end - off:                      # a string is >= 5 bytes: bound before looping
-        return None
-    decoded = []
-    for _ in range(count):
-        item = _string_at(data, off, end)
-        if item is None:
-            return None
-        decoded.append(item[0])
-        off = item[1]
-    names = tuple(decoded)
     if len(_NAME_PREFIXES) >= _NAME_PREFIXES_MAX:  # e.g. a fuzzer's every message is new
         _NAME_PREFIXES.pop(0)
-    _NAME_PREFIXES.append((data[12:off], names))
-    return names, off
+    _NAME_PREFIXES.append((data[12:found[1]], found[0]))
+    return found
 
 
 def decode_joint_state(data: bytes) -> tuple[int, int, tuple[str, ...], tuple[float, ...]] | None:

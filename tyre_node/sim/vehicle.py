@@ -97,10 +97,6 @@ class VehicleParams:
         """+1 for left wheels, -1 for right wheels."""
         return np.array([1.0, -1.0, 1.0, -1.0])
 
-    @property
-    def is_front(self) -> np.ndarray:
-        return np.array([True, True, False, False])
-
     def static_loads(self) -> np.ndarray:
         """Wheel loads at rest, N: the axle share of the weight from the CG position."""
         front = self.weight * self.cg_to_rear / self.wheelbase / 2
