@@ -165,7 +165,7 @@ def test_children_context_stops_everything_and_reports_a_dead_child(tmp_path: Pa
 
 
 # ------------------------------------------------------------------------------------------ real runs
-def _run_demo(out: Path, timeout: float = 150.0) -> subprocess.CompletedProcess:
+def _run_demo(out: Path, timeout: float = 240.0) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "tyre_node", "demo", "--quick", "--skip-intro", "--out", str(out)],
                           cwd=REPO, env=_env(), capture_output=True, text=True, timeout=timeout)
 
@@ -188,6 +188,40 @@ def test_quick_demo_end_to_end_leaves_no_process_behind(tmp_path: Path) -> None:
     for model in ("pacejka", "brush", "linear", "sigmoid", "fused (learned)"):
         assert any(line.strip().startswith(model) for line in text.splitlines()), model
     assert (out / "live_error_held_out.png").exists() and (out / "held_out_metrics.json").exists()
+    _check_fit_stage(out, text)
+
+
+def _check_fit_stage(out: Path, text: str) -> None:
+    """Stage 7: `tyre fit` on the training bags, the node switched to the fitted file at run time,
+    the held-out legs again; base MF, refit MF and fused side by side, live and offline."""
+    import json
+
+    from tyre_node.core.profiles import node_physics
+    from tyre_node.sim.plant import DEFAULT_SCALING
+    fitted = out / "fit" / "fitted.tir"
+    assert fitted.exists() and (out / "fit" / "fitted_report.md").exists()
+    assert f"pacejka.tir_file = {fitted}" in text and "pacejka.transient = True" in text
+    assert "/diagnostics confirm: tir = fitted.tir" in text
+    assert "refit MF live vs offline: largest relative difference" in text and "(agree within" in text
+    metrics = json.loads((out / "fit_metrics.json").read_text())
+    # the sim's plant differs from the node's tyre by DEFAULT_SCALING: the fit finds it (2 %, issue 15)
+    for name in ("LMUY", "LKY", "LTR"):
+        assert abs(metrics["values"][name] / DEFAULT_SCALING[name] - 1.0) <= 0.02, (name, metrics["values"])
+    rows = {r["model"]: r for r in metrics["rows"]}
+    assert list(rows) == ["base MF (stage 6)", "base MF, relaxed slips", "refit MF, relaxed slips",
+                          "fused (learned, stage 6)"]
+    refit, base = rows["refit MF, relaxed slips"], rows["base MF, relaxed slips"]
+    for ch in ("Fx", "Fy", "Mz"):
+        assert refit["live"][ch] == pytest.approx(refit["offline"][ch], rel=demo.LIVE_OFFLINE_TOLERANCE)
+    assert refit["offline"]["Fy"] <= 0.5 * base["offline"]["Fy"], rows
+    assert refit["tyre_fit"]["Fy"] <= 0.5 * base["tyre_fit"]["Fy"], rows
+    assert metrics["max_live_offline_rel_diff"] <= demo.LIVE_OFFLINE_TOLERANCE
+    report = (out / "README.md").read_text()
+    assert "## Stage 7: refitting the Magic Formula and switching the node to it" in report
+    assert "| refit MF, relaxed slips |" in report
+    # the profile the stage writes names the fitted file: what `tyre train --profile` takes
+    _, _, tyre, _ = node_physics(out / "fit" / "refit_profile.yaml")
+    assert Path(tyre.path) == fitted.resolve()
 
 
 def test_sigterm_during_recording_stops_the_demo_and_every_child(tmp_path: Path) -> None:

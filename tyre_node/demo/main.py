@@ -9,7 +9,10 @@
              (fusion.checkpoint, then fusion.method=learned), the results checked;
 6. evaluate  a held-out manoeuvre on a held-out road friction, recorded; the node's live
              per-model RMSE next to the trainer's offline evaluation of the same bag;
-7. report    README.md + plots in the report folder, whose path is printed last.
+7. fit       `tyre fit` (scaling preset) on the training bags; a fresh node switched AT RUN TIME
+             to the fitted .tir (pacejka.tir_file); the held-out legs again; base MF, refit MF
+             and fused side by side, live and offline (`tyre_node/demo/fit.py`);
+8. report    README.md + plots in the report folder, whose path is printed last.
 
 Every child (node, trainer) runs in its own process group and is stopped in a `finally` (SIGINT,
 then SIGTERM, then SIGKILL), and the simulator driver (a thread with its own rclpy context) is
@@ -373,7 +376,15 @@ def stage_deploy(children, monitor, s: Settings, env, checkpoint: Path, report):
     return node, sha
 
 
-def stage_evaluate(children, monitor, s: Settings, env, node, checkpoint: Path, sha: str, report) -> bool:
+@dataclass
+class HeldOut:
+    """Stage 6's outcome, which stage 7 sets its rows beside."""
+    bags: list[Path]
+    final: object          # the node's last DiagSample
+    rows: list             # demo.report.Row per model
+
+
+def stage_evaluate(children, monitor, s: Settings, env, node, checkpoint: Path, sha: str, report) -> HeldOut:
     from tyre_node.bag.reader import BagReader
     from tyre_node.demo.report import (
         comparison_markdown,
@@ -452,7 +463,7 @@ def stage_evaluate(children, monitor, s: Settings, env, node, checkpoint: Path, 
     if not agree:
         raise DemoError(f"live and offline RMSE of the same bag differ by {100 * diff:.2f} % "
                         f"(> {100 * LIVE_OFFLINE_TOLERANCE:g} %): the node and the trainer disagree")
-    return agree
+    return HeldOut(bags, final, rows)
 
 
 def stage_physics(s: Settings, report) -> None:
@@ -492,7 +503,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"tyre demo: report folder {s.out}\n  ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} "
           f"ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, namespace {NAMESPACE}, {s.rate:g} Hz x {s.realtime_factor:g} "
           f"real time{', QUICK mode' if s.quick else ''}", flush=True)
-    clock = StageClock(5 if s.skip_intro else 7)
+    clock = StageClock(6 if s.skip_intro else 8)
     code = 0
     try:
         code = _stages(s, env, clock, report)
@@ -536,11 +547,15 @@ def _stages(s: Settings, env, clock: StageClock, report) -> int:
         with clock.stage("deploy", "fresh node switched to the new checkpoint at run time (SetParameters)"):
             node, sha = stage_deploy(children, monitor, s, env, checkpoint, report)
         with clock.stage("evaluate", "held-out manoeuvre and friction: live vs offline per-model error"):
-            stage_evaluate(children, monitor, s, env, node, checkpoint, sha, report)
+            held_out = stage_evaluate(children, monitor, s, env, node, checkpoint, sha, report)
+        with clock.stage("fit", "tyre fit on the training bags; node switched to the fitted .tir; held-out again"):
+            from tyre_node.demo.fit import stage_fit
+            stage_fit(children, monitor, s, env, bags, held_out, report)
     with clock.stage("report", "report folder"):
         report.add("Files", "\n".join([
-            "- `README.md` this report; `held_out_metrics.json` the stage-5 numbers;",
-            "- `bags/train/`, `bags/held_out/` the node's recordings (`tyre bag info <folder>`);",
+            "- `README.md` this report; `held_out_metrics.json` the stage-6 numbers, `fit_metrics.json` stage 7's;",
+            "- `bags/train/`, `bags/held_out/`, `bags/fit/` the node's recordings (`tyre bag info <folder>`);",
+            "- `fit/` the fitted .tir, its JSON, report and PNGs, and `refit_profile.yaml` naming it;",
             "- `fusion/` the checkpoint, its JSON metadata, the trainer's report.md and PNGs;",
             "- `logs/` the node and driver logs and the driver's per-leg summaries;",
             "- `physics/` stage 1 plots; `live_error_*.png` the node's live error over time."]))
