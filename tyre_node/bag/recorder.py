@@ -108,21 +108,14 @@ def serialize_exact(msg: Any) -> bytes:
     publish (`publisher.publish(data)`) and record the same payload without serializing twice."""
     from rclpy.serialization import serialize_message
 
-    type_name = _type_name_of(msg)
+    type_name = _type_name(msg.__class__)
     data = serialize_message(msg)
     return cdr_size.trim(type_name, msg, data) if type_name else data
 
 
-def _type_name_of(msg: Any) -> str | None:
-    """'sensor_msgs/msg/JointState' from an rclpy message object, else None."""
-    module = type(msg).__module__.split(".")
-    if len(module) >= 2 and module[1] == "msg":
-        return f"{module[0]}/msg/{type(msg).__name__}"
-    return None
-
-
 @functools.lru_cache(maxsize=256)
-def _cached_type_name(cls: type) -> str | None:
+def _type_name(cls: type) -> str | None:
+    """'sensor_msgs/msg/JointState' from an rclpy message class, else None."""
     module = cls.__module__.split(".")
     return f"{module[0]}/msg/{cls.__name__}" if len(module) >= 2 and module[1] == "msg" else None
 
@@ -450,7 +443,7 @@ class Recorder:
         return len(data) + len(header)
 
     def _serialized(self, topic: frames.Topic, msg: Any) -> bytes | None:
-        if _cached_type_name(msg.__class__) != topic.type_name:
+        if _type_name(msg.__class__) != topic.type_name:
             self._count_drop()
             self._warnings.append(f"dropped {msg.__class__.__name__} on {topic.name}: "
                                   f"the topic records {topic.type_name}")
@@ -489,7 +482,7 @@ class Recorder:
             self._dropped += dropped
 
     def _topic_for(self, topic_name: str, msg: Any) -> frames.Topic | None:
-        type_name = _type_name_of(msg)
+        type_name = _type_name(msg.__class__)
         try:
             if type_name is None:
                 raise LookupError("raw bytes on a topic never declared with add_topic()")
