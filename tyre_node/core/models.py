@@ -147,11 +147,16 @@ def load_learned(cfg: NodeConfig, profile_dirs: Sequence[Path],
     return learned
 
 
-def build_physics(cfg: NodeConfig, profile_dirs: Sequence[Path]) -> Physics:
+def build_physics(cfg: NodeConfig, profile_dirs: Sequence[Path], smoke_test: bool = True) -> Physics:
     """Build the tyre models; every failure (an untrusted .tir may make any step raise anything:
-    OverflowError from absurd magnitudes, ...) becomes a ModelBuildError with the reason."""
+    OverflowError from absurd magnitudes, ...) becomes a ModelBuildError with the reason.
+    `smoke_test` evaluates them once (`_smoke_test`), which compiles the MF kernel when numba's
+    cache is empty; `build_bundle` does that last, once every cheaper check has passed."""
     try:
-        return _build_physics(cfg, profile_dirs)
+        physics = _build_physics(cfg, profile_dirs)
+        if smoke_test:
+            _smoke_test(physics)
+        return physics
     except ModelBuildError:
         raise
     except Exception as exc:  # noqa: BLE001 - see docstring
@@ -178,9 +183,7 @@ def _build_physics(cfg: NodeConfig, profile_dirs: Sequence[Path]) -> Physics:
                                  max_gap_s=cfg.transient_max_gap)
     except (ValueError, TypeError) as exc:
         raise ModelBuildError(f"wheel model: {exc}") from None
-    physics = Physics(tyre, tir_path, mf, model)
-    _smoke_test(physics)
-    return physics
+    return Physics(tyre, tir_path, mf, model)
 
 
 def explicit_brush(cfg: NodeConfig, mf: MagicFormula, tp: TyreProperties) -> BrushParams:
@@ -259,9 +262,9 @@ def build_bundle(cfg: NodeConfig, profile_dirs: Sequence[Path], version: int,
     if cfg.fusion_method == "learned" and not cfg.fusion_checkpoint:
         fusion_function(cfg)  # raises the reason before any model is built
     if previous is not None and previous.config.physics_key() == cfg.physics_key():
-        physics = previous.physics
+        physics, fresh = previous.physics, False
     else:
-        physics = build_physics(cfg, profile_dirs)
+        physics, fresh = build_physics(cfg, profile_dirs, smoke_test=False), True
     defaults = resolved_defaults(cfg, physics.tyre)
     learned = None
     if cfg.fusion_method == "learned":
@@ -270,6 +273,8 @@ def build_bundle(cfg: NodeConfig, profile_dirs: Sequence[Path], version: int,
     else:
         ckpt = checkpoint_sha256(cfg, profile_dirs)
     fuse = fusion_function(cfg, learned)
+    if fresh:  # after the checkpoint's checks: a refused checkpoint costs no kernel compile
+        _smoke_test(physics)
     _smoke_test_fusion(physics, fuse, defaults)
     info = ModelInfo(tir_name=physics.tyre.name, tir_sha256=physics.tyre.sha256,
                      use_mode=cfg.use_mode, fusion_method=cfg.fusion_method,
