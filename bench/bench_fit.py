@@ -5,8 +5,9 @@ The bags: simulator runs (the default plant mismatch, relaxation, sensor noise) 
 reused. Timed: the whole command (`tyre_node.cli.main.main(["fit", ...])`: replay of every bag in
 2 processes, the staged fit on its 100 k-row subsamples, the RMSE of all rows before and after,
 writing the .tir and its JSON; no report, which is plotting), its phases from the progress log,
-and two floors measured in the same run: one MF pass (Fx, Fy, Mz) over the 1 M rows, and reading
-the bags alone. `python -m bench fit`; FIT_BENCH_REPEATS=3 for a median of three runs.
+and floors measured in the same run: one MF pass (Fx, Fy, Mz) over the 1 M rows, reading and
+replaying the bags in one process, and per message on one bag, reading it in log-time and in
+file order and decoding each type by mcap_ros2, rosbags and the direct readers the replay uses. `python -m bench fit`; FIT_BENCH_REPEATS=3 for a median of three runs.
 """
 from __future__ import annotations
 
@@ -59,6 +60,39 @@ def _floors(paths: list[Path]) -> tuple[float, float, int]:
     return read, mf_pass, len(samples)
 
 
+def _decoding(path: Path) -> dict[str, float]:
+    """Microseconds per message of reading and decoding one bag's states and references, each way
+    the replay could: the bag read in log-time order (mcap's indexed merge) or in file order, and
+    each type decoded by mcap_ros2 (the bag reader's full decoder), rosbags' `deserialize_cdr` and
+    the direct readers of `tyre_node.ros.cdr` the replay uses."""
+    from tyre_node.bag.reader import BagReader
+    from tyre_node.bag.schema import typestore
+    from tyre_node.ros.cdr import decode_joint_state, decode_wrench_stamped
+
+    reader = BagReader(path)
+    us: dict[str, float] = {}
+    for label, ordered in (("read, log-time order", True), ("read, file order", False)):
+        t = time.perf_counter()
+        messages = list(reader.messages(decode=False, ordered=ordered))
+        us[label] = (time.perf_counter() - t) / len(messages) * 1e6
+    by_type: dict[str, list] = {}
+    for m in messages:
+        by_type.setdefault(m.type_name, []).append(m)
+    direct = {"sensor_msgs/msg/JointState": decode_joint_state, "geometry_msgs/msg/WrenchStamped": decode_wrench_stamped}
+    store = typestore(*direct)
+    for type_name, fast in direct.items():
+        short = type_name.rsplit("/", 1)[-1]
+        some = by_type[type_name]
+        for label, decode in (("mcap_ros2", reader.decode),
+                              ("rosbags", lambda m, t=type_name: store.deserialize_cdr(m.data, t)),
+                              ("direct", lambda m, f=fast: f(m.data))):
+            t = time.perf_counter()
+            for m in some:
+                decode(m)
+            us[f"{short} {label}"] = (time.perf_counter() - t) / len(some) * 1e6
+    return us
+
+
 def main() -> None:
     from tyre_node.cli.main import main as tyre
 
@@ -80,6 +114,9 @@ def main() -> None:
           f"{'PASS' if median <= 120 and n >= N_TARGET * 0.99 else 'FAIL'}; "
           f"floors: reading + replaying the bags in 1 process {read:.1f} s, one MF pass (Fx, Fy, Mz) over all rows "
           f"{mf_pass:.1f} s ({n / mf_pass / 1e6:.2f} M rows/s)")
+    decoding = _decoding(next(p for p in paths if p.name.startswith("slalom")))
+    print("reading and decoding one bag (us per message): "
+          + ", ".join(f"{label} {us:.2f}" for label, us in decoding.items()))
 
 
 if __name__ == "__main__":

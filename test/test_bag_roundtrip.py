@@ -232,6 +232,28 @@ def test_rotation_by_size_keeps_every_message_across_files(tmp_path):
         assert sum(1 for _ in any_reader.messages()) == reader.message_count
 
 
+def test_unordered_read_sorted_by_log_time_is_the_ordered_read(tmp_path):
+    """messages(ordered=False) (file order, what the replay reads) stable-sorted by log time is
+    messages(), ties and all, across rotated files and for messages logged out of time order;
+    decode() of an undecoded message is the eager decode."""
+    rec = Recorder(RecorderConfig(tmp_path, max_bytes=16 * 1024), PROVENANCE)
+    rec.start()
+    for i in range(600):
+        t = T0 + (i ^ 5) * 1_000_000  # every block of 8 written out of log-time order
+        assert rec.write(f"{NS}/wheels/fl/state", state(i, 0), t)
+        assert rec.write(f"{NS}/wheels/fl/force/reference", wrench(i, 0), t)  # a tie with the state
+    folder = Path(rec.close().path)
+    reader = BagReader(folder)
+    assert len(reader.files) >= 2
+    ordered = [(m.topic, m.log_time_ns, m.data) for m in reader.messages()]
+    unordered = list(reader.messages(decode=False, ordered=False))
+    assert [(m.topic, m.log_time_ns, m.data) for m in unordered] != ordered  # really not in order
+    assert sorted(((m.topic, m.log_time_ns, m.data) for m in unordered), key=lambda item: item[1]) == ordered
+    eager = list(reader.messages(ordered=False))
+    assert all(m.msg is None for m in unordered)
+    assert [reader.decode(m) for m in unordered[:50]] == [m.msg for m in eager[:50]]
+
+
 def test_rotation_by_duration(tmp_path):
     rec = Recorder(RecorderConfig(tmp_path, max_duration_s=0.1), PROVENANCE)
     rec.start()

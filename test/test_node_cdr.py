@@ -1,6 +1,8 @@
 """The node's direct WrenchStamped CDR packing (tyre_node/ros/cdr.py) against rclpy's own
 typesupport: the bytes deserialize to exactly the values packed, and equal `serialize_message`'s
-output on every byte that serializer defines (it leaves the alignment padding undefined)."""
+output on every byte that serializer defines (it leaves the alignment padding undefined). The
+direct JointState and WrenchStamped readers either defer (None) or read exactly what rclpy reads,
+and for WrenchStamped also what the bag reader's full decoder (mcap_ros2) reads."""
 from __future__ import annotations
 
 import math
@@ -13,7 +15,7 @@ from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
-from tyre_node.ros.cdr import decode_joint_state, wrench_stamped_packer
+from tyre_node.ros.cdr import decode_joint_state, decode_wrench_stamped, wrench_stamped_packer
 from tyre_node.ros.node import read_joint_state
 
 VALUES = [(1.5, -2.25, 4000.0, 0.0, -0.0, 1e-300),
@@ -210,3 +212,63 @@ def test_plain_names_read_the_same_in_both_byte_orders(order):
     fields = read_joint_state(data)
     assert fields[2] == ("slip_ratio", "slip_angle", "vertical_load", "pressure")
     assert list(fields[3]) == [0.0, 1.0, 2.0, 3.0] == list(deserialize_message(data, JointState).position)
+
+
+# -------------------------------------------------------------------------- WrenchStamped in
+def _bag_decoder():
+    from mcap.records import Schema
+    from mcap_ros2.decoder import DecoderFactory
+
+    from tyre_node.bag.schema import message_definition
+
+    name = "geometry_msgs/msg/WrenchStamped"
+    schema = Schema(id=1, name=name, encoding="ros2msg", data=message_definition(name).encode())
+    return DecoderFactory().decoder_for("cdr", schema)
+
+
+BAG_DECODER = _bag_decoder()
+WRENCHES = st.builds(lambda frame, sec, nanosec, values: serialize_message(_reference(frame, sec, nanosec, values)),
+                     st.one_of(ASCII_NAME, ANY_NAME), st.integers(-2**31, 2**31 - 1), st.integers(0, 2**32 - 1),
+                     st.tuples(*[st.floats(allow_nan=True, allow_infinity=True, width=64)] * 6))
+
+
+def _wrench_agrees(data: bytes) -> None:
+    """The direct reader defers (None) or returns what rclpy and mcap_ros2 read, bit for bit."""
+    fast = decode_wrench_stamped(data)
+    if fast is None:
+        return
+    for msg in (deserialize_message(data, WrenchStamped), BAG_DECODER(data)):  # neither may raise
+        f, t = msg.wrench.force, msg.wrench.torque
+        assert fast[:2] == (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        assert _bits(fast[2]) == _bits((f.x, f.y, f.z, t.x, t.y, t.z))
+
+
+@pytest.mark.parametrize("frame", ["", "w", "wheel_fl", "x" * 7, "x" * 8])
+@pytest.mark.parametrize("values", VALUES)
+def test_plain_wrenches_take_the_direct_path(frame, values):
+    for data in (serialize_message(_reference(frame, 7, 8, values)), wrench_stamped_packer(frame)(7, 8, values)):
+        assert decode_wrench_stamped(data) == (7, 8, values)
+        _wrench_agrees(data)
+
+
+@settings(max_examples=600, deadline=None)
+@given(WRENCHES, st.data())
+def test_mutated_wrenches_never_make_the_readers_disagree(data, draw):
+    buf = bytearray(data)
+    for _ in range(draw.draw(st.integers(0, 3))):
+        kind = draw.draw(st.sampled_from(["flip", "cut", "extend"]))
+        if kind == "flip" and buf:
+            buf[draw.draw(st.integers(0, len(buf) - 1))] = draw.draw(st.integers(0, 255))
+        elif kind == "cut":
+            del buf[draw.draw(st.integers(0, len(buf))):]
+        elif kind == "extend":
+            buf += draw.draw(st.binary(max_size=16))
+    _wrench_agrees(bytes(buf))
+
+
+def test_wrench_garbage_and_other_encodings_are_deferred():
+    plain = serialize_message(_reference("wheel_fl", 1, 2, VALUES[0]))
+    big_endian = b"\x00\x00\x00\x00" + plain[4:]
+    for data in (b"", b"\x00\x01\x00\x00", b"\xff" * 80, plain[:-1], big_endian,
+                 serialize_message(_reference("ü", 1, 2, VALUES[0]))):
+        assert decode_wrench_stamped(data) is None

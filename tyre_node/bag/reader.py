@@ -36,7 +36,8 @@ class BagError(Exception):
 
 @dataclass(frozen=True)
 class BagMessage:
-    """One message. `msg` is the decoded object (attribute access), None if undecodable."""
+    """One message. `msg` is the decoded object (attribute access), None if undecodable or not
+    decoded (`messages(decode=False)`: `BagReader.decode` decodes it later)."""
 
     topic: str
     type_name: str
@@ -44,6 +45,7 @@ class BagMessage:
     publish_time_ns: int
     data: bytes
     msg: Any
+    source: tuple[int, Schema | None, Channel] | None = field(default=None, repr=False, compare=False)
 
 
 @dataclass
@@ -205,17 +207,21 @@ class _FileSource:
             topic.count += 1
 
     # ---------------------------------------------------------------- messages
-    def raw_messages(self, topics: set[str] | None) -> Iterator[tuple[int, int, Schema | None, Channel, Message]]:
-        """(log_time, order, schema, channel, message), sorted by log time."""
+    def raw_messages(self, topics: set[str] | None, ordered: bool = True
+                     ) -> Iterator[tuple[int, int, Schema | None, Channel, Message]]:
+        """(log_time, order, schema, channel, message), sorted by log time; in file order if not
+        `ordered` (read straight through with mcap's stream reader, which for our bags costs a
+        third of the indexed reader's time-ordered merge; `BagReader.messages` says how much)."""
         with open(self.path, "rb") as stream:
-            if self.report.closed_cleanly:
+            if self.report.closed_cleanly and ordered:
                 reader = SeekingReader(stream, record_size_limit=RECORD_SIZE_LIMIT)
                 wanted = list(topics) if topics is not None else None
                 for order, (schema, channel, message) in enumerate(
                         reader.iter_messages(topics=wanted, log_time_order=True)):
                     yield message.log_time, order, schema, channel, message
                 return
-            # A recovered file is read whole and sorted: its chunks need not be in time order.
+            # A recovered file is read whole and sorted: its chunks need not be in time order. Read
+            # unordered, a clean file goes the same way, without the sort.
             scratch = FileReport(self.path, False)
             collected = []
             for order, record in enumerate(self._stream_records(stream, scratch)):
@@ -224,7 +230,11 @@ class _FileSource:
                 known = self._channels.get(record.channel_id)
                 if known is None or (topics is not None and known.topic not in topics):
                     continue
-                collected.append((record.log_time, order, self._schemas.get(known.schema_id), known, record))
+                item = (record.log_time, order, self._schemas.get(known.schema_id), known, record)
+                if ordered:
+                    collected.append(item)
+                else:
+                    yield item
             collected.sort(key=lambda item: (item[0], item[1]))
             yield from collected
 
@@ -324,19 +334,41 @@ class BagReader:
         return merged
 
     # ----------------------------------------------------------------- messages
-    def messages(self, topics: Iterable[str] | None = None, decode: bool = True) -> Iterator[BagMessage]:
-        """All messages of all files, merged in log-time order (ties: file order)."""
+    def messages(self, topics: Iterable[str] | None = None, decode: bool = True,
+                 ordered: bool = True) -> Iterator[BagMessage]:
+        """All messages of all files, merged in log-time order (ties: file order).
+
+        ordered=False: file by file, each in the order it was written (for a recorder's bag nearly
+        always log-time order too), for a reader that sorts by itself: a stable sort by
+        `log_time_ns` of these gives exactly the ordered sequence. Measured on a 240 k-message
+        bench bag (bench/bench_fit.py): 0.9 s against 3.3 s for the indexed time-ordered merge.
+        decode=False leaves `msg` None; `decode(message)` decodes one later."""
         wanted = set(topics) if topics is not None else None
+        if not ordered:
+            for index, source in enumerate(self._sources):
+                for _, _, schema, channel, message in source.raw_messages(wanted, ordered=False):
+                    yield self._message(index, schema, channel, message, decode)
+            return
         streams = [
             ((log_time, index, order, schema, channel, message)
              for log_time, order, schema, channel, message in source.raw_messages(wanted))
             for index, source in enumerate(self._sources)]
         for _, index, _, schema, channel, message in heapq.merge(*streams, key=lambda item: item[:3]):
-            yield BagMessage(channel.topic, schema.name if schema else "", message.log_time,
-                             message.publish_time, message.data,
-                             self._decode(index, schema, channel, message) if decode else None)
+            yield self._message(index, schema, channel, message, decode)
 
-    def _decode(self, file_index: int, schema: Schema | None, channel: Channel, message: Message) -> Any:
+    def _message(self, index: int, schema: Schema | None, channel: Channel, message: Message,
+                 decode: bool) -> BagMessage:
+        return BagMessage(channel.topic, schema.name if schema else "", message.log_time, message.publish_time,
+                          message.data, self._decode(index, schema, channel, message.data) if decode else None,
+                          (index, schema, channel))
+
+    def decode(self, message: BagMessage) -> Any:
+        """The decoded object of a message read with decode=False (None if undecodable, counted)."""
+        if message.source is None:
+            raise ValueError("this message was not read by this BagReader")
+        return self._decode(*message.source, message.data)
+
+    def _decode(self, file_index: int, schema: Schema | None, channel: Channel, data: bytes) -> Any:
         key = (file_index, channel.schema_id)
         if key not in self._decoders:
             try:
@@ -348,7 +380,7 @@ class BagReader:
             self.decode_errors += 1
             return None
         try:
-            return decoder(message.data)
+            return decoder(data)
         except Exception:  # noqa: BLE001 - corrupt payloads are counted, not fatal
             self.decode_errors += 1
             return None

@@ -2,7 +2,10 @@
 JointState packed directly (`wrench_stamped_packer`, `joint_state_packer`: the node's outputs, the
 simulator's and the load generator's states), JointState states read directly
 (`decode_joint_state`, `read_stamp`, `screen_joint_state`, `joint_state_names`: the node's inputs;
-anything not plain goes to rclpy).
+anything not plain goes to rclpy), and WrenchStamped read directly (`decode_wrench_stamped`: the
+references a bag replay pairs with the states; anything not plain goes to the bag reader's decoder).
+
+No rclpy here: the offline replay (`tyre_node.fusion.dataset`) reads bags with these functions.
 
 The node publishes and records each output as serialized bytes. Going through rclpy
 (`serialize_message`) converts the Python message to a C struct and serializes it: tens of
@@ -253,3 +256,27 @@ def decode_joint_state(data: bytes) -> tuple[int, int, tuple[str, ...], tuple[fl
         else:
             sequences.append(())
     return sec, nanosec, names, sequences[0]
+
+
+# --------------------------------------------------------------------------- WrenchStamped in
+_WRENCH = struct.Struct("<6d")
+
+
+def decode_wrench_stamped(data: bytes) -> tuple[int, int, tuple[float, ...]] | None:
+    """(sec, nanosec, (Fx, Fy, Fz, Mx, My, Mz)) of a plain CDR WrenchStamped (the layout in the
+    module docstring, a plain frame_id), or None: then ask a full decoder.
+
+    Why not a library's decoder: a replay reads a million of these. Measured on the same 120 k
+    references of a bench bag in one run (bench/bench_fit.py, load average 5.6 on 2 cores):
+    mcap_ros2's decoder 21 us, rosbags' `deserialize_cdr` 8.5 us, this 2.4 us per message."""
+    end = len(data)
+    if end < 20 or data[:4] != ENCAPSULATION_CDR_LE:
+        return None
+    sec, nanosec = _STAMP.unpack_from(data, 4)
+    item = _string_at(data, 12, end)               # header.frame_id
+    if item is None:
+        return None
+    off = item[1] + -(item[1] - 4) % 8
+    if off + 48 > end:
+        return None
+    return sec, nanosec, _WRENCH.unpack_from(data, off)
