@@ -7,7 +7,8 @@ reused. Timed: the whole command (`tyre_node.cli.main.main(["fit", ...])`: repla
 writing the .tir and its JSON; no report, which is plotting), its phases from the progress log,
 and floors measured in the same run: one MF pass (Fx, Fy, Mz) over the 1 M rows, reading and
 replaying the bags in one process, and per message on one bag, reading it in log-time and in
-file order and decoding each type by mcap_ros2, rosbags and the direct readers the replay uses. `python -m bench fit`; FIT_BENCH_REPEATS=3 for a median of three runs.
+file order and decoding each type by mcap_ros2, rosbags and the direct readers the replay uses.
+`python -m bench fit`; FIT_BENCH_REPEATS=3 for a median of three runs.
 """
 from __future__ import annotations
 
@@ -78,7 +79,8 @@ def _decoding(path: Path) -> dict[str, float]:
     by_type: dict[str, list] = {}
     for m in messages:
         by_type.setdefault(m.type_name, []).append(m)
-    direct = {"sensor_msgs/msg/JointState": decode_joint_state, "geometry_msgs/msg/WrenchStamped": decode_wrench_stamped}
+    direct = {"sensor_msgs/msg/JointState": decode_joint_state,
+              "geometry_msgs/msg/WrenchStamped": decode_wrench_stamped}
     store = typestore(*direct)
     for type_name, fast in direct.items():
         short = type_name.rsplit("/", 1)[-1]
