@@ -12,19 +12,11 @@ part exactly: Re cos((Cr + i*Ci)*y) = cos(Cr*y)*cosh(Ci*y) (the sign of Ci does 
 even). That is what makes Mz and Mzr match MFeval in modes 112/212 (issue 13 item 5: before, r was
 clamped to [-1, 1] and Mz differed from MFeval on ~2/3 of random MF 5.2 points).
 
-MFeval's turn-slip camber stiffness of the residual moment, Kzgr0 = Fz*R0*(QDZ8*QDZ9*dfz + (QDZ10 +
-QDZ11*dfz*|gamma|))*LKZC (4.99 as MFeval 4.0 Solver.calculateMz0 writes it; MATLAB Coder's C of it
-reads the same), is ported as written. It multiplies QDZ8 by QDZ9 where the camber term of Dr
-(4.E47), whose stiffness Kzgr0 is, adds them: Fz*R0*(QDZ8 + QDZ9*dfz)*LKZC at gamma = 0. So for a
-file without QDZ10 (MF 5.2 files) Kzgr0, and with it Drp, vanish at dfz = 0 (Fz = FNOMIN*LFZO):
-r = Mzp90/|Drp| grows without bound near there (Mzr -495 N m at FNOMIN + 1 N, -2e4 N m at + 1 mN on
-the MF 5.2 example file) and is x/0 at it, which MFeval returns as Inf/NaN and this port, through
-its 0/0 guard, as about -3e161. With QDZ9 = QDZ10 = 0 (PacejkaBook_Defaults) Drp is 0 at every load,
-harmlessly there, since that file's Dr is 0 too. This is MFeval's formula, not the port's, and it is
-kept: the MFeval agreement is the package's reference, and the book's form would need its own
-reference data. The outputs flag it: `limited` is set wherever zeta7 is complex (|r| > 1, MFeval's
-continuation beyond acos's domain, which includes the whole neighbourhood of the singularity), and
-the node counts those states in /diagnostics (docs/DESIGN.md, "Known defects of the reference").
+Kzgr0 (4.99) is ported as MFeval 4.0 writes it, Fz*R0*(QDZ8*QDZ9*dfz + (QDZ10 + QDZ11*dfz*|gamma|))*LKZC,
+a product where the camber term of Dr (4.E47) adds QDZ8 + QDZ9*dfz. Without QDZ10 (MF 5.2 files) it
+vanishes at dfz = 0, so r and Mzr grow without bound near Fz = FNOMIN*LFZO (x/0 at it: MFeval Inf/NaN,
+here about -3e161 through the 0/0 guard below). MFeval's formula, kept; flagged as `limited` wherever
+zeta7 is complex (solver.py). Figures and reasons: docs/DESIGN.md, "Known defects of the reference".
 
 One deliberate departure from MFeval remains: at phit = 0, r is 0/0 (MFeval's Mz is NaN there);
 here the 0/0 reads as r = 0 (Cr = 1, Ci = 0), which makes turn-slip mode at phit = gamma = 0 equal the
