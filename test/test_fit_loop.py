@@ -176,7 +176,7 @@ def test_tyre_fit_checkpoint_puts_the_refit_fusion_on_top_of_the_refit(loop, cap
     held-out table's third row is the fusion trained on the refit, on top of it."""
     out = loop["root"] / "again" / "fitted.tir"
     code = main(["fit", *map(str, loop["train"]), "--val", *map(str, loop["val"]), "--tir", str(BASE),
-                 "-o", str(out), "--max-samples", "4000", "--passes", "1", "--no-report", "--quiet",
+                 "-o", str(out), "--max-samples", "4000", "--passes", "1", "--quiet",
                  "--checkpoint", str(loop["checkpoint"])])
     captured = capsys.readouterr()
     text = captured.out
@@ -193,6 +193,9 @@ def test_tyre_fit_checkpoint_puts_the_refit_fusion_on_top_of_the_refit(loop, cap
         assert math.isfinite(held["refit MF + fusion"][ch]["rmse"])
         assert held["refit MF + fusion"][ch]["rmse"] != held["refit MF"][ch]["rmse"]
     assert "held-out refit MF + fusion" in text
+    report = out.with_name("fitted_report.md").read_text()
+    fused = held["refit MF + fusion"]["Fy"]["rmse"]
+    assert f"| refit MF + fusion | Fy | {fused:.2f} N |" in report
 
 
 def test_tyre_fit_warns_about_a_checkpoint_trained_on_the_base_tyre(loop, capsys):

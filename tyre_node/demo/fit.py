@@ -250,7 +250,8 @@ def stage_fit(children: Any, monitor: Any, s: Settings, env: Mapping[str, str], 
         "needs another training run: `tyre train --profile fit/refit_profile.yaml`).", "",
         rows_markdown(rows), "",
         f"Refit MF live vs offline: largest relative difference {100 * diff:.3f} % "
-        f"({'agree' if agree else '**disagree**'} within {100 * LIVE_OFFLINE_TOLERANCE:g} %)."]))
+        f"({'agree' if agree else '**disagree**'} within {100 * LIVE_OFFLINE_TOLERANCE:g} %).", "",
+        *[f"![{p.stem}](fit/{p.name})" for p in sorted(fitted.parent.glob(f"{fitted.stem}_*.png"))]]))
     if not agree:
         raise DemoError(f"the refit MF's live and offline RMSE differ by {100 * diff:.2f} % "
                         f"(> {100 * LIVE_OFFLINE_TOLERANCE:g} %): the node and the replay disagree")
