@@ -12,6 +12,12 @@ part exactly: Re cos((Cr + i*Ci)*y) = cos(Cr*y)*cosh(Ci*y) (the sign of Ci does 
 even). That is what makes Mz and Mzr match MFeval in modes 112/212 (issue 13 item 5: before, r was
 clamped to [-1, 1] and Mz differed from MFeval on ~2/3 of random MF 5.2 points).
 
+Kzgr0 (4.99) is ported as MFeval 4.0 writes it, Fz*R0*(QDZ8*QDZ9*dfz + (QDZ10 + QDZ11*dfz*|gamma|))*LKZC,
+a product where the camber term of Dr (4.E47) adds QDZ8 + QDZ9*dfz. Without QDZ10 (MF 5.2 files) it
+vanishes at dfz = 0, so r and Mzr grow without bound near Fz = FNOMIN*LFZO (x/0 at it: MFeval Inf/NaN,
+here about -3e161 through the 0/0 guard below). MFeval's formula, kept; flagged as `limited` wherever
+zeta7 is complex (solver.py). Figures and reasons: docs/DESIGN.md, "Known defects of the reference".
+
 One deliberate departure from MFeval remains: at phit = 0, r is 0/0 (MFeval's Mz is NaN there);
 here the 0/0 reads as r = 0 (Cr = 1, Ci = 0), which makes turn-slip mode at phit = gamma = 0 equal the
 non-turn-slip result.
@@ -97,7 +103,7 @@ def mz_zetas(p, Fz, dfz, gamma, phit, phi, muy, Gyk, epsilon_gamma, zeta2):
     BDrp = Kzgr0 / (CDrp * DDrp * (1.0 - epsilon_gamma))
     Drp = DDrp * sin(CDrp * atan(BDrp * R0 * phit))
     Mzp90 = Mzp_inf * (2.0 / PI) * atan(p.QCRP2 * R0 * abs(phit)) * Gyk  # (4.103)
-    ratio = Mzp90 / (abs(Drp) + _TINY)  # 0/0 at phit = 0 reads as 0 (module docstring)
+    ratio = Mzp90 / (abs(Drp) + _TINY)  # 0/0 at phit = 0 reads as 0 (module docstring); x/0 as x/1e-300
     zeta7 = (2.0 / PI) * acos(minimum(maximum(ratio, -1.0), 1.0))  # real part of (2/pi)*acos(ratio)
     zeta7_imag = (2.0 / PI) * acosh(maximum(abs(ratio), 1.0))  # its imaginary part, 0 inside [-1, 1]
     zeta8 = 1.0 + Drp
