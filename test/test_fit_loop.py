@@ -62,7 +62,7 @@ def loop(tmp_path_factory):
                        "    pacejka.transient: true\n", encoding="utf-8")
     checkpoint = models / "on_refit.safetensors"
     assert main(["train", *map(str, train), "--profile", str(profile), "-o", str(checkpoint), "--epochs", "4",
-                 "--members", "2", "--no-report", "--quiet"]) == 0
+                 "--members", "2", "--refit", "none", "--no-report", "--quiet"]) == 0  # the tyre is the refit
     return {"root": root, "train": train, "val": val, "fitted": fitted, "profile": profile,
             "checkpoint": checkpoint, "fit_s": fit_s}
 

@@ -100,3 +100,56 @@ def test_a_refit_naming_a_parameter_the_tyre_lacks_is_refused(tmp_path, tyre):
     save_checkpoint(path, _zero_correction(6), HIDDEN, {}, refit={"NOT_A_PARAMETER": 1.0})
     with pytest.raises(CheckpointError, match="does not have"):
         load_fusion(path, WheelModel(MagicFormula(tyre)))
+
+
+# ------------------------------------------------------------------ the shrinkage towards the physics
+def test_fit_shrinkage_keeps_a_correction_that_pays_and_drops_one_that_does_not():
+    from tyre_node.fusion.uncertainty import fit_shrinkage
+
+    rng = np.random.default_rng(7)
+    n = 4000
+    mf = rng.normal(0.0, 1000.0, (n, 3))
+    truth = mf + rng.normal(0.0, 200.0, (n, 3))             # the MF misses by 200 N RMS
+    variance = rng.uniform(10.0, 1000.0, (n, 3))
+    good = truth + rng.normal(0.0, 5.0, (n, 3))             # a correction that hits: keep it (None)
+    bad = mf + rng.normal(0.0, 400.0, (n, 3))               # a correction that is noise: drop it (tau 0)
+    reference = np.column_stack([truth[:, 0], mf[:, 1], np.full(n, np.nan)])
+    mean = np.column_stack([good[:, 0], bad[:, 1], good[:, 2]])
+    tau = fit_shrinkage(mf, mean, variance, reference)
+    assert tau[0] is None and tau[1] == 0.0 and tau[2] is None   # Mz unmeasured: not shrunk
+    # a right correction plus an error that grows with the members' spread: a finite tau beats both ends
+    erring = truth + rng.normal(0.0, 1.0, (n, 3)) * np.sqrt(variance) * 3.0
+    mean = np.column_stack([erring[:, 0], truth[:, 1], truth[:, 2]])
+    tau = fit_shrinkage(mf, mean, variance, truth)
+    assert tau[0] is not None and 0.0 < tau[0] < np.inf and tau[1] is None
+
+
+def test_the_served_fusion_applies_the_shrinkage_alike_in_batch_and_per_state(tmp_path, tyre):
+    path = tmp_path / "shrunk.safetensors"
+    t = random_tensors(8, HIDDEN)
+    t["guard.bounds"] = np.array([50.0, 50.0])
+    save_checkpoint(path, t, HIDDEN, {}, shrinkage=(0.0, 150.0, None))
+    assert load_checkpoint(path).shrinkage == (0.0, 150.0, None)
+    fusion = load_fusion(path)
+    free = load_fusion(_unshrunk(tmp_path, t))
+    op, pacejka, brush, relaxed = _sample(np.random.default_rng(9), 100, tyre)
+    fused, corrected = fusion.fuse_batch(op, pacejka, brush, relaxed), free.fuse_batch(op, pacejka, brush, relaxed)
+    np.testing.assert_allclose(fused[:, 0], pacejka[:, 0], rtol=1e-12)           # tau 0: the MF's Fx
+    np.testing.assert_allclose(fused[:, 2], corrected[:, 2], rtol=1e-12)         # not shrunk: Mz as before
+    moved, full = np.abs(fused[:, 1] - pacejka[:, 1]), np.abs(corrected[:, 1] - pacejka[:, 1])
+    assert np.all(moved <= full + 1e-9) and np.any(moved < 0.9 * full)           # Fy part of the way
+
+    class _In:
+        def __init__(self, i: int) -> None:
+            for k in op:
+                setattr(self, k, float(op[k][i]))
+    many, _ = fusion.predict_many([(_In(i), pacejka[i], brush[i], relaxed[i, 0], relaxed[i, 1]) for i in range(20)])
+    np.testing.assert_allclose(np.array(many), fused[:20], rtol=1e-9, atol=1e-6)
+    with pytest.raises(CheckpointError, match="shrinkage"):
+        save_checkpoint(tmp_path / "bad.safetensors", t, HIDDEN, {}, shrinkage=(-1.0, None, None))
+
+
+def _unshrunk(tmp_path, tensors):
+    path = tmp_path / "free.safetensors"
+    save_checkpoint(path, tensors, HIDDEN, {})
+    return path

@@ -11,7 +11,8 @@ names the format, the feature list, the outputs, the hidden sizes, the number of
 training reference did not measure (`unmeasured`, a JSON list; absent = none: the
 fused force is the Magic Formula's for those, `channels.py`) and the refit Magic Formula the network
 sits on (`mf_refit`, a JSON map of .tir parameter names to the fitted values, applied to the base
-tyre; absent or empty = the base MF, `refit.py`). So the file's sha256 (which bags record as
+tyre; absent or empty = the base MF, `refit.py`) and the shrinkage of the correction (`shrinkage`,
+per output a prior std or null, `uncertainty.fit_shrinkage`). So the file's sha256 (which bags record as
 provenance) pins the model completely.
 
 `NAME.json` describes it: the weights' sha256, the feature list, the normalisation again (for
@@ -79,6 +80,8 @@ class Checkpoint:
     info: dict[str, Any] = field(default_factory=dict)
     unmeasured: tuple[str, ...] = ()  # outputs the training reference lacked: the fused force is the MF's
     refit: dict[str, float] = field(default_factory=dict)  # the refit MF's values (`refit.py`); {}: the base MF
+    # per (Fx, Fy, Mz) the prior std tau of the correction (`uncertainty.fit_shrinkage`); None: not shrunk
+    shrinkage: tuple[float | None, ...] = (None, None, None)
 
     @property
     def members(self) -> int:
@@ -120,11 +123,12 @@ def _members_of(path: Path, tensors: Mapping[str, np.ndarray]) -> int:
 
 def save_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidden: tuple[int, ...],
                     info: Mapping[str, Any], unmeasured: tuple[str, ...] = (),
-                    refit: Mapping[str, float] | None = None) -> Checkpoint:
+                    refit: Mapping[str, float] | None = None,
+                    shrinkage: tuple[float | None, ...] | None = None) -> Checkpoint:
     """Validate, then write NAME.safetensors and NAME.json; returns the checkpoint as `load_checkpoint`
     sees it. Raises `CheckpointError`, and writes nothing, when the loader would refuse it."""
     path = Path(path)
-    checkpoint, blob, sidecar = encode_checkpoint(path, tensors, hidden, info, unmeasured, refit)
+    checkpoint, blob, sidecar = encode_checkpoint(path, tensors, hidden, info, unmeasured, refit, shrinkage)
     write_checkpoint(path, blob, sidecar)
     return checkpoint
 
@@ -140,7 +144,8 @@ def write_checkpoint(path: Path | str, blob: bytes, sidecar: bytes) -> None:
 
 def encode_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidden: tuple[int, ...],
                       info: Mapping[str, Any], unmeasured: tuple[str, ...] = (),
-                      refit: Mapping[str, float] | None = None) -> tuple[Checkpoint, bytes, bytes]:
+                      refit: Mapping[str, float] | None = None,
+                      shrinkage: tuple[float | None, ...] | None = None) -> tuple[Checkpoint, bytes, bytes]:
     """(checkpoint as the loader sees it, safetensors bytes, sidecar JSON bytes), validated by the loader's
     own checks, nothing written. Raises `CheckpointError` with the reason the loader would give."""
     from safetensors.numpy import save
@@ -158,15 +163,17 @@ def encode_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidde
                 "outputs": json.dumps(list(OUTPUTS)), "hidden": json.dumps(list(hidden)),
                 "members": json.dumps(members), "unmeasured": json.dumps(list(unmeasured))}
     refit = {str(k): float(v) for k, v in (refit or {}).items()}
+    shrink = [None if t is None else float(t) for t in (shrinkage or (None,) * len(OUTPUTS))]
     try:
         metadata["mf_refit"] = json.dumps(refit, allow_nan=False)
+        metadata["shrinkage"] = json.dumps(shrink, allow_nan=False)
     except ValueError:
-        raise CheckpointError(f"{path}: the refit MF holds a non-finite value") from None
+        raise CheckpointError(f"{path}: the refit MF or the shrinkage holds a non-finite value") from None
     blob = save(arrays, metadata=metadata)
     digest = hashlib.sha256(blob).hexdigest()
     sidecar = {"format": FORMAT, "weights_file": path.name, "weights_sha256": digest,
                "features": list(FEATURES), "outputs": list(OUTPUTS), "hidden": list(hidden),
-               "members": members, "unmeasured": list(unmeasured), "mf_refit": refit, **info}
+               "members": members, "unmeasured": list(unmeasured), "mf_refit": refit, "shrinkage": shrink, **info}
     try:
         text = (json.dumps(sidecar, indent=2, sort_keys=False, allow_nan=False) + "\n").encode()
     except ValueError as err:  # NaN or inf: Python's json would read it back, but it is not JSON
@@ -205,6 +212,7 @@ def _decode(path: Path, blob: bytes, sidecar: Callable[[str], dict[str, Any]]) -
     members = _parse_members(path, metadata.get("members"))
     unmeasured = _parse_unmeasured(path, metadata.get("unmeasured"))
     refit = _parse_refit(path, metadata.get("mf_refit"))
+    shrinkage = _parse_shrinkage(path, metadata.get("shrinkage"))
     tensors = _load_tensors(path, blob)
     _check_tensors(path, tensors, hidden, members)
     digest = hashlib.sha256(blob).hexdigest()
@@ -214,8 +222,25 @@ def _decode(path: Path, blob: bytes, sidecar: Callable[[str], dict[str, Any]]) -
                               f"{list(unmeasured)}")
     if info.get("mf_refit", {}) != refit:
         raise CheckpointError(f"{sidecar_path(path)}: its mf_refit differs from the weights' {refit}")
+    if tuple(info.get("shrinkage", [None] * len(OUTPUTS))) != shrinkage:
+        raise CheckpointError(f"{sidecar_path(path)}: its shrinkage differs from the weights' {list(shrinkage)}")
     return Checkpoint(path, {k: v.astype(np.float64) for k, v in tensors.items()}, hidden, digest, info, unmeasured,
-                      refit)
+                      refit, shrinkage)
+
+
+def _parse_shrinkage(path: Path, text: Any) -> tuple[float | None, ...]:
+    """The header's `shrinkage`: per output a prior std >= 0 (N, N, N m), or null (not shrunk); absent = none."""
+    if text is None:
+        return (None,) * len(OUTPUTS)
+    try:
+        values = json.loads(text)
+    except (TypeError, json.JSONDecodeError):
+        values = None
+    if (not isinstance(values, list) or len(values) != len(OUTPUTS)
+            or not all(v is None or (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                                     and 0.0 <= v <= MAX_REFIT_MAGNITUDE) for v in values)):
+        raise CheckpointError(f"{path}: invalid shrinkage (one prior std >= 0 or null per output {list(OUTPUTS)})")
+    return tuple(None if v is None else float(v) for v in values)
 
 
 def _parse_refit(path: Path, text: Any) -> dict[str, float]:

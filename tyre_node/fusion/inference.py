@@ -114,6 +114,8 @@ class LearnedFusion:
                                        self._center, self._inv_scale)
         # physics first (`refit.py`): the network's residual sits on the refit MF, which needs the base tyre
         self.refit: dict[str, float] = dict(checkpoint.refit)
+        self.shrinkage: tuple[float | None, ...] = tuple(checkpoint.shrinkage)
+        self._tau2 = [None if t is None else t * t for t in self.shrinkage]
         self._refit_mf: Any = None
         self._refit_point: Any = None
         self._transient = bool(getattr(model, "pacejka_transient", False))
@@ -152,12 +154,24 @@ class LearnedFusion:
         the members' corrections (N, K, 6): each member's force, their guarded mean and calibrated spread.
         An unmeasured channel serves `fallback` (the base MF's; default `pacejka`)."""
         forces = self.member_forces(pacejka, S, correction)
-        mean = forces.mean(axis=1)
+        variance = forces.var(axis=1)
+        mean = self.shrunk(pacejka, forces.mean(axis=1), variance)
         std = np.empty((len(S), 6))
         a, b = self.calibration[:, 0], self.calibration[:, 1]
         std[:] = b
-        std[:, self._learned] = np.sqrt(a[self._learned] ** 2 * forces.var(axis=1) + b[self._learned] ** 2)
+        std[:, self._learned] = np.sqrt(a[self._learned] ** 2 * variance + b[self._learned] ** 2)
         return np.where(self._measured, self._guard(mean, S), pacejka if fallback is None else fallback), std
+
+    def shrunk(self, pacejka: np.ndarray, mean: np.ndarray, variance: np.ndarray) -> np.ndarray:
+        """The members' mean (N, 3) drawn towards the MF `pacejka` (N, 3) by the shrinkage, per channel
+        w = tau^2 / (tau^2 + var_k F_k): the posterior mean of a correction with prior N(0, tau^2) given the
+        ensemble's estimate of variance var (`uncertainty.fit_shrinkage`; tau None: w = 1, tau 0: w = 0)."""
+        out = np.array(mean, float)
+        for c, tau2 in enumerate(self._tau2):
+            if tau2 is not None:
+                w = tau2 / (tau2 + variance[:, c]) if tau2 > 0.0 else 0.0
+                out[:, c] = pacejka[:, c] + w * (mean[:, c] - pacejka[:, c])
+        return out
 
     def mf_forces(self, op: Mapping[str, np.ndarray], pacejka: np.ndarray, relaxed: np.ndarray) -> np.ndarray:
         """(N, 3) the MF the residual sits on: the refit MF at the node's slips (`refit.refit_forces`), or
@@ -243,8 +257,12 @@ class LearnedFusion:
             forces = [p * (1.0 + GAIN_LIMIT * tanh(correction[j + 3] / GAIN_LIMIT)) + u * correction[j]
                       for j in range(c, 6 * self.members, 6)]
             m = sum(forces) * k_inv
+            v = sum((f - m) * (f - m) for f in forces) * k_inv       # population variance, two-pass
+            tau2 = self._tau2[c]
+            if tau2 is not None:                                     # `shrunk`, on floats
+                m = p + (tau2 / (tau2 + v) if tau2 > 0.0 else 0.0) * (m - p)
             mean[c] = m
-            var[c] = sum((f - m) * (f - m) for f in forces) * k_inv   # population variance, two-pass
+            var[c] = v
         Fx, Fy, Mz = mean
         magnitude = math.sqrt(Fx * Fx + Fy * Fy + MAGNITUDE_EPS ** 2)
         radial = self.force_bound * S / magnitude

@@ -100,6 +100,7 @@ class TrainResult:
     device: str
     samples: int
     extra: dict[str, Any] = field(default_factory=dict)
+    shrinkage: tuple[float | None, ...] = (None, None, None)  # `uncertainty.fit_shrinkage`, on the validation split
 
 
 def prepare(samples: SampleSet, constants: TyreConstants, mf: Any = None, transient: bool = False) -> Arrays:
@@ -238,23 +239,42 @@ def fit(train: Arrays, val: Arrays, constants: TyreConstants, config: TrainConfi
             if stale >= config.patience:
                 break
     net.load_state_dict(best_state)
-    tensors = checkpoint_tensors(net, constants, calibrate(net, constants, val))
+    shrinkage = shrink(net, constants, val)
+    tensors = checkpoint_tensors(net, constants, calibrate(net, constants, val, shrinkage))
     return TrainResult(tensors, tuple(config.hidden), history, best_epoch, epoch,
-                       time.perf_counter() - start, world, str(device), n)
+                       time.perf_counter() - start, world, str(device), n, shrinkage=shrinkage)
 
 
-def calibrate(net: FusionNet, constants: TyreConstants, val: Arrays) -> np.ndarray:
-    """The (6, 2) `calibration.std` of the trained ensemble, fitted on the validation arrays: the
-    served (numpy, float64) members' spread and fused residual, so the calibration is of what serves.
-    An unmeasured channel's residual is unknown (NaN): it gets no spread scale and a 1 N floor."""
+def _draft(net: FusionNet, constants: TyreConstants, shrinkage: tuple[float | None, ...] = (None, None, None)) -> Any:
+    """The served (numpy, float64) fusion of the trained ensemble, before its calibration is known."""
     from tyre_node.fusion.checkpoint import Checkpoint
     from tyre_node.fusion.inference import LearnedFusion
-    from tyre_node.fusion.uncertainty import LEARNED_COMPONENTS, fit_calibration
 
     placeholder = np.tile([0.0, 1.0], (6, 1))
-    draft = LearnedFusion(Checkpoint(Path("calibration-draft.safetensors"), {k: np.asarray(v, float) for k, v in
-                                            checkpoint_tensors(net, constants, placeholder).items()},
-                                     net.hidden, "", unmeasured=net.unmeasured))
+    return LearnedFusion(Checkpoint(Path("calibration-draft.safetensors"), {k: np.asarray(v, float) for k, v in
+                                    checkpoint_tensors(net, constants, placeholder).items()},
+                                    net.hidden, "", unmeasured=net.unmeasured, shrinkage=shrinkage))
+
+
+def shrink(net: FusionNet, constants: TyreConstants, val: Arrays) -> tuple[float | None, ...]:
+    """The shrinkage of the correction towards the MF (`uncertainty.fit_shrinkage`) on the validation arrays."""
+    from tyre_node.fusion.uncertainty import fit_shrinkage
+
+    draft = _draft(net, constants)
+    forces = draft.member_forces(val.pacejka, val.S, draft.correction(val.features))
+    reference = blank_unmeasured(np.asarray(val.reference, float), net.unmeasured)
+    return fit_shrinkage(val.pacejka, forces.mean(axis=1), forces.var(axis=1), reference)
+
+
+def calibrate(net: FusionNet, constants: TyreConstants, val: Arrays,
+              shrinkage: tuple[float | None, ...] = (None, None, None)) -> np.ndarray:
+    """The (6, 2) `calibration.std` of the trained ensemble, fitted on the validation arrays: the
+    served (numpy, float64) members' spread and fused residual (with the shrinkage), so the calibration
+    is of what serves. An unmeasured channel's residual is unknown (NaN): it gets no spread scale and a
+    1 N floor."""
+    from tyre_node.fusion.uncertainty import LEARNED_COMPONENTS, fit_calibration
+
+    draft = _draft(net, constants, shrinkage)
     corrections = draft.correction(val.features)
     fused, _ = draft.combine(val.pacejka, val.S, corrections)
     variance = np.zeros((len(val), 6))
@@ -367,7 +387,8 @@ def train_samples(samples: SampleSet, model: Any, constants: TyreConstants, conf
                  constants, config)
     fusion = LearnedFusion(Checkpoint(Path("draft.safetensors"), {k: np.asarray(v, float) for k, v in
                                                                   result.tensors.items()},
-                                      result.hidden, "", unmeasured=config.unmeasured, refit=refit.values),
+                                      result.hidden, "", unmeasured=config.unmeasured, refit=refit.values,
+                                      shrinkage=result.shrinkage),
                            model)
     return Trained(refit, result, fit_idx, val_idx, fusion)
 
@@ -536,7 +557,7 @@ def run_training(job: TrainJob) -> TrainOutcome:
     if my_rank == 0:
         # validated and checked in memory first: a checkpoint the node would refuse is never written
         checkpoint, blob, sidecar = encode_checkpoint(job.output, result.tensors, result.hidden, info, plan.unmeasured,
-                                                      trained.refit.values)
+                                                      trained.refit.values, result.shrinkage)
         served = LearnedFusion(checkpoint, job.model).fuse_batch(
             held_out.op, held_out.pacejka, held_out.brush, held_out.relaxed)
         if not np.allclose(served, predictions["fused"], rtol=1e-9, atol=1e-6):
