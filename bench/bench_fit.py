@@ -95,12 +95,23 @@ def _decoding(path: Path) -> dict[str, float]:
     return us
 
 
+def _phases(summary: dict) -> str:
+    """The run's phases from FITTED.json: replay, fit (per pass; the last pass per stage), RMSE, write."""
+    seconds = summary["seconds"]
+    passes = " + ".join(f"{t:.1f}" for t in summary["pass_seconds"])
+    last = ", ".join(f"{s['name']} {s['seconds']:.1f}" for s in summary["stages"])
+    rest = ", ".join(f"{phase} {t:.1f}" for phase, t in seconds.items() if phase not in ("replay", "fit"))
+    return f"replay {seconds['replay']:.1f} s, fit {seconds['fit']:.1f} s (passes {passes}; last: {last}), {rest} s"
+
+
 def main() -> None:
+    import json
+
     from tyre_node.cli.main import main as tyre
 
     paths = _bags()
     repeats = int(os.environ.get("FIT_BENCH_REPEATS", "1"))
-    times = []
+    times, phases = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(repeats):
             out = Path(tmp) / f"fitted{i}.tir"
@@ -109,6 +120,8 @@ def main() -> None:
             times.append(time.perf_counter() - t)
             if code != 0:
                 raise SystemExit(f"tyre fit exited {code}")
+            phases.append(_phases(json.loads(out.with_suffix(".json").read_text())))
+            print(f"run {i + 1}: {times[-1]:.1f} s: {phases[-1]}", flush=True)
     read, mf_pass, n = _floors(paths)
     median = statistics.median(times)
     print(f"tyre fit --params scaling: {median:.1f} s for {n} samples (median of {repeats}; "

@@ -27,7 +27,8 @@ INPUTS = ("in_Fz", "in_kappa", "in_alpha", "in_gamma", "in_phit", "in_Vx", "in_P
 _MODELS = {(f.name, m): MagicFormula(read_tir(f), m) for f in FILES for m in (111, 212)}
 # a few fixed subsets: the wheel's (no radii), the loaded-radius root search alone, and the
 # aligning moment with the rolling radius iteration
-SUBSETS = (WHEEL_OUTPUTS, ("Rl", "rho", "Cz", "limited"), ("Mz", "t", "2a", "Mzr", "omega", "Re"))
+SUBSETS = (WHEEL_OUTPUTS, ("Rl", "rho", "Cz", "limited"), ("Mz", "t", "2a", "Mzr", "omega", "Re"),
+           ("Fx",), ("Fx", "Fy"), ("Fy", "mux", "muy", "Kxk", "Kya", "omega", "Re", "alpha", "P"))  # forces only
 
 
 def _identical(a, b) -> bool:
@@ -135,6 +136,23 @@ def test_radii_are_skipped_only_when_not_asked_for():
     radius_columns = [OUTPUT_COLUMNS.index(c) for c in ("Re", "omega", "rho", "Rl", "Cz")]
     assert all(np.isnan(skipped[i]).all() for i in radius_columns)
     assert not any(np.isnan(full[i]).any() for i in radius_columns)
+
+
+def test_moments_are_skipped_only_when_not_asked_for():
+    """Forces-only subsets (a fitter's Fx and Fy stages) stop before the moments: the same forces
+    bit for bit, the moment columns NaN."""
+    for use_mode in (111, 212):
+        mf = MagicFormula(read_tir(TYRES / "MagicFormula62_Paramerters.tir"), use_mode)
+        args = (np.linspace(1000.0, 8000.0, 50), 0.05, 0.03, 0.02, 0.1 if mf.modes.turn_slip else 0.0)
+        full = mf.evaluate(*args)
+        forces = mf.evaluate(*args, outputs=("Fx", "Fy", "muy", "Kya"))
+        for field in forces._fields:
+            assert _identical(getattr(forces, field), getattr(full, field)), field
+        with np.errstate(all="ignore"):
+            skipped = solver.solve(mf._p, mf.modes, *(np.broadcast_to(a, (50,)) for a in args), 16.7,
+                                   2.2e5, None, 1.0, moments=False)
+        for name in ("Mx", "My", "Mz", "t", "Mzr", "2a", "Rl", "sigmax"):
+            assert np.isnan(skipped[OUTPUT_COLUMNS.index(name)]).all() and not np.isnan(full[name]).any(), name
 
 
 def test_outputs_validation_and_names():

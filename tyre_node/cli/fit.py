@@ -148,7 +148,9 @@ def _run(args: argparse.Namespace) -> int:
     if not chosen:
         raise UserError(f"nothing to fit: {args.params} has no name that MF {tyre.mf_version} uses")
 
+    clock = _Clock()
     train, stats, hashes = _load(list(args.bags), "training", args, model, rules)
+    clock.lap("replay")
     try:
         data = fit_data(train, "training", args.min_speed, args.transient_limit)
     except FitDataError as err:
@@ -157,10 +159,12 @@ def _run(args: argparse.Namespace) -> int:
                        force=args.force, bootstrap=args.bootstrap, progress=not args.quiet,
                        max_nfev=args.max_nfev)
     outcome = fit(data, model.mf, model, chosen, config)
+    clock.lap("fit")
 
     fitted_tyre = tyre.with_overrides(**outcome.values) if outcome.values else tyre
     base_train = node_forces(model, tyre, train)
     rmse = _rmse(base_train, node_forces(model, fitted_tyre, train), train, data.steady)
+    clock.lap("rmse")
     if not outcome.converged and not args.force:
         _print_table(outcome, rmse)
         failed = [f"{s.name}: {s.message}" for s in outcome.stages if not s.success]
@@ -172,12 +176,16 @@ def _run(args: argparse.Namespace) -> int:
         written = write_fitted(args.output, Path(tyre.path), outcome.values, tyre, header, force=args.force)
     except TirWriteError as err:
         raise UserError(str(err)) from None
-    # what the fit reports is what the written file gives through the node's evaluator
-    rmse = _rmse(base_train, node_forces(model, written, train), train, data.steady)
+    # what the fit reports is what the written file gives through the node's evaluator: the same
+    # numbers when it reads back the same values (the MF is its parameters and FITTYP), else replayed
+    if dict(written.params) != dict(fitted_tyre.params) or written.fittyp != fitted_tyre.fittyp:
+        rmse = _rmse(base_train, node_forces(model, written, train), train, data.steady)
+    clock.lap("write and check")
 
     held_out = None
     if args.val:
         held_out = _held_out(args, model, rules, tyre, written)
+        clock.lap("held out")
     summary = {"tool": f"tyre fit (tyre_node {__version__})", "date": _now(), "base": tyre.path,
                "base_sha256": tyre.sha256, "output": str(args.output), "fittyp": tyre.fittyp,
                "params": args.params, "without_effect": unused, "profile": profile,
@@ -185,7 +193,8 @@ def _run(args: argparse.Namespace) -> int:
                "rows": {"all": len(data), "fitted": int(data.steady.sum()), "min_speed": args.min_speed,
                         "transient_limit": args.transient_limit},
                "stages": [s.__dict__ for s in outcome.stages], "parameters": summary_rows(outcome),
-               "rmse_train": rmse, "held_out": None if held_out is None else as_json(held_out[0])}
+               "rmse_train": rmse, "held_out": None if held_out is None else as_json(held_out[0]),
+               "seconds": clock.laps, "pass_seconds": outcome.pass_seconds}
     args.output.with_suffix(".json").write_text(json.dumps(summary, indent=2, default=str) + "\n", encoding="utf-8")
     report = None
     if not args.no_report:
@@ -251,6 +260,22 @@ def _rmse(base: Any, refit: Any, samples: Any, steady: Any) -> dict[str, dict[st
             out[name + suffix] = {ch: float(np.sqrt(np.mean(err[:, i] ** 2)))
                                   for i, ch in enumerate(("Fx", "Fy", "Mz"))}
     return out
+
+
+class _Clock:
+    """Wall seconds of each phase (the JSON's "seconds": bench/bench_fit.py reads them)."""
+
+    def __init__(self) -> None:
+        import time
+
+        self._now = time.perf_counter
+        self._last = self._now()
+        self.laps: dict[str, float] = {}
+
+    def lap(self, phase: str) -> None:
+        now = self._now()
+        self.laps[phase] = round(now - self._last, 3)
+        self._last = now
 
 
 def _now() -> str:

@@ -16,6 +16,7 @@ for a seed (subsample, bootstrap draws; least_squares itself is deterministic).
 from __future__ import annotations
 
 import functools
+import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -83,6 +84,7 @@ class StageReport:
     message: str = ""
     inflation: float = 1.0
     correlations: list[tuple[str, str, float]] = field(default_factory=list)
+    seconds: float = 0.0               # wall time of the stage (least squares, Jacobians, refits)
 
 
 @dataclass
@@ -91,6 +93,7 @@ class FitOutcome:
     parameters: list[ParameterFit]
     stages: list[StageReport]
     data: FitData                        # with the relaxed slips of the fitted tyre
+    pass_seconds: list[float] = field(default_factory=list)  # wall time of each pass (replay included)
 
     @property
     def converged(self) -> bool:
@@ -103,7 +106,9 @@ def fit(data: FitData, mf: MagicFormula, model: WheelModel, chosen: list[FitPara
     values: dict[str, float] = {}
     results: dict[str, ParameterFit] = {}
     stages: list[StageReport] = []
+    pass_seconds = []
     for n_pass in range(config.passes):
+        started = time.perf_counter()
         if n_pass and values:
             data = with_relaxed(data, replayed(transient_model(model, VariedMF(mf, values)), data.samples)[0])
         stages = []
@@ -119,10 +124,11 @@ def fit(data: FitData, mf: MagicFormula, model: WheelModel, chosen: list[FitPara
                     values[f.name] = f.value
                 else:
                     values.pop(f.name, None)
+        pass_seconds.append(time.perf_counter() - started)
     parameters = [results[p.name] for p in chosen]
     if config.bootstrap:
         _bootstrap(parameters, chosen, data, mf, model, config, values)
-    return FitOutcome(dict(values), parameters, stages, data)
+    return FitOutcome(dict(values), parameters, stages, data, pass_seconds)
 
 
 class _StageJob:
@@ -151,16 +157,26 @@ class _StageJob:
 
     def residual_function(self, held: dict[str, float], names: list[str],
                           tick: Callable[[], object] | None = None) -> Callable[[np.ndarray], np.ndarray]:
+        """The weighted residual of x (the values of `names`). The last x asked is remembered: least
+        squares asks again for the x0 `_least_squares` scaled f_scale on, the analysis for its result."""
+        last: list[tuple[bytes, np.ndarray]] = []
+
         def residual(x: np.ndarray) -> np.ndarray:
+            key = np.asarray(x, dtype=float).tobytes()  # bit for bit: the very same x
+            if last and last[0][0] == key:
+                return last[0][1].copy()
             if tick is not None:
                 tick()
             values = {**held, **{n: float(v) for n, v in zip(names, x, strict=True)}}
-            return ((self.forces(values) - self.reference) / self.scale).ravel()
+            r = ((self.forces(values) - self.reference) / self.scale).ravel()
+            last[:] = [(key, r)]
+            return r.copy()
         return residual
 
     def run(self, values: dict[str, float]) -> tuple[StageReport, list[ParameterFit]]:
         from tqdm import tqdm
 
+        started = time.perf_counter()
         report = StageReport(self.stage.name, self.stage.channels, len(self.rows))
         free = list(self.params)
         start = {p.name: values.get(p.name, p.base) for p in self.params}
@@ -200,6 +216,7 @@ class _StageJob:
                     held[p.name] = p.base
                 gone = {j for j, _ in held_now}
                 free = [p for j, p in enumerate(free) if j not in gone]
+        report.seconds = time.perf_counter() - started
         return report, fits + list(frozen.values())
 
     def _least_squares(self, fun: Callable[[np.ndarray], np.ndarray], free: list[FitParameter],

@@ -52,6 +52,9 @@ _INDEX = {**{c: i for i, c in enumerate(OUTPUT_COLUMNS)}, **{a: i for i, a in en
           "limited": len(OUTPUT_COLUMNS)}
 _CHUNK = 8192  # batch points per pass: keeps the temporaries in cache
 _RADIUS_OUTPUTS = frozenset(_INDEX[c] for c in ("Re", "omega", "rho", "Rl", "Cz"))
+# what `solve(..., moments=False)` still gives: the forces and what comes with them
+_FORCE_OUTPUTS = frozenset(_INDEX[c] for c in ("Fx", "Fy", "Fz", "kappa", "alpha", "gamma", "phit", "Vx", "P",
+                                               "Re", "omega", "mux", "muy", "Kya", "Kxk"))
 
 
 class MFResult(namedtuple("_MFResultFields", _ATTRIBUTES + ["limited"])):  # type: ignore[misc]  # fields from OUTPUT_COLUMNS
@@ -192,10 +195,11 @@ class MagicFormula:
         keep: tuple[int, ...] | None
         result: type
         if outputs is None:
-            keep, result, radii = None, MFResult, True
+            keep, result, radii, moments = None, MFResult, True, True
         else:
             keep, result = _subset(tuple(outputs))
             radii = not _RADIUS_OUTPUTS.isdisjoint(keep)
+            moments = not _FORCE_OUTPUTS.issuperset(keep)
         args = [Fz, kappa, alpha, gamma, phit, p.LONGVL if Vx is None else Vx,
                 p.INFLPRES if P is None else P, road_friction]
         if omega is not None:
@@ -211,7 +215,7 @@ class MagicFormula:
                 part = [a[start:start + _CHUNK] for a in flat]
                 omega_part = part[8] if omega is not None else None
                 values = solve(p, self.modes, part[0], part[1], part[2], part[3], part[4], part[5],
-                               part[6], omega_part, part[7], radii)
+                               part[6], omega_part, part[7], radii, moments)
                 for out, i in zip(outs, columns, strict=True):
                     out[start:start + _CHUNK] = values[i]
         return tuple.__new__(result, [o.reshape(shape) for o in outs])

@@ -15,11 +15,14 @@ from .relaxation import relaxation
 from .turnslip import mz_zetas, no_spin, spin, zeta1, zeta2_zeta3
 
 
-def solve(p, m, Fz, kappa, alpha, gamma, phit, Vx, P, omega_given, road_friction, radii=True):
+def solve(p, m, Fz, kappa, alpha, gamma, phit, Vx, P, omega_given, road_friction, radii=True, moments=True):
     """All MFeval outputs (OUTPUT_COLUMNS order) followed by the `limited` flag.
 
     radii=False skips the rolling and loaded radii (Re, omega, rho, Rl, Cz come back NaN), which no
     force or moment needs -- except omega in turn slip, which is then still solved.
+    moments=False stops after the forces Fx, Fy (and mux, muy, Kxk, Kya): the moments, contact patch,
+    loaded radius, relaxation and the `limited` flag (which turn slip's Mz can set) come back NaN /
+    False. About half the cost of a full pass: a fitter's Fx and Fy stages need no more.
     """
     Fz = non_negative_load(Fz)
     uFz, ukappa, ualpha, ugamma, uVx = Fz, kappa, alpha, gamma, Vx
@@ -53,6 +56,13 @@ def solve(p, m, Fz, kappa, alpha, gamma, phit, Vx, P, omega_given, road_friction
     Fx = G_xa * Fx0  # (4.E50)
     SVyk = svyk(p, Fz, kappa, alpha_star, gamma_star, dfz, muy, z2, rs)
     Fy = G_yk * Fy0 + SVyk  # (4.E58)
+    if not moments:
+        nan = NAN * uFz
+        if not radii:
+            Re = omega = nan
+        return (Fx, Fy, uFz, nan, nan, nan, kappa_low, zero_speed_alpha(ualpha, uVx), ugamma, phit, uVx, P, Re,
+                nan, nan, nan, mux, abs(muy) if m.limits else muy, omega, nan, nan, nan, nan, nan, nan, Kya, nan,
+                nan, Kxk, False)
 
     if m.turn_slip:
         zetas = mz_zetas(p, Fz_mz, dfz, gamma, phit, phi, muy, G_yk, eps_gamma, z2)
