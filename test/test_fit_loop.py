@@ -25,7 +25,7 @@ import pytest
 pytest.importorskip("sensor_msgs.msg")
 
 from tyre_node.cli.main import main
-from tyre_node.fusion.simbags import write_sim_bag
+from tyre_node.fusion.simbags import SimBagSpec, write_sim_bags
 from tyre_node.physics.mf import MagicFormula
 from tyre_node.physics.tir import read_tir
 from tyre_node.resources import default_tir_path
@@ -34,8 +34,9 @@ from tyre_node.sim.plant import PlantConfig
 pytestmark = pytest.mark.timeout(300)
 
 TRUE = {"LMUX": 0.93, "LKX": 1.12, "LMUY": 1.07, "LKY": 0.90}   # the plant's mismatch (scaling)
-TRAIN = [("random", 12.0, 1, "dry"), ("braking", None, 3, "dry"), ("step_steer", None, 7, "dry")]
-HELD_OUT = [("sine_with_dwell", None, 101, "wet")]
+TRAIN = [SimBagSpec("random", 12.0, 1, "dry"), SimBagSpec("braking", None, 3, "dry"),
+         SimBagSpec("step_steer", None, 7, "dry")]
+HELD_OUT = [SimBagSpec("sine_with_dwell", None, 101, "wet")]
 WHEEL = "fl"
 BASE = default_tir_path()
 
@@ -49,8 +50,8 @@ def loop(tmp_path_factory):
     """Bags, the fitted .tir, a profile naming it, and a fusion trained with that profile."""
     root = tmp_path_factory.mktemp("fitloop")
     plant = PlantConfig(scaling=TRUE)
-    train = [write_sim_bag(root / "train", m, d, s, r, internal_rate=500.0, plant=plant) for m, d, s, r in TRAIN]
-    val = [write_sim_bag(root / "val", m, d, s, r, internal_rate=500.0, plant=plant) for m, d, s, r in HELD_OUT]
+    train = write_sim_bags(root / "train", TRAIN, internal_rate=500.0, plant=plant)
+    val = write_sim_bags(root / "val", HELD_OUT, internal_rate=500.0, plant=plant)
     models = root / "models"
     fitted = models / "fitted.tir"
     t0 = time.monotonic()

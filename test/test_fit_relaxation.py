@@ -24,16 +24,15 @@ pytest.importorskip("sensor_msgs.msg")
 
 from tyre_node.cli.main import main
 from tyre_node.fit.tirwrite import render
-from tyre_node.fusion.simbags import write_sim_bag
+from tyre_node.fusion.simbags import SimBagSpec, write_sim_bags
 from tyre_node.physics.tir import read_tir
 from tyre_node.resources import default_tir_path
 from tyre_node.sim.plant import PlantConfig
 
 pytestmark = pytest.mark.timeout(600)
 BASE = default_tir_path()
-TRAIN = [("slalom", None, 1, "dry"), ("step_steer", None, 3, "dry"), ("braking", None, 5, "dry"),
-         ("random", 10.0, 7, "dry")]
-HELD_OUT = [("sine_with_dwell", None, 101, "dry")]
+TRAIN = (("slalom", None, 1), ("step_steer", None, 3), ("braking", None, 5), ("random", 10.0, 7))
+HELD_OUT = (("sine_with_dwell", None, 101),)
 
 
 @pytest.mark.parametrize("stiffness, rate, max_samples", [
@@ -48,10 +47,10 @@ def test_relaxation_preset_moves_the_carcass_stiffness_and_lowers_the_transient_
     plant_tir = tmp_path / "plant.tir"
     plant_tir.write_bytes(render(BASE.read_bytes(), true, base, ["plant of test_fit_relaxation"]))
     plant = PlantConfig(tir_path=str(plant_tir), scaling={})
-    train = [write_sim_bag(tmp_path / "train", m, d, s, r, rate=rate, internal_rate=500.0, plant=plant)
-             for m, d, s, r in TRAIN]
-    val = [write_sim_bag(tmp_path / "val", m, d, s, r, rate=rate, internal_rate=500.0, plant=plant)
-           for m, d, s, r in HELD_OUT]
+    train = write_sim_bags(tmp_path / "train", [SimBagSpec(m, d, s, "dry", rate) for m, d, s in TRAIN],
+                           internal_rate=500.0, plant=plant)
+    val = write_sim_bags(tmp_path / "val", [SimBagSpec(m, d, s, "dry", rate) for m, d, s in HELD_OUT],
+                         internal_rate=500.0, plant=plant)
     out = tmp_path / "out" / "relaxed.tir"
     code = main(["fit", *map(str, train), "--val", *map(str, val), "--tir", str(BASE), "--params", "relaxation",
                  "-o", str(out), "--max-samples", str(max_samples), "--no-report", "--quiet"])
