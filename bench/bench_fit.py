@@ -104,24 +104,47 @@ def _phases(summary: dict) -> str:
     return f"replay {seconds['replay']:.1f} s, fit {seconds['fit']:.1f} s (passes {passes}; last: {last}), {rest} s"
 
 
-def main() -> None:
+def _fit(paths: list[Path], out: Path) -> tuple[float, dict]:
+    """One `tyre fit --params scaling` run: (wall seconds, its FITTED.json)."""
     import json
 
     from tyre_node.cli.main import main as tyre
 
+    t = time.perf_counter()
+    code = tyre(["fit", *map(str, paths), "-o", str(out), "--params", "scaling", "--no-report", "--quiet"])
+    seconds = time.perf_counter() - t
+    if code != 0:
+        raise SystemExit(f"tyre fit exited {code}")
+    return seconds, json.loads(out.with_suffix(".json").read_text())
+
+
+def _scaling(paths: list[Path], full: dict, tmp: Path) -> str:
+    """FIT_BENCH_SCALING=1: the same command on the five short bags (280 k states) against the
+    full run, per phase in seconds per million rows: the replay and the RMSE passes must stay
+    linear (about the same per row); the fit works on at most --max-samples rows per stage."""
+    small = [p for p in paths if not p.name.startswith("random")]
+    seconds, summary = _fit(small, tmp / "small.tir")
+    lines = []
+    for label, s in (("280 k", summary), ("1 M", full)):
+        rows = s["rows"]["all"]
+        per = ", ".join(f"{phase} {t / rows * 1e6:.1f}" for phase, t in s["seconds"].items()
+                        if phase != "write and check")
+        lines.append(f"{label} ({rows} rows): {per} s per M rows")
+    return f"scaling ({seconds:.1f} s for the short bags): " + "; ".join(lines)
+
+
+def main() -> None:
     paths = _bags()
     repeats = int(os.environ.get("FIT_BENCH_REPEATS", "1"))
     times, phases = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(repeats):
-            out = Path(tmp) / f"fitted{i}.tir"
-            t = time.perf_counter()
-            code = tyre(["fit", *map(str, paths), "-o", str(out), "--params", "scaling", "--no-report", "--quiet"])
-            times.append(time.perf_counter() - t)
-            if code != 0:
-                raise SystemExit(f"tyre fit exited {code}")
-            phases.append(_phases(json.loads(out.with_suffix(".json").read_text())))
+            seconds, summary = _fit(paths, Path(tmp) / f"fitted{i}.tir")
+            times.append(seconds)
+            phases.append(_phases(summary))
             print(f"run {i + 1}: {times[-1]:.1f} s: {phases[-1]}", flush=True)
+        if os.environ.get("FIT_BENCH_SCALING"):
+            print(_scaling(paths, summary, Path(tmp)), flush=True)
     read, mf_pass, n = _floors(paths)
     median = statistics.median(times)
     print(f"tyre fit --params scaling: {median:.1f} s for {n} samples (median of {repeats}; "

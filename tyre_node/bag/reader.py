@@ -15,7 +15,7 @@ import re
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, Iterable, Iterator, Sequence
+from typing import IO, Any, Iterable, Iterator, NamedTuple, Sequence
 
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
@@ -34,10 +34,11 @@ class BagError(Exception):
     """A path that is not a readable bag (missing, not MCAP, empty folder)."""
 
 
-@dataclass(frozen=True)
-class BagMessage:
+class BagMessage(NamedTuple):
     """One message. `msg` is the decoded object (attribute access), None if undecodable or not
-    decoded (`messages(decode=False)`: `BagReader.decode` decodes it later)."""
+    decoded (`messages(decode=False)`: `BagReader.decode` decodes it later). A named tuple, not a
+    frozen dataclass: a replay makes two million of these, and the dataclass's __init__ cost 2.8 us
+    each against 0.8 us (timeit, same run)."""
 
     topic: str
     type_name: str
@@ -45,7 +46,11 @@ class BagMessage:
     publish_time_ns: int
     data: bytes
     msg: Any
-    source: tuple[int, Schema | None, Channel] | None = field(default=None, repr=False, compare=False)
+    source: tuple[int, Schema | None, Channel] | None = None  # (file index, schema, channel) for decode()
+
+    def __repr__(self) -> str:
+        return (f"BagMessage(topic={self.topic!r}, type_name={self.type_name!r}, log_time_ns={self.log_time_ns}, "
+                f"publish_time_ns={self.publish_time_ns}, {len(self.data)} bytes, msg={self.msg!r})")
 
 
 @dataclass
