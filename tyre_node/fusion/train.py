@@ -378,7 +378,10 @@ def train_samples(samples: SampleSet, model: Any, constants: TyreConstants, conf
     from tyre_node.fusion.inference import LearnedFusion
     from tyre_node.fusion.refit import fit_refit, refit_mf
 
-    fit_idx, val_idx = split_validation(samples, val_fraction, block_s, config.seed)
+    # whole time blocks of every bag: measured against holding back whole bags (2026-12-18, the suite's
+    # scaling plant with the dry road left out), training on all bags was far better (fused Fx, Fy RMSE
+    # 70.8, 174.8 N against 121.3, 327.8 N): the bags held back took excitation the network needed
+    fit_idx, val_idx = split_blocks(samples, val_fraction, block_s, config.seed)
     train_part, val_part = samples.subset(fit_idx), samples.subset(val_idx)
     refit = fit_refit(train_part, model, config.refit, config.seed, config.unmeasured, progress)
     mf = refit_mf(model.mf.tp, refit.values, model.use_mode) if refit.values else None
@@ -391,24 +394,6 @@ def train_samples(samples: SampleSet, model: Any, constants: TyreConstants, conf
                                       shrinkage=result.shrinkage),
                            model)
     return Trained(refit, result, fit_idx, val_idx, fusion)
-
-
-# Below this many training bags the validation split is made of time blocks (`split_blocks`), not bags.
-MIN_BAGS_FOR_BAG_SPLIT = 5
-
-
-def split_validation(samples: SampleSet, fraction: float, block_s: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """(fit index, validation index). With at least MIN_BAGS_FOR_BAG_SPLIT bags, whole bags (a seeded
-    `fraction` of them, at least one) go to validation: early stopping and the uncertainty calibration
-    then see manoeuvres the weights never trained on, which is what held-out data are. Fitted on a split
-    of time blocks of the training manoeuvres, the spread scale over-widened sigma on unseen ones (Fx
-    +-2 sigma held-out coverage 98.6 %, docs/FUSION.md). With fewer bags: `split_blocks`."""
-    bags = np.unique(samples.bag)
-    if len(bags) < MIN_BAGS_FOR_BAG_SPLIT:
-        return split_blocks(samples, fraction, block_s, seed)
-    chosen = np.random.default_rng(seed).choice(bags, size=max(1, int(round(fraction * len(bags)))), replace=False)
-    is_val = np.isin(samples.bag, chosen)
-    return np.flatnonzero(~is_val), np.flatnonzero(is_val)
 
 
 # --------------------------------------------------------------------------- the tyre train pipeline

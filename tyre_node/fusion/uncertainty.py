@@ -132,11 +132,12 @@ def fit_shrinkage(mf: np.ndarray, mean: np.ndarray, variance: np.ndarray, refere
 
     Why: the network's correction is a residual on physics. Where the members disagree, their mean is an
     extrapolation, and the posterior mean of a correction with prior N(0, tau^2) given an estimate of
-    variance var shrinks it towards the MF by w. Fitted on the early-stopping split, which is made of
-    whole manoeuvres the weights never saw (`train.split_validation`), tau measures how far the
-    correction carries to unseen manoeuvres. Measured on the suite's scaling plant with the longitudinal
-    family left out (2026-12-18): refit MF Fx RMSE 42.7 N, fused without shrinkage 200 N, with the tau
-    fitted this way 42.7 N (tau ~ 0: the refit leaves the network nothing it can carry there)."""
+    variance var shrinks it towards the MF by w. It is fitted on the early-stopping split (whole 1 s
+    blocks the weights never trained on). Fitted on whole held-back bags instead, it measured how far
+    the correction carries to unseen manoeuvres (the suite's scaling plant with the longitudinal family
+    left out, 2026-12-18: refit MF Fx RMSE 42.7 N, fused 200 N, shrunk 42.7 N), but holding bags back
+    from the training cost more elsewhere (`train.train_samples`); on blocks of the training bags it
+    rarely shrinks (docs/FUSION.md)."""
     out: list[float | None] = []
     for c in range(mf.shape[1]):
         ok = np.isfinite(reference[:, c])
