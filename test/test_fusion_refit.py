@@ -48,6 +48,21 @@ def _sample(rng: np.random.Generator, n: int, tyre) -> tuple[dict, np.ndarray, n
     return op, pacejka, pacejka * 0.9, relaxed
 
 
+class _State:
+    """Row i of the operating points as the node's parsed state (attributes)."""
+
+    def __init__(self, op: dict, i: int) -> None:
+        for k in op:
+            setattr(self, k, float(op[k][i]))
+
+
+def _assert_per_state_equals_batch(fusion, op, pacejka, brush, relaxed, fused, n: int = 20) -> None:
+    """The node's per-state path (`predict_many`) gives the batch path's fused force."""
+    many, _ = fusion.predict_many([(_State(op, i), pacejka[i], brush[i], relaxed[i, 0], relaxed[i, 1])
+                                   for i in range(n)])
+    np.testing.assert_allclose(np.array(many), fused[:n], rtol=1e-9, atol=1e-6)
+
+
 @pytest.mark.parametrize("transient", [False, True])
 def test_checkpoint_carries_the_refit_and_the_fusion_serves_the_refit_mf(tmp_path, tyre, transient):
     path = tmp_path / "refit.safetensors"
@@ -65,13 +80,7 @@ def test_checkpoint_carries_the_refit_and_the_fusion_serves_the_refit_mf(tmp_pat
                                                             op["phit"], op["Vx"], op["P"], None, op["road_friction"])
     np.testing.assert_allclose(fused, np.stack([r.Fx, r.Fy, r.Mz], axis=1), rtol=1e-9, atol=1e-9)
     assert np.abs(fused[:, 0] - pacejka[:, 0]).max() > 50.0  # not the base MF
-    # the node's per-state path (compiled point kernel) agrees with the batch path
-    class _In:
-        def __init__(self, i: int) -> None:
-            for k in op:
-                setattr(self, k, float(op[k][i]))
-    many, _ = fusion.predict_many([(_In(i), pacejka[i], brush[i], relaxed[i, 0], relaxed[i, 1]) for i in range(20)])
-    np.testing.assert_allclose(np.array(many), fused[:20], rtol=1e-9, atol=1e-6)
+    _assert_per_state_equals_batch(fusion, op, pacejka, brush, relaxed, fused)  # the compiled point kernel
 
 
 def test_without_refit_the_fusion_sits_on_the_base_mf(tmp_path, tyre):
@@ -138,13 +147,7 @@ def test_the_served_fusion_applies_the_shrinkage_alike_in_batch_and_per_state(tm
     np.testing.assert_allclose(fused[:, 2], corrected[:, 2], rtol=1e-12)         # not shrunk: Mz as before
     moved, full = np.abs(fused[:, 1] - pacejka[:, 1]), np.abs(corrected[:, 1] - pacejka[:, 1])
     assert np.all(moved <= full + 1e-9) and np.any(moved < 0.9 * full)           # Fy part of the way
-
-    class _In:
-        def __init__(self, i: int) -> None:
-            for k in op:
-                setattr(self, k, float(op[k][i]))
-    many, _ = fusion.predict_many([(_In(i), pacejka[i], brush[i], relaxed[i, 0], relaxed[i, 1]) for i in range(20)])
-    np.testing.assert_allclose(np.array(many), fused[:20], rtol=1e-9, atol=1e-6)
+    _assert_per_state_equals_batch(fusion, op, pacejka, brush, relaxed, fused)
     with pytest.raises(CheckpointError, match="shrinkage"):
         save_checkpoint(tmp_path / "bad.safetensors", t, HIDDEN, {}, shrinkage=(-1.0, None, None))
 
