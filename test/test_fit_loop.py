@@ -189,10 +189,15 @@ def test_tyre_fit_checkpoint_puts_the_refit_fusion_on_top_of_the_refit(loop, cap
         {p["name"]: p["value"] for p in first["parameters"]}
     held = summary["held_out"]
     assert set(held) == {"base MF", "refit MF", "refit MF + fusion"}
+    from tyre_node.fusion.checkpoint import load_checkpoint
+
+    # a channel whose correction the trainer shrank away (tau 0: it did not pay on its validation split)
+    # is the refit MF's exactly; any other is corrected
+    tau = dict(zip(("Fx", "Fy", "Mz"), load_checkpoint(loop["checkpoint"]).shrinkage, strict=True))
     for ch in ("Fx", "Fy"):
         assert held["refit MF"][ch]["rmse"] < held["base MF"][ch]["rmse"], (ch, held)
         assert math.isfinite(held["refit MF + fusion"][ch]["rmse"])
-        assert held["refit MF + fusion"][ch]["rmse"] != held["refit MF"][ch]["rmse"]
+        assert (held["refit MF + fusion"][ch]["rmse"] == held["refit MF"][ch]["rmse"]) == (tau[ch] == 0.0), (ch, tau)
     assert "held-out refit MF + fusion" in text
     report = out.with_name("fitted_report.md").read_text()
     fused = held["refit MF + fusion"]["Fy"]["rmse"]
