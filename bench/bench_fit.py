@@ -8,7 +8,15 @@ writing the .tir and its JSON; no report, which is plotting), its phases from th
 and floors measured in the same run: one MF pass (Fx, Fy, Mz) over the 1 M rows, reading and
 replaying the bags in one process, and per message on one bag, reading it in log-time and in
 file order and decoding each type by mcap_ros2, rosbags and the direct readers the replay uses.
-`python -m bench fit`; FIT_BENCH_REPEATS=3 for a median of three runs.
+`python -m bench fit`; FIT_BENCH_REPEATS=3 for a median of three runs; FIT_BENCH_SCALING=1 also runs
+the five short bags (280 k rows) and prints each phase per million rows (the linearity check).
+
+Measured 2026-12-18 (`FIT_BENCH_REPEATS=3 FIT_BENCH_SCALING=1`, load average 4.4-6.0 on the 2 cores):
+median 68.8 s (65.4, 70.0, 68.8 s; 45.2 s in one run at load 2.7-4.5), goal met. Median run: replay
+47.0 s (2 processes), fit 16.4 s (passes 8.7 + 7.5), RMSE before/after 5.4 s. Per million rows at
+280 k and 1 M rows: replay 41.3 and 47.0 s, RMSE 5.1 and 5.4 s; the fit, bounded by --max-samples,
+17.3 and 16.4 s. Floors: reading + replaying in one process 41.3 s, one MF pass 1.0 s. Before
+(2026-12-17, load 8-16): 454 s and 666 s, most of it the time-ordered read and mcap_ros2's decoding.
 """
 from __future__ import annotations
 

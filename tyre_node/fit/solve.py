@@ -6,8 +6,9 @@ sigmas of the stage's starting residual) fits that stage's names on that stage's
 with the earlier stages' results held. The residual is evaluated on a deterministic subsample of
 at most `FitConfig.max_samples` rows (`data.subsample`): the Jacobian by finite differences costs
 one MF pass per parameter, and the MF runs at about 1 M points/s, so 1 M rows x 20 parameters per
-iteration would not fit in the time budget (bench/bench_fit.py). The reported RMSE always uses all
-rows. A stage's values the data do not excite, cannot pin down, or that correlate above 0.95 with
+iteration would not fit in the time budget (bench/bench_fit.py); the Fx and Fy stages ask the MF for
+those forces only (`solve(moments=False)`, half the cost of a pass with Mz). The reported RMSE always
+uses all rows. A stage's values the data do not excite, cannot pin down, or that correlate above 0.95 with
 another are held at base one at a time and the stage refitted (`uncertainty.to_freeze`), unless
 `force`. The whole sequence runs `passes` times; before each pass after the first the samples are
 replayed with the fitted tyre, so the relaxed slips follow its relaxation lengths. Deterministic
