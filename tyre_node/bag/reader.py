@@ -215,8 +215,8 @@ class _FileSource:
     def raw_messages(self, topics: set[str] | None, ordered: bool = True
                      ) -> Iterator[tuple[int, int, Schema | None, Channel, Message]]:
         """(log_time, order, schema, channel, message), sorted by log time; in file order if not
-        `ordered` (read straight through with mcap's stream reader, which for our bags costs a
-        third of the indexed reader's time-ordered merge; `BagReader.messages` says how much)."""
+        `ordered` (read straight through with mcap's stream reader, which for our bags costs about
+        half of the indexed reader's time-ordered merge; `BagReader.messages` says how much)."""
         with open(self.path, "rb") as stream:
             if self.report.closed_cleanly and ordered:
                 reader = SeekingReader(stream, record_size_limit=RECORD_SIZE_LIMIT)
@@ -346,7 +346,7 @@ class BagReader:
         ordered=False: file by file, each in the order it was written (for a recorder's bag nearly
         always log-time order too), for a reader that sorts by itself: a stable sort by
         `log_time_ns` of these gives exactly the ordered sequence. Measured on a 240 k-message
-        bench bag (bench/bench_fit.py): 0.9 s against 3.3 s for the indexed time-ordered merge.
+        bench bag (best of 3, load average 5): 1.7 s against 3.4 s for the indexed time-ordered merge.
         decode=False leaves `msg` None; `decode(message)` decodes one later."""
         wanted = set(topics) if topics is not None else None
         if not ordered:

@@ -172,7 +172,7 @@ def _stamp_ns(header: Any) -> int:
 
 def _read_streams(path: Path, rules: StateRules, stats: ReplayStats) -> dict[str, _Stream]:
     """Every wheel's states and references, read in file order (`BagReader.messages(ordered=False)`,
-    a third of the time-ordered read) and then sorted by log time, stably: the same sequence as the
+    half the time of the time-ordered read) and then sorted by log time, stably: the same sequence as the
     time-ordered read, so the order of equal stamps and which duplicated reference wins are too."""
     from tyre_node.bag.reader import BagReader
 
