@@ -82,3 +82,18 @@ def test_a_fit_that_does_not_converge_writes_nothing_unless_forced(bags, capsys)
                    "--no-report", "-o", out)
     assert code == 3 and "THE FIT DID NOT CONVERGE" in out.read_text()
     assert read_tir(out).fittyp == 61
+
+
+def test_names_the_bags_do_not_excite_keep_the_first_pass_report(bags, capsys):
+    """A step steer does not pin down LMUX (no braking to the peak): pass 2 has nothing to refit, and the
+    JSON must still carry pass 1's stage report (it once came out empty, and `converged` true by default)."""
+    import json
+
+    root, small, _ = bags
+    out = root / "lon.tir"
+    code, _ = _fit(capsys, small, "--params", "LMUX", "--passes", "2", "--no-report", "-o", out)
+    summary = json.loads(out.with_suffix(".json").read_text())
+    statuses = {p["name"]: p["status"] for p in summary["parameters"]}
+    assert code == 0, statuses
+    assert statuses["LMUX"] in ("not excited", "not identified")
+    assert len(summary["stages"]) == 1 and summary["stages"][0]["channels"] == ["Fx"], summary["stages"]

@@ -109,12 +109,14 @@ def fit(data: FitData, mf: MagicFormula, model: WheelModel, chosen: list[FitPara
     stages: list[StageReport] = []
     pass_seconds = []
     for n_pass in range(config.passes):
+        # after the first pass only the values it identified are refitted (the others stay held)
+        active = chosen if not n_pass else [p for p in chosen if results[p.name].fitted]
+        if n_pass and not active:
+            break  # nothing was identified: the first pass's stage reports stand
         started = time.perf_counter()
         if n_pass and values:
             data = with_relaxed(data, replayed(transient_model(model, VariedMF(mf, values)), data.samples)[0])
         stages = []
-        # after the first pass only the values it identified are refitted (the others stay held)
-        active = chosen if not n_pass else [p for p in chosen if results[p.name].fitted]
         for stage_name, params in by_stage(active).items():
             job = _StageJob(_STAGE[stage_name], params, data, mf, model, config, label=f"pass {n_pass + 1}")
             report, fits = job.run(values)
