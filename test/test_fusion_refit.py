@@ -1,7 +1,7 @@
 """Physics first, network second (issue 16; `fusion/refit.py`): the checkpoint carries the refit MF's
 values, the served fusion builds the refit MF from the base tyre and them, and with a zero correction
-the fused force is that refit MF at the slips the node's MF is evaluated at (kinematic, or relaxed with
-`pacejka.transient`), checked against an independently built MagicFormula; the node's per-state path
+the fused force is that refit MF at the relaxed slip angle and the kinematic slip ratio (the relaxed
+one with `pacejka.transient`), checked against an independently built MagicFormula; the node's per-state path
 equals the batch path; a malformed map is refused."""
 from __future__ import annotations
 
@@ -75,7 +75,7 @@ def test_checkpoint_carries_the_refit_and_the_fusion_serves_the_refit_mf(tmp_pat
     op, pacejka, brush, relaxed = _sample(np.random.default_rng(2), 200, tyre)
     fused = fusion.fuse_batch(op, pacejka, brush, relaxed)
     # independent: the refit tyre's MF at the node's slips
-    kappa, alpha = (relaxed[:, 0], relaxed[:, 1]) if transient else (op["kappa"], op["alpha"])
+    kappa, alpha = (relaxed[:, 0] if transient else op["kappa"]), relaxed[:, 1]   # kappa or kappa', alpha'
     r = MagicFormula(tyre.with_overrides(**REFIT)).evaluate(op["Fz"], kappa, alpha, op["gamma"],
                                                             op["phit"], op["Vx"], op["P"], None, op["road_friction"])
     np.testing.assert_allclose(fused, np.stack([r.Fx, r.Fy, r.Mz], axis=1), rtol=1e-9, atol=1e-9)

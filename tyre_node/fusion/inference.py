@@ -174,8 +174,8 @@ class LearnedFusion:
         return out
 
     def mf_forces(self, op: Mapping[str, np.ndarray], pacejka: np.ndarray, relaxed: np.ndarray) -> np.ndarray:
-        """(N, 3) the MF the residual sits on: the refit MF at the node's slips (`refit.refit_forces`), or
-        the base MF's (Fx, Fy, Mz) `pacejka` when the checkpoint carries no refit."""
+        """(N, 3) the MF the residual sits on: the refit MF (`refit.refit_forces`), or the base MF's
+        (Fx, Fy, Mz) `pacejka` when the checkpoint carries no refit."""
         if self._refit_mf is None:
             return _fxfymz(pacejka).reshape(-1, 3)
         from tyre_node.fusion.refit import refit_forces
@@ -290,11 +290,9 @@ class LearnedFusion:
         Fz, mu = float(inp.Fz), float(inp.road_friction)
         if self._refit_point is None:
             pfx, pfy, pmz = base
-        elif self._transient:  # one compiled MF point at the node's slips (`refit.refit_forces` for a batch)
-            pfx, pfy, pmz = self._refit_point(Fz, kappa_relaxed, alpha_relaxed, inp.gamma, inp.phit, inp.Vx, inp.P,
-                                              None, mu)
-        else:
-            pfx, pfy, pmz = self._refit_point(Fz, inp.kappa, inp.alpha, inp.gamma, inp.phit, inp.Vx, inp.P, None, mu)
+        else:  # one compiled MF point at (kappa or kappa', alpha'): `refit.refit_forces` for a batch
+            pfx, pfy, pmz = self._refit_point(Fz, kappa_relaxed if self._transient else inp.kappa, alpha_relaxed,
+                                              inp.gamma, inp.phit, inp.Vx, inp.P, None, mu)
         # Conditional expressions instead of max()/min(): a builtin max costs ~0.3 us here, more than
         # the arithmetic; each is written to return exactly what max/min would (NaN included).
         S = mu * Fz

@@ -9,12 +9,17 @@ because it is the tyre's equations. So `tyre train` first refits the MF on the t
 fit's identifiability rules, which hold unexcited or unidentified names at the base value), and the
 network then learns the residual on top of the refit MF (`docs/FUSION.md`, "Physics first").
 
-The refit MF is evaluated at the slips the node's own MF is evaluated at: the kinematic ones, or the
-relaxed ones with `pacejka.transient: true` (`WheelModel.pacejka_transient`), so the refit is a drop-in
-for the base MF under the network and the relaxation stays the base tyre's. Measured (the suite's
-bags, 2026-12-18): on the scaling plant, the MF at the node's relaxed slips was 3x worse in braking Fx
-than at the kinematic ones (RMSE 289 N against 92 N), the simulator's slip being already the tyre's;
-`tyre fit` fits only near-steady rows, where both agree. The node's `force/pacejka` output stays the
+The refit MF is evaluated at the relaxed slip angle alpha' the node's wheel evaluator carries, and at
+the kinematic slip ratio kappa (the relaxed kappa' too with `pacejka.transient: true`,
+`WheelModel.pacejka_transient`); the relaxation itself stays the base tyre's. Why this pair, measured
+on the suite's bags (2026-12-18): on the scaling plant the MF at the relaxed slips was 3x worse in
+braking Fx than at the kinematic ones (RMSE 289 N against 92 N: a wheel-spin model's slip ratio already
+carries the longitudinal transient), and 2x better in Fy with the dry road left out (191 N against
+424 N: the lateral relaxation is the tyre's own). On the medium suite (all three plants, seed 0) the
+pair (kappa, alpha') against (kappa, alpha) took the pooled fused / best single Fy from 1.26, 1.40,
+1.14, 0.72, 0.70, 0.41 to 0.44, 0.47, 0.40, 0.37, 0.39, 0.40 and the pooled Mz / MF from 0.66-0.88 to
+0.37-0.44 on the scaling plants, Fx within +-0.1 (docs/FUSION.md). `tyre fit` fits only near-steady
+rows, where all agree. The node's `force/pacejka` output stays the
 base .tir: it is the "best single" baseline, and the value the fusion falls back to (unknown road
 friction, unmeasured channels).
 
@@ -67,11 +72,11 @@ def refit_mf(tyre: Any, values: Mapping[str, float], use_mode: int = 111) -> Any
 
 
 def refit_forces(mf: Any, op: Mapping[str, np.ndarray], relaxed: np.ndarray, transient: bool) -> np.ndarray:
-    """(N, 3) Fx, Fy, Mz of the refit MF at the relaxed slips (`transient`) or the kinematic ones (the
-    batch path; the node's per-state path is `inference.LearnedFusion._features`, the same inputs
-    through the compiled point kernel)."""
+    """(N, 3) Fx, Fy, Mz of the refit MF at the relaxed slip angle and the kinematic slip ratio (the
+    relaxed one if `transient`), module docstring (the batch path; the node's per-state path is
+    `inference.LearnedFusion._features`, the same inputs through the compiled point kernel)."""
     rel = np.asarray(relaxed, float).reshape(-1, 2)
-    kappa, alpha = (rel[:, 0], rel[:, 1]) if transient else (op["kappa"], op["alpha"])
+    kappa, alpha = (rel[:, 0] if transient else op["kappa"]), rel[:, 1]
     r = mf.evaluate(op["Fz"], kappa, alpha, op["gamma"], op["phit"], op["Vx"], op["P"], None,
                     op["road_friction"], outputs=REFIT_OUTPUTS)
     return np.stack([np.asarray(getattr(r, c), float) for c in REFIT_OUTPUTS], axis=1).reshape(-1, 3)

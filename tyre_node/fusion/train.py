@@ -105,8 +105,8 @@ class TrainResult:
 
 def prepare(samples: SampleSet, constants: TyreConstants, mf: Any = None, transient: bool = False) -> Arrays:
     """The arrays the network trains on; with `mf` (the refit MF, `refit.py`) the residual and the MF
-    features are of that MF (at the relaxed slips if `transient`, as the node's `pacejka.transient`),
-    else of the base MF the samples were replayed with."""
+    features are of that MF (`refit.refit_forces`; `transient` is the node's `pacejka.transient`), else
+    of the base MF the samples were replayed with."""
     bru = fxfymz(samples.brush)
     if mf is None:
         pac = fxfymz(samples.pacejka)
