@@ -30,12 +30,13 @@ from tyre_node.demo.main import (
     NODE_FQN,
     DemoError,
     Settings,
-    check_recording,
-    drive_live,
-    recordings,
+    drive_held_out,
+    live_offline_agreement,
+    print_indented,
+    run_tool,
     sha256_of,
     start_node,
-    stop_node,
+    switch_parameters,
 )
 
 FIT_PRESET = "scaling"
@@ -73,37 +74,17 @@ class FitRow:
 def run_fit(children: Any, s: Settings, env: Mapping[str, str], train_bags: Sequence[Path],
             held_out_bags: Sequence[Path]) -> tuple[Path, dict[str, Any]]:
     """`tyre fit` as a child process; (the fitted .tir, its JSON summary)."""
-    from tyre_node.demo.procs import ChildProcess
     fitted = s.out / "fit" / "fitted.tir"
     argv = [sys.executable, "-m", "tyre_node", "fit", *map(str, train_bags), "--val", *map(str, held_out_bags),
             "--profile", str(s.profile), "--params", FIT_PRESET, "-o", str(fitted),
             "--max-samples", str(QUICK_FIT_MAX_SAMPLES if s.quick else FIT_MAX_SAMPLES)]
     if s.quick:
         argv += ["--passes", "1"]
-    print(f"    {' '.join(Path(argv[0]).name if i == 0 else a for i, a in enumerate(argv))}", flush=True)
-    fitter = children.start(ChildProcess("fitter", argv, None, env=env))   # output inherited: tqdm shows
-    code = fitter.wait(timeout=120.0 if s.quick else 240.0)
-    children.stop(fitter)
-    if code != 0 or not fitted.exists():
-        raise DemoError(f"tyre fit failed with exit code {code} (its messages are above)")
+    run_tool(children, "fitter", argv, env, 120.0 if s.quick else 240.0, fitted)
     summary = json.loads(fitted.with_suffix(".json").read_text(encoding="utf-8"))
     profile = fitted.parent / "refit_profile.yaml"
     profile.write_text(REFIT_PROFILE.format(name=profile.name, tir=fitted.name), encoding="utf-8")
     return fitted, summary
-
-
-def switch_to_fitted(monitor: Any, fitted: Path) -> list[tuple[str, Any]]:
-    """SetParameters on the running node, in order, each checked; the changes made."""
-    changes: list[tuple[str, Any]] = [("fusion.method", "pacejka"), ("pacejka.transient", True),
-                                      ("pacejka.tir_file", str(fitted))]
-    results = monitor.set_parameters(changes)
-    for (name, value), result in zip(changes, results, strict=True):
-        if not result.successful:
-            raise DemoError(f"the node refused {name} = {value!r} at run time: {result.reason}")
-    after = monitor.get_parameters([name for name, _ in changes])
-    if after != dict(changes):
-        raise DemoError(f"after the switch the node reports {after}, not {dict(changes)}")
-    return changes
 
 
 def offline_mf_rmse(bags: Sequence[Path], profile: Path, tir: Path | None = None) -> dict[str, float]:
@@ -188,7 +169,9 @@ def stage_fit(children: Any, monitor: Any, s: Settings, env: Mapping[str, str], 
     record_dir = s.out / "bags" / "fit"
     node = start_node(children, monitor, s, "node-fit", record_dir, env,
                       ["diagnostics.rmse_window:=1000000", f"model_dirs:={fitted.parent}"])
-    changes = switch_to_fitted(monitor, fitted)
+    changes: list[tuple[str, Any]] = [("fusion.method", "pacejka"), ("pacejka.transient", True),
+                                      ("pacejka.tir_file", str(fitted))]
+    switch_parameters(monitor, changes)
     sha = sha256_of(fitted)
     print("    switched at run time: " + ", ".join(f"{k} = {v}" for k, v in changes)
           + f" (sha256 {sha[:12]}...; every SetParameters result successful)", flush=True)
@@ -204,17 +187,8 @@ def stage_fit(children: Any, monitor: Any, s: Settings, env: Mapping[str, str], 
         print(f"    /diagnostics confirm: tir = {confirmed['tir']}, tir_sha256 = {sha[:12]}, pacejka_transient",
               flush=True)
 
-    result, final = drive_live(monitor, s, s.held_out_legs, "fit", node, checks=confirm, need_pairs=True)
-    confirm(final)
-    if not confirmed:
-        raise DemoError("no /diagnostics from the node during the refit drive")
-    stop_node(children, monitor, node)
-    bags = recordings(record_dir)
-    check_recording(bags, sum(leg["published"] for leg in result["legs"]))
-    provenance = _provenance(bags[-1])
-    if provenance.get("tir_sha256") != sha:
-        raise DemoError(f"the refit recording names tir_sha256={provenance.get('tir_sha256', '')[:12]}, "
-                        f"not the fitted file {sha[:12]}")
+    result, final, bags = drive_held_out(children, monitor, s, "fit", node, record_dir, confirm, confirmed,
+                                         "refit drive", ("tir_sha256", sha))
     print("    offline replay of the refit recording (base and refit MF at the relaxed slips) ...", flush=True)
     profile = fitted.parent / "refit_profile.yaml"
     refit_offline = offline_mf_rmse(bags[-1:], profile)
@@ -222,11 +196,9 @@ def stage_fit(children: Any, monitor: Any, s: Settings, env: Mapping[str, str], 
     rows = fit_rows(stage6.rows, stage6.final, final, base_transient, refit_offline, summary)
     legs = ", ".join(r["label"] for r in result["schedule"])
     print(f"\n    held-out {legs}, RMSE over all 4 wheels:\n", flush=True)
-    print("\n".join("    " + line for line in rows_text(rows).splitlines()), flush=True)
+    print_indented(rows_text(rows))
     diff = rows[2].rel_diff()
-    agree = math.isfinite(diff) and diff <= LIVE_OFFLINE_TOLERANCE
-    print(f"\n    refit MF live vs offline: largest relative difference {100 * diff:.3f} % "
-          f"({'agree' if agree else 'DISAGREE'} within {100 * LIVE_OFFLINE_TOLERANCE:g} %)", flush=True)
+    agree, verdict = live_offline_agreement(diff, "refit MF live vs offline")
     (s.out / "fit_metrics.json").write_text(json.dumps(
         {"fitted": str(fitted), "values": values, "bags": [str(b) for b in bags],
          "rows": [{"model": r.label, "live": r.live, "offline": r.offline, "tyre_fit": r.fit_table} for r in rows],
@@ -249,15 +221,9 @@ def stage_fit(children: Any, monitor: Any, s: Settings, env: Mapping[str, str], 
         "baseline. The fused row is stage 4's learned fusion on the base MF (a fusion trained on the refit "
         "needs another training run: `tyre train --profile fit/refit_profile.yaml`).", "",
         rows_markdown(rows), "",
-        f"Refit MF live vs offline: largest relative difference {100 * diff:.3f} % "
-        f"({'agree' if agree else '**disagree**'} within {100 * LIVE_OFFLINE_TOLERANCE:g} %).", "",
+        f"Refit MF live vs offline: largest relative difference {verdict}.", "",
         *[f"![{p.stem}](fit/{p.name})" for p in sorted(fitted.parent.glob(f"{fitted.stem}_*.png"))]]))
     if not agree:
         raise DemoError(f"the refit MF's live and offline RMSE differ by {100 * diff:.2f} % "
                         f"(> {100 * LIVE_OFFLINE_TOLERANCE:g} %): the node and the replay disagree")
     return rows
-
-
-def _provenance(bag: Path) -> dict[str, str]:
-    from tyre_node.bag.reader import BagReader
-    return BagReader(bag).provenance

@@ -293,6 +293,69 @@ def sha256_of(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def run_tool(children, name: str, argv: Sequence[str], env, timeout_s: float, output: Path) -> None:
+    """A `tyre` subcommand as a child whose output is inherited (its tqdm bars show); it must exit 0
+    and write `output`."""
+    from tyre_node.demo.procs import ChildProcess
+    print(f"    {' '.join(Path(argv[0]).name if i == 0 else a for i, a in enumerate(argv))}", flush=True)
+    child = children.start(ChildProcess(name, argv, None, env=env))
+    code = child.wait(timeout=timeout_s)
+    children.stop(child)
+    if code != 0:
+        raise DemoError(f"tyre {argv[3]} failed with exit code {code} (its messages are above)")
+    if not output.exists():
+        raise DemoError(f"tyre {argv[3]} exited 0 but wrote no {output}")
+
+
+def switch_parameters(monitor, changes: Sequence[tuple[str, object]]) -> dict:
+    """SetParameters on the running node in order, each result checked, then confirmed by
+    GetParameters; returns what GetParameters reports."""
+    results = monitor.set_parameters(changes)
+    for (name, value), result in zip(changes, results, strict=True):
+        if not result.successful:
+            raise DemoError(f"the node refused {name} = {value!r} at run time: {result.reason}")
+    after = monitor.get_parameters([name for name, _ in changes])
+    if after != dict(changes):
+        raise DemoError(f"after the switch the node reports {after}, not {dict(changes)}")
+    return after
+
+
+def drive_held_out(children, monitor, s: Settings, phase: str, node, record_dir: Path, confirm,
+                   confirmed: dict, what: str, provenance: tuple[str, str]) -> tuple[dict, object, list[Path]]:
+    """The held-out legs on the switched node: `confirm` checks each /diagnostics (and fills
+    `confirmed`) until one shows the switch; then the node is stopped, its recording checked and
+    its provenance must hold `provenance` (key, sha256 of the file switched to).
+    Returns (the driver's summary, the last /diagnostics, the recordings)."""
+    from tyre_node.bag.reader import BagReader
+    result, final = drive_live(monitor, s, s.held_out_legs, phase, node, checks=confirm, need_pairs=True)
+    confirm(final)
+    if not confirmed:
+        raise DemoError(f"no /diagnostics from the node during the {what}")
+    stop_node(children, monitor, node)
+    bags = recordings(record_dir)
+    check_recording(bags, sum(leg["published"] for leg in result["legs"]))
+    key, sha = provenance
+    named = BagReader(bags[-1]).provenance.get(key, "")
+    if named != sha:
+        raise DemoError(f"the {what}'s recording names {key}={named[:12]} in its provenance, not {sha[:12]}")
+    return result, final, bags
+
+
+def live_offline_agreement(diff: float, what: str) -> tuple[bool, str]:
+    """Whether live and offline agree within LIVE_OFFLINE_TOLERANCE, printed; (agree, the verdict
+    for the report)."""
+    agree = math.isfinite(diff) and diff <= LIVE_OFFLINE_TOLERANCE
+
+    def verdict(word: str) -> str:
+        return f"{100 * diff:.3f} % ({word} within {100 * LIVE_OFFLINE_TOLERANCE:g} %)"
+    print(f"\n    {what}: largest relative difference {verdict('agree' if agree else 'DISAGREE')}", flush=True)
+    return agree, verdict("agree" if agree else "**disagree**")
+
+
+def print_indented(text: str) -> None:
+    print("\n".join("    " + line for line in text.splitlines()), flush=True)
+
+
 # ------------------------------------------------------------------------------------------ stages
 def stage_record(children, monitor, s: Settings, env, report) -> tuple[list[Path], dict]:
     from tyre_node.demo.report import legs_markdown, plot_live_error
@@ -322,18 +385,10 @@ def stage_record(children, monitor, s: Settings, env, report) -> tuple[list[Path
 
 
 def stage_train(children, s: Settings, env, bags: Sequence[Path], report) -> Path:
-    from tyre_node.demo.procs import ChildProcess
     checkpoint = s.out / "fusion" / "demo_fusion.safetensors"
     argv = [sys.executable, "-m", "tyre_node", "train", *map(str, bags), "-o", str(checkpoint),
             "--profile", str(s.profile), "--epochs", str(s.epochs)]
-    print(f"    {' '.join(Path(argv[0]).name if i == 0 else a for i, a in enumerate(argv))}", flush=True)
-    trainer = children.start(ChildProcess("trainer", argv, None, env=env))  # output inherited: tqdm shows
-    code = trainer.wait(timeout=120.0 if s.quick else 420.0)
-    children.stop(trainer)
-    if code != 0:
-        raise DemoError(f"tyre train failed with exit code {code} (its messages are above)")
-    if not checkpoint.exists():
-        raise DemoError(f"tyre train exited 0 but wrote no {checkpoint}")
+    run_tool(children, "trainer", argv, env, 120.0 if s.quick else 420.0, checkpoint)
     info = json.loads(checkpoint.with_suffix(".json").read_text(encoding="utf-8"))
     figures = sorted(checkpoint.parent.glob("*.png"))
     report.add("Stage 4: training the fusion network", "\n".join([
@@ -357,13 +412,7 @@ def stage_deploy(children, monitor, s: Settings, env, checkpoint: Path, report):
     print(f"    node serves fused = {before['fusion.method']} (checkpoint {before['fusion.checkpoint'] or 'none'}); "
           "SetParameters "
           + ", ".join(f"{k} = {v}" for k, v in changes), flush=True)
-    results = monitor.set_parameters(changes)
-    for (name, value), result in zip(changes, results, strict=True):
-        if not result.successful:
-            raise DemoError(f"the node refused {name} = {value!r} at run time: {result.reason}")
-    after = monitor.get_parameters(["fusion.method", "fusion.checkpoint"])
-    if after != dict(changes):
-        raise DemoError(f"after the switch the node reports {after}, not {dict(changes)}")
+    after = switch_parameters(monitor, changes)
     sha = sha256_of(checkpoint)
     print(f"    switched at run time: fusion.method = learned, checkpoint sha256 {sha[:12]}... "
           "(both SetParameters results successful)", flush=True)
@@ -385,7 +434,6 @@ class HeldOut:
 
 
 def stage_evaluate(children, monitor, s: Settings, env, node, checkpoint: Path, sha: str, report) -> HeldOut:
-    from tyre_node.bag.reader import BagReader
     from tyre_node.demo.report import (
         comparison_markdown,
         comparison_rows,
@@ -410,31 +458,18 @@ def stage_evaluate(children, monitor, s: Settings, env, node, checkpoint: Path, 
         confirmed.update(method=method, checkpoint_sha256=ckpt)
         print(f"    /diagnostics confirm: fusion_method = {method}, checkpoint_sha256 = {ckpt}", flush=True)
 
-    result, final = drive_live(monitor, s, s.held_out_legs, "held-out", node, checks=confirm_switch,
-                               need_pairs=True)
-    published = sum(leg["published"] for leg in result["legs"])
-    confirm_switch(final)
-    if not confirmed:
-        raise DemoError("no /diagnostics from the node during the held-out drive")
-    stop_node(children, monitor, node)
-    bags = recordings(record_dir)
-    check_recording(bags, published)
-    provenance = BagReader(bags[-1]).provenance
-    if provenance.get("checkpoint_sha256") != sha:
-        raise DemoError(f"the held-out bag's provenance names checkpoint_sha256="
-                        f"{provenance.get('checkpoint_sha256', '')[:12]}, not the new checkpoint {sha[:12]}")
+    result, final, bags = drive_held_out(children, monitor, s, "held-out", node, record_dir, confirm_switch,
+                                         confirmed, "held-out drive", ("checkpoint_sha256", sha))
     print("    offline evaluation of the held-out bag (trainer replay + metrics) ...", flush=True)
     offline = offline_evaluation(bags, checkpoint, s.profile)
     rows = comparison_rows(final, offline)
     legs = ", ".join(r["label"] for r in result["schedule"])
     print(f"\n    held-out {legs}: RMSE over all 4 wheels, live window {sum(w.window for w in final.wheels.values())} "
           f"pairs, offline {offline.samples} samples\n")
-    print("\n".join("    " + line for line in comparison_text(rows, "learned").splitlines()), flush=True)
+    print_indented(comparison_text(rows, "learned"))
     diff = max_live_offline_diff(rows)
     report.headline = headline(rows, legs)
-    agree = math.isfinite(diff) and diff <= LIVE_OFFLINE_TOLERANCE
-    print(f"\n    live vs offline: largest relative difference {100 * diff:.3f} % "
-          f"({'agree' if agree else 'DISAGREE'} within {100 * LIVE_OFFLINE_TOLERANCE:g} %)", flush=True)
+    agree, verdict = live_offline_agreement(diff, "live vs offline")
     history = monitor.history(since)
     plot = plot_live_error(s.out / "live_error_held_out.png", history,
                            f"Live RMSE on the held-out run ({legs}), fused = learned",
@@ -455,8 +490,7 @@ def stage_evaluate(children, monitor, s: Settings, env, node, checkpoint: Path, 
         "(`tyre_node.fusion.dataset.load_bags`, `fusion.train.baseline_predictions`, `fusion.metrics`). "
         "The node serves only pacejka, brush and the selected fused method live.", "",
         comparison_markdown(rows, "learned"), "",
-        f"Largest live/offline relative difference: {100 * diff:.3f} % "
-        f"({'agree' if agree else '**disagree**'} within {100 * LIVE_OFFLINE_TOLERANCE:g} %).", "",
+        f"Largest live/offline relative difference: {verdict}.", "",
         "Per wheel:", "", per_wheel_markdown(final, offline), "",
         "All offline metrics (trainer's table):", "", offline.table_markdown, "",
         f"![live error, held out]({plot.name})" if plot else ""]))
