@@ -474,22 +474,28 @@ class _StatusPipe:
             self.fd = -1
 
 
-def _read_config(fd: int) -> tuple[WriterConfig, dict[str, str], bytes]:
-    """The first frame (configuration) and whatever bytes followed it in the same reads."""
-    buffer = b""
+def _next_frame(fd: int, pending: bytes) -> tuple[int | None, bytes, bytes]:
+    """(kind, payload, the bytes after) of the next frame of `pending` + `fd`; kind None at EOF."""
     while True:
-        kind, payload, end = frames.first_frame(buffer)
+        kind, payload, end = frames.first_frame(pending)
         if kind is not None:
-            break
+            return kind, payload, pending[end:]
         chunk = os.read(fd, _READ_SIZE)
         if not chunk:
-            raise EOFError("the recorder closed the pipe before sending a configuration")
-        buffer += chunk
+            return None, b"", pending
+        pending += chunk
+
+
+def _read_config(fd: int) -> tuple[WriterConfig, dict[str, str], bytes]:
+    """The first frame (configuration) and whatever bytes followed it in the same reads."""
+    kind, payload, pending = _next_frame(fd, b"")
+    if kind is None:
+        raise EOFError("the recorder closed the pipe before sending a configuration")
     if kind != frames.CONFIG:
         raise ValueError(f"expected a configuration frame, got kind {kind}")
     data = json.loads(payload.decode("utf-8"))
     provenance = {str(k): str(v) for k, v in dict(data["provenance"]).items()}
-    return WriterConfig.from_json(data), provenance, buffer[end:]
+    return WriterConfig.from_json(data), provenance, pending
 
 
 def run(frames_fd: int, status_fd: int) -> int:
@@ -525,15 +531,8 @@ def run(frames_fd: int, status_fd: int) -> int:
 def _collect_attachments(fd: int, pending: bytes, attachments: dict[str, bytes]) -> bytes:
     """Read ATTACHMENT frames until the ATTACHMENTS_END marker; the rest stays pending."""
     while True:
-        kind, payload, end = frames.first_frame(pending)
-        if kind is None:
-            chunk = os.read(fd, _READ_SIZE)
-            if not chunk:
-                return pending
-            pending += chunk
-            continue
-        pending = pending[end:]
-        if kind == frames.ATTACHMENTS_END:
+        kind, payload, pending = _next_frame(fd, pending)
+        if kind is None or kind == frames.ATTACHMENTS_END:
             return pending
         if kind != frames.ATTACHMENT:
             raise ValueError(f"expected an attachment frame, got kind {kind}")
