@@ -84,6 +84,10 @@ class Row:
         live, off = self.live.get(channel, math.nan), self.offline[channel]
         return abs(live - off) / off if math.isfinite(live) and off > 0 else math.nan
 
+    def max_rel_diff(self) -> float:
+        """Largest relative live/offline difference over the channels (NaN when not served live)."""
+        return max((d for d in map(self.rel_diff, CHANNELS) if math.isfinite(d)), default=math.nan)
+
 
 def comparison_rows(live: DiagSample | None, offline: OfflineResult) -> list[Row]:
     rows = []
@@ -105,8 +109,7 @@ def comparison_text(rows: Sequence[Row], fused_label: str) -> str:
     lines = [head, "-" * len(head.splitlines()[0])]
     for r in rows:
         name = f"fused ({fused_label})" if r.model == "fused" else r.model
-        diffs = [r.rel_diff(c) for c in CHANNELS]
-        diff = max((d for d in diffs if math.isfinite(d)), default=math.nan)
+        diff = r.max_rel_diff()
         live = " ".join(f"{_num(r.live[c], 1 if c != 'Mz' else 2):>8}" for c in CHANNELS)
         off = " ".join(f"{_num(r.offline[c], 1 if c != 'Mz' else 2):>8}" for c in CHANNELS)
         note = f"{100 * diff:.2f} %" if math.isfinite(diff) else "not served live"
@@ -119,8 +122,8 @@ def comparison_markdown(rows: Sequence[Row], fused_label: str) -> str:
              "offline Mz [N m] | max rel. diff |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         name = f"fused ({fused_label})" if r.model == "fused" else r.model
-        diffs = [d for d in (r.rel_diff(c) for c in CHANNELS) if math.isfinite(d)]
-        note = f"{100 * max(diffs):.2f} %" if diffs else "not served live"
+        diff = r.max_rel_diff()
+        note = f"{100 * diff:.2f} %" if math.isfinite(diff) else "not served live"
         lines.append(f"| {name} | " + " | ".join(_num(r.live[c], 2) for c in CHANNELS) + " | "
                      + " | ".join(_num(r.offline[c], 2) for c in CHANNELS) + f" | {note} |")
     return "\n".join(lines)
@@ -152,9 +155,8 @@ def headline(rows: Sequence[Row], legs: str) -> str:
 
 def max_live_offline_diff(rows: Sequence[Row]) -> float:
     """Largest relative difference, over the models served live and the three channels."""
-    diffs = [r.rel_diff(c) for r in rows if r.model in LIVE_MODELS for c in CHANNELS]
-    diffs = [d for d in diffs if math.isfinite(d)]
-    return max(diffs) if diffs else math.nan
+    diffs = [r.max_rel_diff() for r in rows if r.model in LIVE_MODELS]
+    return max((d for d in diffs if math.isfinite(d)), default=math.nan)
 
 
 # ------------------------------------------------------------------------------------------ plots
