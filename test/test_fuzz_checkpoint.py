@@ -391,7 +391,17 @@ def test_every_hidden_size_tyre_train_accepts_saves_and_loads(tmp_path):
             raise AssertionError(f"--hidden {','.join(map(str, hidden))}: {exc}") from None
         assert loaded.hidden == hidden
         low_bytes.add(_header_length(path) & 0xFF)
-    assert 0x80 in low_bytes  # the colliding case is among them (e.g. 32,32,32,32)
+    # The colliding case must be among the saves whatever else the header holds: the example
+    # size with a header grown a byte at a time (the refit map's names, which the header carries) walks
+    # its length, padded to 8 by safetensors, over every multiple of 8 in 300 bytes, 0x80 included.
+    for n, k in ((n, k) for n in range(28) for k in range(38)):
+        if 0x80 in low_bytes:
+            break
+        refit = {**{f"N{i}": 1.0 for i in range(n)}, "M" + "X" * k: 1.0}
+        loaded = save_checkpoint(path, _tensors_for((32,) * 4), (32,) * 4, {"seed": 0}, refit=refit)
+        assert loaded.hidden == (32,) * 4
+        low_bytes.add(_header_length(path) & 0xFF)
+    assert 0x80 in low_bytes
 
 
 @pytest.mark.parametrize("low_byte", range(256))
