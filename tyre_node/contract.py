@@ -53,6 +53,9 @@ CHANNEL_FIELDS: dict[str, str] = {
 REQUIRED_CHANNELS: tuple[str, ...] = ("slip_ratio", "slip_angle", "vertical_load")
 # The six components of every WrenchStamped, in message order: force (x, y, z), torque (x, y, z).
 WRENCH_CHANNELS: tuple[str, ...] = ("Fx", "Fy", "Fz", "Mx", "My", "Mz")
+# The channels the estimates differ in, and that the fusion, the fit and the metrics work on: Fz, Mx and
+# My are the Magic Formula's in every estimate.
+FORCE_CHANNELS: tuple[str, ...] = ("Fx", "Fy", "Mz")
 
 # -- message types -----------------------------------------------------------------------------
 STATE_TYPE = "sensor_msgs/msg/JointState"

@@ -21,7 +21,7 @@ from tyre_node.physics.state import FIELD_CHANNELS
 MODELS = (*contract.MODELS, contract.REFERENCE)  # the force columns' models, in column order
 # CSV column (named like the WheelInput field) -> state channel
 STATE_COLUMNS = {column: FIELD_CHANNELS[column] for column in ("kappa", "alpha", "gamma", "Fz", "Vx")}
-FORCE_COLUMNS = tuple(f"{c}_{m}" for m in MODELS for c in ("Fx", "Fy", "Mz"))
+FORCE_COLUMNS = tuple(f"{c}_{m}" for m in MODELS for c in contract.FORCE_CHANNELS)
 COLUMNS = ("stamp", "wheel", *STATE_COLUMNS, *FORCE_COLUMNS)
 # A force arriving this long (log time) after its state is no longer waited for.
 PAIRING_WINDOW_NS = 5_000_000_000

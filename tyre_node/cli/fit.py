@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from tyre_node.cli import UserError
+from tyre_node.contract import FORCE_CHANNELS
 
 HELP = "refit the Magic Formula (scaling factors or coefficients) from recorded bags; writes a .tir"
 
@@ -258,7 +259,7 @@ def _rmse(base: Any, refit: Any, samples: Any, steady: Any) -> dict[str, dict[st
         for rows, suffix in ((steady, ""), (slice(None), " (all rows)")):
             err = pred[rows] - reference[rows]
             out[name + suffix] = {ch: float(np.sqrt(np.mean(err[:, i] ** 2)))
-                                  for i, ch in enumerate(("Fx", "Fy", "Mz"))}
+                                  for i, ch in enumerate(FORCE_CHANNELS)}
     return out
 
 

@@ -52,7 +52,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"),
                         help="auto: CUDA when present, else CPU (default)")
     parser.add_argument("--no-report", action="store_true", help="skip report.md and the PNGs")
-    parser.add_argument("--unmeasured", nargs="+", default=[], choices=("Fx", "Fy", "Mz"), metavar="CH",
+    parser.add_argument("--unmeasured", nargs="+", default=[], choices=contract.FORCE_CHANNELS, metavar="CH",
                         help="reference channels (Fx, Fy, Mz) the bags do not measure: left out of the loss and "
                              "metrics, the fused force is the Magic Formula's for them. A channel that is NaN or "
                              "exactly zero in every training sample is detected and treated so anyway. (The fused "

@@ -20,9 +20,9 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
 from tyre_node import contract
-from tyre_node.contract import MODELS
+from tyre_node.contract import FORCE_CHANNELS, MODELS
 
-CHANNELS: tuple[str, ...] = ("Fx", "Fy", "Mz")
+CHANNELS: tuple[str, ...] = FORCE_CHANNELS
 
 
 @dataclass

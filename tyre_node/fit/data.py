@@ -26,12 +26,13 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from tyre_node.contract import FORCE_CHANNELS
 from tyre_node.fusion.dataset import SampleSet, fxfymz
 from tyre_node.physics.mf import WHEEL_OUTPUTS, MagicFormula
 from tyre_node.physics.tir import TyreProperties
 from tyre_node.physics.wheel import WheelModel, replay
 
-CHANNELS: tuple[str, ...] = ("Fx", "Fy", "Mz")
+CHANNELS: tuple[str, ...] = FORCE_CHANNELS
 BLOCK_SECONDS = 1.0     # the bootstrap's blocks
 CLUSTER_SECONDS = 1.0   # the robust CI's clusters (per bag: all its wheels)
 MIN_SAMPLES = 200

@@ -38,6 +38,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from tyre_node.contract import FORCE_CHANNELS
+
 # The operating-point channels a sample carries, in this order (SI, ISO-W).
 OPERATING_POINT: tuple[str, ...] = ("Fz", "kappa", "alpha", "gamma", "Vx", "P", "phit", "road_friction")
 
@@ -56,7 +58,7 @@ FEATURE_PARITY: dict[str, str] = {
     "kappa_lag_mu": "k", "tan_alpha_lag_mu": "a",
 }
 # The fused outputs and their parity: Fx is odd in kappa, Fy and Mz are odd in the lateral slips.
-OUTPUTS: tuple[str, ...] = ("Fx", "Fy", "Mz")
+OUTPUTS: tuple[str, ...] = FORCE_CHANNELS
 OUTPUT_PARITY: dict[str, str] = {"Fx": "k", "Fy": "a", "Mz": "a"}
 
 # Below this force scale (N) the normalisation would divide by ~0 (unloaded wheel, mu = 0).

@@ -15,7 +15,9 @@ from typing import Mapping
 
 import numpy as np
 
-CHANNELS: tuple[str, ...] = ("Fx", "Fy", "Mz")
+from tyre_node.contract import FORCE_CHANNELS
+
+CHANNELS: tuple[str, ...] = FORCE_CHANNELS
 DISSERTATION_THRESHOLD = 0.05
 DISSERTATION_LABEL = "dissertation accuracy 1-|err|/|actual| (%), only |actual| > 5 % of peak"
 

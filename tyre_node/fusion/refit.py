@@ -35,6 +35,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from tyre_node.contract import FORCE_CHANNELS
 from tyre_node.fusion.dataset import SampleSet
 
 # What `tyre train --refit` fits by default: the scaling factors (recover a plant's factors within 2 %,
@@ -43,7 +44,7 @@ from tyre_node.fusion.dataset import SampleSet
 DEFAULT_REFIT = "scaling"
 REFIT_CHOICES = ("none", "scaling", "pure", "scaling+pure")
 REFIT_SAMPLES = 20_000
-REFIT_OUTPUTS: tuple[str, ...] = ("Fx", "Fy", "Mz")
+REFIT_OUTPUTS: tuple[str, ...] = FORCE_CHANNELS
 
 
 @dataclass
