@@ -73,10 +73,10 @@ def _decoding(path: Path) -> dict[str, float]:
     """Microseconds per message of reading and decoding one bag's states and references, each way
     the replay could: the bag read in log-time order (mcap's indexed merge) or in file order, and
     each type decoded by mcap_ros2 (the bag reader's full decoder), rosbags' `deserialize_cdr` and
-    the direct readers of `tyre_node.ros.cdr` the replay uses."""
+    the direct readers of `tyre_node.cdr` the replay uses."""
     from tyre_node.bag.reader import BagReader
     from tyre_node.bag.schema import typestore
-    from tyre_node.ros.cdr import decode_joint_state, decode_wrench_stamped
+    from tyre_node.cdr import decode_joint_state, decode_wrench_stamped
 
     reader = BagReader(path)
     us: dict[str, float] = {}

@@ -1,4 +1,4 @@
-"""The node's direct WrenchStamped CDR packing (tyre_node/ros/cdr.py) against rclpy's own
+"""The node's direct WrenchStamped CDR packing (tyre_node/cdr.py) against rclpy's own
 typesupport: the bytes deserialize to exactly the values packed, and equal `serialize_message`'s
 output on every byte that serializer defines (it leaves the alignment padding undefined). The
 direct JointState and WrenchStamped readers either defer (None) or read exactly what rclpy reads,
@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
-from tyre_node.ros.cdr import decode_joint_state, decode_wrench_stamped, wrench_stamped_packer
+from tyre_node.cdr import decode_joint_state, decode_wrench_stamped, wrench_stamped_packer
 from tyre_node.ros.node import read_joint_state
 
 VALUES = [(1.5, -2.25, 4000.0, 0.0, -0.0, 1e-300),
@@ -148,7 +148,7 @@ def test_every_single_byte_change_keeps_the_decoders_agreeing(value):
 @given(st.integers(-2**31, 2**31 - 1), st.integers(0, 2**32 - 1), st.lists(ANY_NAME, max_size=10), ANY_NAME,
        st.data())
 def test_packed_states_are_what_rclpy_reads(sec, nanosec, names, frame, draw):
-    from tyre_node.ros.cdr import joint_state_packer
+    from tyre_node.cdr import joint_state_packer
 
     positions = draw.draw(st.lists(st.floats(width=64), min_size=len(names), max_size=len(names)))
     data = joint_state_packer(names, frame)(sec, nanosec, positions)

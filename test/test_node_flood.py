@@ -37,7 +37,7 @@ REQUIRED = list(GOOD)
 FLOOD = """
 import time, rclpy
 from sensor_msgs.msg import JointState
-from tyre_node.ros.cdr import joint_state_packer
+from tyre_node.cdr import joint_state_packer
 from tyre_node.ros.node import reliable_qos
 required = ["slip_ratio", "slip_angle", "vertical_load"]
 huge = joint_state_packer(required + [f"x{k}" for k in range(100_000)])(1, 0, [0.03, 0.02, 4000.0] + [0.0] * 100_000)

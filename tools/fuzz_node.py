@@ -138,8 +138,8 @@ def predict(data: bytes, defaults, limits) -> str:
     (`malformed_cdr`: the node's reader, which test_node_cdr holds to rclpy's typesupport and whose
     names are the bytes received), then `parse_state`. DDS zero-pads every payload to a multiple
     of 4 bytes, so the prediction reads the padded bytes, as the node does."""
+    from tyre_node.cdr import screen_joint_state
     from tyre_node.physics.state import parse_state
-    from tyre_node.ros.cdr import screen_joint_state
     from tyre_node.ros.node import read_joint_state
 
     padded = data + b"\0" * (-len(data) % 4)
@@ -156,7 +156,7 @@ def predict(data: bytes, defaults, limits) -> str:
 def _nul_named(rng: np.random.Generator) -> bytes:
     """A state whose required channel name has a NUL and more bytes after it (`slip_ratio\\0junk`):
     rclpy reads it as the channel, the node must not."""
-    from tyre_node.ros.cdr import joint_state_packer
+    from tyre_node.cdr import joint_state_packer
 
     names = list(REQUIRED)
     which = int(rng.integers(len(names)))

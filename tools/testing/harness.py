@@ -28,9 +28,9 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from tyre_node import contract
+from tyre_node.cdr import joint_state_packer, read_stamp
 from tyre_node.contract import FUSED, MODELS, NODE_NAME, WHEELS
 from tyre_node.demo.procs import ChildProcess
-from tyre_node.ros.cdr import joint_state_packer, read_stamp
 from tyre_node.ros.diagnostics import status_values as diagnostics_values
 from tyre_node.ros.node import reliable_qos
 from tyre_node.ros.remote import ClientNode, RemoteParameters

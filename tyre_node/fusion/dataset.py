@@ -13,7 +13,7 @@ friction, not the road's, and the node serves the Magic Formula for them anyway
 (`inference.friction_fallback`). `keep_unknown_friction` pairs them (the suite scores them so).
 
 The bags are read in file order and sorted by log time here (`_read_streams`), and each message
-is decoded by the node's own direct CDR readers (`tyre_node.ros.cdr`) when it is plain CDR, by the
+is decoded by the node's own direct CDR readers (`tyre_node.cdr`) when it is plain CDR, by the
 bag reader's full decoder (mcap_ros2) otherwise: both give the same values for a plain message
 (test_node_cdr.py). Measured on the same 240 k messages of a bench bag in one run (bench/bench_fit.py,
 load average 5.6 on 2 cores), per message: reading 32 us in log-time order, 18 us in file order;
@@ -38,11 +38,11 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 import numpy as np
 
 from tyre_node import contract
+from tyre_node.cdr import decode_joint_state, decode_wrench_stamped
 from tyre_node.fusion.features import OPERATING_POINT
 from tyre_node.fusion.inference import ROAD_FRICTION_CHANNEL
 from tyre_node.physics.state import ChannelDefaults, InputLimits, parse_state
 from tyre_node.physics.wheel import WheelInput
-from tyre_node.ros.cdr import decode_joint_state, decode_wrench_stamped
 
 
 @dataclass(frozen=True)
@@ -148,7 +148,7 @@ class _Stream:
 
 def _state_fields(reader: Any, m: Any) -> tuple[int, Any, Any] | None:
     """(stamp ns, names, positions) of a JointState message, None if it is not one. Plain CDR goes
-    through the node's own decoder (`ros.cdr.decode_joint_state`: the same values the full decoder
+    through the node's own decoder (`cdr.decode_joint_state`: the same values the full decoder
     gives, at a tenth of its cost), anything else through the bag reader's full decoder."""
     fast = decode_joint_state(m.data)
     if fast is not None:
@@ -162,7 +162,7 @@ def _state_fields(reader: Any, m: Any) -> tuple[int, Any, Any] | None:
 
 def _reference_fields(reader: Any, m: Any) -> tuple[int, tuple[float, ...]] | None:
     """(stamp ns, (Fx, Fy, Fz, Mx, My, Mz)) of a WrenchStamped message, None if it is not one (plain
-    CDR through `ros.cdr.decode_wrench_stamped`, anything else through the full decoder)."""
+    CDR through `cdr.decode_wrench_stamped`, anything else through the full decoder)."""
     fast = decode_wrench_stamped(m.data)
     if fast is not None:
         sec, nanosec, wrench = fast

@@ -6,7 +6,7 @@ Modules:
 - `node`         `TyreNode` and `run_node()` (what `tyre node` runs).
 - `serving`      the serving loop: the wheels' subscriptions on one wait set, drained in batches.
 - `diagnostics`  per-wheel counters, live RMSE against references, the DiagnosticArray.
-- `cdr`          direct CDR decoding / packing of the hot-path messages (checked against rclpy).
-- `harness`      drive a node from outside (child process + client over DDS): tests, bench, demo.
-- `demo_sweep`   the scripted slip sweep used by `tyre demo`.
+- `remote`       another node's parameters (rclpy's AsyncParameterClient).
+The hot-path CDR packing and decoding the node uses is `tyre_node.cdr` (a leaf: the offline replay
+and the simulator use it too).
 """

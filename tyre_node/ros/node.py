@@ -55,6 +55,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from tyre_node import __version__, contract
+from tyre_node.cdr import decode_joint_state, joint_state_names, screen_joint_state, wrench_stamped_packer
 from tyre_node.contract import BRUSH, FUSED, FUSED_STD, NODE_NAME, PACEJKA
 from tyre_node.core.models import ModelBuildError, ModelBundle, ModelInfo, build_bundle
 from tyre_node.core.params import (
@@ -68,7 +69,6 @@ from tyre_node.core.params import (
 from tyre_node.fusion.inference import ROAD_FRICTION_CHANNEL, friction_fallback
 from tyre_node.physics.state import DROP_REASONS, parse_state
 from tyre_node.ros import diagnostics as diag
-from tyre_node.ros.cdr import decode_joint_state, joint_state_names, screen_joint_state, wrench_stamped_packer
 from tyre_node.ros.serving import Batch, HandOverGroup, ServingLoop, take_queued
 
 # Unknown channel names remembered per wheel (each is warned about once while there is room; beyond

@@ -27,8 +27,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from tyre_node.cdr import joint_state_packer, wrench_stamped_packer
 from tyre_node.contract import CLOCK_TOPIC, WHEELS, frame_id, reference_topic, state_topic
-from tyre_node.ros.cdr import joint_state_packer, wrench_stamped_packer
 from tyre_node.sim.integrator import Sample, Simulator
 
 NODE_NAME = "tyre_sim"
@@ -61,7 +61,7 @@ class SimPublisher:
         sec, nanosec = stamp.sec, stamp.nanosec
         self.clock.publish(Clock(clock=stamp))
         for i in range(len(self.wheels)):
-            # packed straight to CDR (tyre_node.ros.cdr): a quarter of the cost of building and
+            # packed straight to CDR (tyre_node.cdr): a quarter of the cost of building and
             # serializing message objects, which matters when the sim shares the CPU with the node
             self.states[i].publish(self._pack_state[i](sec, nanosec, [float(v) for v in sample.states[i]]))
             self.references[i].publish(self._pack_reference[i](sec, nanosec, [float(v) for v in sample.reference[i]]))
