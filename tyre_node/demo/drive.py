@@ -286,8 +286,12 @@ class DriveRun:
 
         self._context = Context()
         rclpy.init(context=self._context, signal_handler_options=SignalHandlerOptions.NO)
-        self._thread = threading.Thread(target=self._run, name="demo-drive", daemon=True)
-        self._thread.start()
+        thread = threading.Thread(target=self._run, name="demo-drive", daemon=True)
+        # A SIGTERM can land inside Thread.start() (the demo's handler raises KeyboardInterrupt there):
+        # `_thread` is set only once it started, so `stop()` never joins a thread that never started
+        # (RuntimeError, exit 1 instead of the interrupted demo's 130); one that did start ends on `_stop`.
+        thread.start()
+        self._thread = thread
         return self
 
     def running(self) -> bool:
