@@ -20,7 +20,7 @@ import pytest
 
 from tyre_node.demo import drive as demo_drive
 from tyre_node.demo import main as demo
-from tyre_node.demo.live import DiagSample, WheelDiag, parse_diagnostics, summary_line
+from tyre_node.demo.live import DiagSample, parse_diagnostics, summary_line
 from tyre_node.demo.procs import ChildFailed, ChildProcess, Children
 
 REPO = Path(__file__).resolve().parents[1]
@@ -71,8 +71,6 @@ def test_schedule_keeps_stamps_unique_and_gaps_longer_than_the_transient_reset()
     for a, b in pairwise(plan):
         assert b.start_s - a.end_s(rate) == pytest.approx(gap, abs=0.5 / rate)
         assert b.start_s * rate == pytest.approx(round(b.start_s * rate), abs=1e-9)
-    total = demo_drive.plan_sim_seconds(legs, rate, gap, 1.5)
-    assert total == pytest.approx(plan[-1].end_s(rate) + 1.5)
 
 
 # ------------------------------------------------------------------------------------------ live view
@@ -105,7 +103,7 @@ def test_parse_diagnostics_and_the_combined_rmse_equal_the_rmse_over_all_pairs()
     sample = parse_diagnostics(_diag_array(errors, windows), "/vehicle/tyre_node", 1.0)
     assert sample is not None and sample.stamp_s == pytest.approx(12.5)
     assert sample.fusion_method == "learned" and set(sample.wheels) == set(windows)
-    assert all(sample.wheels[w].window == n == sample.wheels[w].pairs for w, n in windows.items())
+    assert all(sample.window(w) == n == sample.value(w, "reference_pairs") for w, n in windows.items())
     everything = np.concatenate(list(errors.values()))   # all pairs of all wheels
     for m, model in enumerate(("pacejka", "brush", "fused")):
         for channel, c in (("Fx", 0), ("Fy", 1), ("Mz", 5)):
@@ -116,9 +114,11 @@ def test_parse_diagnostics_and_the_combined_rmse_equal_the_rmse_over_all_pairs()
 
 
 def test_summary_line_shows_speed_lateral_acceleration_and_every_model() -> None:
-    wheels = {w: WheelDiag({m: {"Fx": 10.0 * (i + 1), "Fy": 20.0 * (i + 1), "Mz": 1.0}
-                            for i, m in enumerate(("pacejka", "brush", "fused"))}, 10, 10, 10, 10, 0, 200.0, "linear")
-              for w in ("fl", "fr", "rl", "rr")}
+    from tyre_node.contract import rmse_key
+    values = {rmse_key(m, c): str(scale * (i + 1)) for i, m in enumerate(("pacejka", "brush", "fused"))
+              for c, scale in (("Fx", 10.0), ("Fy", 20.0), ("Mz", 1.0))}
+    values.update(rmse_window="10", input_rate_hz="200.0", dropped="0")
+    wheels = {w: dict(values) for w in ("fl", "fr", "rl", "rr")}
     diag = DiagSample(1.0, 3.0, wheels, {"fusion_method": "linear"})
     line = summary_line(12.0, "train", {"t": 3.0, "leg": 1, "speed": 23.4, "ay": -3.21}, diag, ["a/dry", "b/snow"])
     assert "b/snow" in line and "v= 23.4 m/s" in line and "ay= -3.2 m/s2" in line

@@ -1,29 +1,13 @@
-"""The demo's driver: the embedded simulator running a plan of manoeuvres back to back, on ROS 2.
+"""The demo's driver: the embedded simulator running a plan of manoeuvres back to back on ROS 2, on a
+thread of the demo with a client node of its own (`DriveRun`).
 
-    run = DriveRun([parse_leg("random:dry:30:1"), parse_leg("braking:snow::4")], rate=200.0,
-                   realtime_factor=2.0, namespace="/vehicle").start()
-    ... run.summary (set once the plan is published) ...; run.stop()
-
-A thread of the demo's process with its own rclpy context and one node ("tyre_demo_drive"), one
-set of publishers for the whole plan, so discovery happens once. It publishes exactly what
-`tyre sim` publishes (per wheel
-`wheels/<w>/state` and `wheels/<w>/force/reference` with identical stamps, and `/clock`), plus a
-demo-only record `sim/vehicle` (sensor_msgs/JointState, named record of the body signals, 10 Hz
-wall) that the demo's live summary shows.
-
-Simulation time runs on across the legs: leg k starts `gap` seconds after leg k-1 ended, so every
-stamp in a recording is unique (the trainer pairs states with references by stamp) and the gap
-(longer than the node's `transient.max_gap`) restarts the node's transient slip state where the
-vehicle is reset. After the last leg `/clock` keeps ticking for `tail` simulated seconds (or until
-`stop()`), so the node's /diagnostics (timed on sim time) go on until it has caught up with every
-sample sent.
-
-With `max_lag_s` > 0 the driver never runs more than that many simulated seconds ahead of the node's
-`force/fused` outputs (see `Backpressure`): on a loaded machine the run slows down instead of
-overflowing the node's reliable queues, so the recording stays complete.
-
-The summary (samples published per leg, how late the pacing was) is set as soon as the plan is
-done, before the tail: the demo waits for it, and writes it to its logs.
+It publishes what `tyre sim` publishes (`sim.publisher.SimPublisher`), plus a demo-only record
+`sim/vehicle` (sensor_msgs/JointState, the body signals, 10 Hz wall) for the live summary.
+Simulation time runs on across the legs: leg k starts `GAP_S` after leg k-1 ended, so every stamp of
+a recording is unique (the trainer pairs states with references by stamp), and the gap (longer than
+the node's `transient.max_gap`) restarts the node's transient slip state where the vehicle is reset.
+After the plan `/clock` ticks on until `stop()`, so the node's /diagnostics (on sim time) go on
+until it has caught up with every sample. `summary` is set as soon as the plan is published.
 """
 from __future__ import annotations
 
@@ -35,11 +19,12 @@ from typing import Callable, Sequence
 
 from tyre_node import contract
 
-NODE_NAME = "tyre_demo_drive"
 VEHICLE_TOPIC = "sim/vehicle"
 VEHICLE_PERIOD_S = 0.1   # wall seconds between sim/vehicle records
 PUBLISHER_DEPTH = 1000   # reliable keep-last history: a subscriber may fall this far behind (5 s at 200 Hz)
 TICK_HZ = 50.0           # /clock rate during gaps and the tail
+GAP_S = 1.0              # simulated seconds between legs
+WAIT_S = 30.0            # for the node to subscribe to every wheel's topics
 
 
 @dataclass(frozen=True)
@@ -54,9 +39,6 @@ class Leg:
     def label(self) -> str:
         return f"{self.maneuver}/{self.road}"
 
-    def spec(self) -> str:
-        return f"{self.maneuver}:{self.road}:{'' if self.duration is None else f'{self.duration:g}'}:{self.seed}"
-
 
 def parse_leg(text: str) -> Leg:
     """`MANEUVER:ROAD[:DURATION[:SEED]]`, e.g. `random:dry:30:1` or `braking:snow::4`."""
@@ -70,14 +52,9 @@ def parse_leg(text: str) -> Leg:
     return Leg(parts[0], parts[1], duration, seed)
 
 
-def leg_duration(leg: Leg) -> float:
-    from tyre_node.sim.maneuvers import make_maneuver
-    return make_maneuver(leg.maneuver).default_duration if leg.duration is None else leg.duration
-
-
 @dataclass(frozen=True)
 class Schedule:
-    """Where each leg sits on the simulation time axis."""
+    """Where a leg sits on the simulation time axis."""
     leg: Leg
     start_s: float
     samples: int
@@ -86,20 +63,16 @@ class Schedule:
         return self.start_s + self.samples / rate
 
 
-def schedule(legs: Sequence[Leg], rate: float, gap_s: float) -> list[Schedule]:
+def schedule(legs: Sequence[Leg], rate: float, gap_s: float = GAP_S) -> list[Schedule]:
     """Start time and sample count of each leg; starts are whole multiples of 1/rate."""
+    from tyre_node.sim.maneuvers import make_maneuver
     out, t = [], 0.0
     for leg in legs:
-        n = max(1, int(round(leg_duration(leg) * rate)))
+        duration = make_maneuver(leg.maneuver).default_duration if leg.duration is None else leg.duration
+        n = max(1, int(round(duration * rate)))
         out.append(Schedule(leg, t, n))
         t = round((t + n / rate + gap_s) * rate) / rate
     return out
-
-
-def plan_sim_seconds(legs: Sequence[Leg], rate: float, gap_s: float, tail_s: float) -> float:
-    """Total simulated time of a plan, gaps and tail included (for timeouts and progress)."""
-    plan = schedule(legs, rate, gap_s)
-    return plan[-1].end_s(rate) + tail_s if plan else tail_s
 
 
 class Backpressure:
@@ -154,138 +127,41 @@ class _Pacer:
     """Maps simulation time to wall time by the real-time factor (0: as fast as possible)."""
 
     def __init__(self, factor: float) -> None:
-        self.factor, self.wall0, self.t0 = factor, time.monotonic(), 0.0
+        self.factor, self.wall0 = factor, time.monotonic()
 
     def wait(self, t: float, period: float) -> bool:
         """Sleep until `t` is due; True if it was already late by more than half a period."""
         if self.factor <= 0:
             return False
-        delay = self.wall0 + (t - self.t0) / self.factor - time.monotonic()
+        delay = self.wall0 + t / self.factor - time.monotonic()
         if delay > 0:
             time.sleep(delay)
             return False
         return delay < -0.5 * period / self.factor
 
 
-def _vehicle_record(sample, leg_index: int):
-    from sensor_msgs.msg import JointState
-
-    from tyre_node.sim.integrator import VEHICLE_SIGNALS
-    from tyre_node.sim.publisher import stamp_of
-    msg = JointState()
-    msg.header.stamp = stamp_of(sample.t)
-    msg.header.frame_id = "vehicle"
-    msg.name = ["t", "leg", *VEHICLE_SIGNALS]
-    msg.position = [float(sample.t), float(leg_index), *(float(v) for v in sample.vehicle)]
-    return msg
-
-
-def drive(node, legs: Sequence[Leg], rate: float, realtime_factor: float, gap_s: float, tail_s: float,
-          wait_s: float, running: Callable[[], bool], internal_rate: float = 1000.0,
-          on_plan_done: Callable[[list[LegResult], float], None] | None = None,
-          backpressure: "Backpressure | None" = None) -> list[LegResult]:
-    """Publish the whole plan on `node` (rclpy initialised), call `on_plan_done(results, wall seconds
-    from the first sample)`, then tick
-    /clock for `tail_s` simulated seconds (or until shutdown); returns what each leg published."""
-    from rosgraph_msgs.msg import Clock
-    from sensor_msgs.msg import JointState
-
-    from tyre_node.sim.integrator import Simulator
-    from tyre_node.sim.maneuvers import make_maneuver
-    from tyre_node.sim.publisher import SimPublisher, stamp_of
-
-    log = node.get_logger()
-    plan = schedule(legs, rate, gap_s)
-    sims = [Simulator(make_maneuver(s.leg.maneuver), seed=s.leg.seed, rate=rate, road_name=s.leg.road,
-                      internal_rate=internal_rate, start_time=s.start_s) for s in plan]
-    pub = SimPublisher(node, sims[0].channels, depth=PUBLISHER_DEPTH)
-    vehicle_pub = node.create_publisher(JointState, VEHICLE_TOPIC, 10)
-    if wait_s > 0 and not _wait_for_node(node, pub, wait_s, running):
-        raise RuntimeError(f"the node did not subscribe to every wheel's state and reference topics "
-                           f"within {wait_s:.0f} s (is it up?)")
-    pacer, results, last_vehicle = _Pacer(realtime_factor), [], 0.0
-    for i, (item, sim) in enumerate(zip(plan, sims, strict=True)):
-        result = LegResult(item.leg.label, item.start_s, item.samples, 0, 0)
-        results.append(result)
-        log.info(f"leg {i + 1}/{len(plan)}: {item.leg.label} seed {item.leg.seed}, "
-                               f"{item.samples} samples from t = {item.start_s:.2f} s")
-        if i > 0:  # /clock through the gap, so the node's sim-time timers keep running
-            _tick_range(pub.clock, Clock, stamp_of, pacer, plan[i - 1].end_s(rate), item.start_s, running)
-        for _ in range(item.samples):
-            if not running():
-                return results
-            sample = sim.next_sample()
-            if backpressure is not None:
-                backpressure.wait(sample.t, item.start_s)
-            result.late += pacer.wait(sample.t, 1.0 / rate)
-            pub.publish(sample)
-            result.published += 1
-            now = time.monotonic()
-            if now - last_vehicle >= VEHICLE_PERIOD_S:
-                vehicle_pub.publish(_vehicle_record(sample, i))
-                last_vehicle = now
-    pub.flush(timeout=5.0)
-    if on_plan_done is not None:
-        on_plan_done(results, time.monotonic() - pacer.wall0)
-    end = plan[-1].end_s(rate)
-    _tick_range(pub.clock, Clock, stamp_of, pacer, end, end + tail_s, running)
-    return results
-
-
-def _wait_for_node(node, pub, timeout: float, running: Callable[[], bool]) -> bool:
-    """Every state and reference topic matched by a subscriber (the node); /clock too if the node
-    uses sim time (waited for a second at most: a node on wall time does not subscribe to it)."""
-    deadline = time.monotonic() + timeout
-    publishers = [*pub.states, *pub.references]
-    while any(p.get_subscription_count() == 0 for p in publishers):
-        if time.monotonic() > deadline or not running():
-            return False
-        time.sleep(0.02)
-    clock_deadline = time.monotonic() + 1.0
-    while pub.clock.get_subscription_count() == 0 and time.monotonic() < clock_deadline:
-        time.sleep(0.02)
-    time.sleep(0.2)  # the reverse direction (the node's readers seeing us) settles too
-    return True
-
-
-def _tick_range(clock_pub, Clock, stamp_of, pacer, t_from: float, t_to: float,
-                running: Callable[[], bool]) -> None:
-    n = int(math.floor((t_to - t_from) * TICK_HZ))
-    for k in range(1, n + 1):
-        if not running():
-            return
-        t = t_from + k / TICK_HZ
-        pacer.wait(t, 1.0 / TICK_HZ)
-        clock_pub.publish(Clock(clock=stamp_of(t)))
-
-
 class DriveRun:
-    """The plan driven on a thread of this process (`start()`): its own rclpy context, node and
-    executor thread, so it shares nothing with the demo's monitor. `summary` is set once the plan
-    is published; `stop()` ends the /clock tail (or an unfinished plan) and shuts the context down."""
+    """The plan driven on a thread of this process (`start()`), on a client node in an rclpy context
+    of its own, so it shares nothing with the demo's monitor. `stop()` ends the /clock tail (or an
+    unfinished plan) and shuts the context down. With `max_lag_s` > 0 it waits for the node
+    (`Backpressure`)."""
 
     def __init__(self, legs: Sequence[Leg], rate: float, realtime_factor: float, namespace: str,
-                 gap_s: float = 1.0, tail_s: float = 1.5, wait_s: float = 30.0, max_lag_s: float = 0.0,
-                 internal_rate: float = 1000.0) -> None:
-        if not (rate > 0 and realtime_factor >= 0 and gap_s >= 0 and tail_s >= 0):
-            raise ValueError("the rate must be > 0 and the real-time factor, gap and tail >= 0")
-        schedule(legs, rate, gap_s)  # ValueError / KeyError for a bad leg, before ROS starts
-        self.legs, self.rate, self.realtime_factor = list(legs), rate, realtime_factor
-        self.namespace, self.gap_s, self.tail_s, self.wait_s = namespace, gap_s, tail_s, wait_s
-        self.max_lag_s, self.internal_rate = max_lag_s, internal_rate
+                 max_lag_s: float = 0.0) -> None:
+        if not (rate > 0 and realtime_factor >= 0):
+            raise ValueError("the rate must be > 0 and the real-time factor >= 0")
+        self.plan = schedule(legs, rate)  # ValueError / KeyError for a bad leg, before ROS starts
+        self.rate, self.realtime_factor, self.namespace, self.max_lag_s = rate, realtime_factor, namespace, max_lag_s
         self.summary: dict | None = None
         self.error: str | None = None
         self._stop = threading.Event()
-        self._context = None
+        self._client = None
         self._thread: threading.Thread | None = None
 
     def start(self) -> "DriveRun":
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.signals import SignalHandlerOptions
-
-        self._context = Context()
-        rclpy.init(context=self._context, signal_handler_options=SignalHandlerOptions.NO)
+        from tyre_node.ros.remote import ClientNode
+        self._client = ClientNode("tyre_demo_drive", namespace=self.namespace)
+        self._client.spin("demo-drive-spin")
         thread = threading.Thread(target=self._run, name="demo-drive", daemon=True)
         # A SIGTERM can land inside Thread.start() (the demo's handler raises KeyboardInterrupt there):
         # `_thread` is set only once it started, so `stop()` never joins a thread that never started
@@ -295,10 +171,7 @@ class DriveRun:
         return self
 
     def running(self) -> bool:
-        return not self._stop.is_set() and self._context is not None and self._context.ok()
-
-    def alive(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
+        return not self._stop.is_set() and self._client is not None and self._client.context.ok()
 
     def check_alive(self) -> None:
         """ChildFailed with the reason if the driver ended before publishing its plan."""
@@ -310,45 +183,74 @@ class DriveRun:
             raise ChildFailed("the simulator driver ended before its plan was published")
 
     def stop(self, timeout: float = 10.0) -> None:
-        import rclpy
-
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=timeout)
-        if self._context is not None:
-            rclpy.try_shutdown(context=self._context)
+        if self._client is not None:
+            self._client.close()
 
     def _run(self) -> None:
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
-
-        node = Node(NODE_NAME, namespace=self.namespace or "/", context=self._context)
-        backpressure = Backpressure(node, "fl", self.max_lag_s, self.running) if self.max_lag_s > 0 else None
-        executor = SingleThreadedExecutor(context=self._context)
-        executor.add_node(node)
-        spinner = threading.Thread(target=_spin, args=(executor,), name="demo-drive-spin", daemon=True)
-        spinner.start()
-
-        def plan_done(results: list[LegResult], wall_s: float) -> None:
-            waited = backpressure.waited_s if backpressure is not None else 0.0
-            complete = len(results) == len(self.legs) and all(r.published == r.samples for r in results)
-            self.summary = {"complete": complete, "rate": self.rate, "realtime_factor": self.realtime_factor,
-                            "max_lag_s": self.max_lag_s, "waited_for_node_s": waited, "wall_s": wall_s,
-                            "legs": [asdict(r) for r in results]}
         try:
-            drive(node, self.legs, self.rate, self.realtime_factor, self.gap_s, self.tail_s, self.wait_s,
-                  self.running, self.internal_rate, on_plan_done=plan_done, backpressure=backpressure)
+            self._drive()
         except Exception as exc:  # noqa: BLE001 - reported by check_alive() in the demo's thread
             if self.running():
                 self.error = f"{type(exc).__name__}: {exc}"
-        finally:
-            executor.shutdown(timeout_sec=1.0)
-            node.destroy_node()
-            spinner.join(timeout=2.0)
 
+    def _drive(self) -> None:
+        from sensor_msgs.msg import JointState
 
-def _spin(executor) -> None:
-    try:
-        executor.spin()
-    except Exception:  # noqa: BLE001, S110 — the context was shut down while spinning
-        pass
+        from tyre_node.sim.integrator import VEHICLE_SIGNALS, Simulator
+        from tyre_node.sim.maneuvers import make_maneuver
+        from tyre_node.sim.publisher import SimPublisher, stamp_of, wait_for_subscribers
+
+        node, rate = self._client.node, self.rate
+        backpressure = Backpressure(node, "fl", self.max_lag_s, self.running) if self.max_lag_s > 0 else None
+        sims = [Simulator(make_maneuver(p.leg.maneuver), seed=p.leg.seed, rate=rate, road_name=p.leg.road,
+                          start_time=p.start_s) for p in self.plan]
+        pub = SimPublisher(node, sims[0].channels, depth=PUBLISHER_DEPTH)
+        vehicle_pub = node.create_publisher(JointState, VEHICLE_TOPIC, 10)
+        deadline = time.monotonic() + WAIT_S
+        while not wait_for_subscribers(node, pub, 0.5):   # in slices: stop() must not wait for it
+            if time.monotonic() > deadline or not self.running():
+                raise RuntimeError(f"the node did not subscribe to every wheel's state topic within {WAIT_S:.0f} s")
+        time.sleep(0.2)  # the reverse direction (the node's readers seeing us) settles too
+        pacer, results, last_vehicle = _Pacer(self.realtime_factor), [], 0.0
+        for i, (item, sim) in enumerate(zip(self.plan, sims, strict=True)):
+            result = LegResult(item.leg.label, item.start_s, item.samples, 0, 0)
+            results.append(result)
+            node.get_logger().info(f"leg {i + 1}/{len(self.plan)}: {item.leg.label} seed {item.leg.seed}, "
+                                   f"{item.samples} samples from t = {item.start_s:.2f} s")
+            if i > 0:  # /clock through the gap, so the node's sim-time timers keep running
+                self._tick(pub, pacer, self.plan[i - 1].end_s(rate), item.start_s)
+            for _ in range(item.samples):
+                if not self.running():
+                    return
+                sample = sim.next_sample()
+                if backpressure is not None:
+                    backpressure.wait(sample.t, item.start_s)
+                result.late += pacer.wait(sample.t, 1.0 / rate)
+                pub.publish(sample)
+                result.published += 1
+                if time.monotonic() - last_vehicle >= VEHICLE_PERIOD_S:
+                    msg = JointState(name=["t", "leg", *VEHICLE_SIGNALS],
+                                     position=[float(sample.t), float(i), *(float(v) for v in sample.vehicle)])
+                    msg.header.stamp, msg.header.frame_id = stamp_of(sample.t), "vehicle"
+                    vehicle_pub.publish(msg)
+                    last_vehicle = time.monotonic()
+        pub.flush(timeout=5.0)
+        self.summary = {"complete": all(r.published == r.samples for r in results), "rate": rate,
+                        "realtime_factor": self.realtime_factor, "max_lag_s": self.max_lag_s,
+                        "waited_for_node_s": backpressure.waited_s if backpressure is not None else 0.0,
+                        "wall_s": time.monotonic() - pacer.wall0, "legs": [asdict(r) for r in results]}
+        self._tick(pub, pacer, self.plan[-1].end_s(rate), math.inf)
+
+    def _tick(self, pub, pacer: _Pacer, t_from: float, t_to: float) -> None:
+        """/clock at TICK_HZ from t_from (exclusive) while before t_to and running."""
+        from rosgraph_msgs.msg import Clock
+
+        from tyre_node.sim.publisher import stamp_of
+        k = 1
+        while self.running() and (t := t_from + k / TICK_HZ) < t_to:
+            pacer.wait(t, 1.0 / TICK_HZ)
+            pub.clock.publish(Clock(clock=stamp_of(t)))
+            k += 1

@@ -1,14 +1,12 @@
-"""The demo's evaluation and report: offline metrics of a bag, the live-vs-offline table, plots, markdown.
+"""The demo's evaluation and report: the offline replay of a bag, the comparison rows, the one table
+printer, the live-error plot and the report folder's README.md.
 
-`offline_evaluation(bags, checkpoint, profile)` is the trainer's evaluation applied to a bag the
-trainer never saw: the bag's states replayed through the node's physics (`tyre_node.fusion.dataset
-.load_bags`, the same code `tyre train` runs), then pacejka, brush, linear, sigmoid and the learned
-fused (`tyre_node.fusion.train.baseline_predictions` with the checkpoint) compared with the
-reference (`tyre_node.fusion.metrics.compare_models`), over all wheels and per wheel.
-
-`comparison_rows(live, offline)` puts the node's live RMSE (its last /diagnostics, whose window
-covers the whole held-out run) next to it. The node only serves pacejka, brush and the selected
-fused method live, so linear and sigmoid have offline numbers only.
+`offline_evaluation` is the trainer's evaluation applied to a bag the trainer never saw: the bag's
+states replayed through the node's physics (`fusion.dataset.load_bags`, the code `tyre train` runs),
+then every model compared with the reference (`fusion.train.baseline_predictions`,
+`fusion.metrics.compare_models`), over all wheels and per wheel. A `Row` sets the node's live RMSE
+(its last /diagnostics) beside it; the node serves only pacejka, brush and the selected fused method
+live, so linear and sigmoid have offline numbers only.
 """
 from __future__ import annotations
 
@@ -24,9 +22,25 @@ from tyre_node.contract import BRUSH, FUSED, MODELS, PACEJKA
 from tyre_node.demo.live import CHANNELS, DiagSample
 
 OFFLINE_MODELS: tuple[str, ...] = (PACEJKA, BRUSH, "linear", "sigmoid", FUSED)
-LIVE_MODELS: tuple[str, ...] = MODELS
 UNITS = {"Fx": "N", "Fy": "N", "Mz": "N m"}
 MODEL_COLOURS = {"pacejka": "tab:blue", "brush": "tab:orange", "fused": "tab:red"}
+
+
+def replay(bags: Sequence[Path], profile: Path, tir: Path | None = None) -> tuple[Any, Any, Any]:
+    """(samples, replay stats, the node's wheel model) of `bags` through the physics the node serves
+    with `profile` (and `tir` in place of its pacejka.tir_file)."""
+    from tyre_node.core.profiles import node_physics
+    from tyre_node.fusion.dataset import load_bags
+
+    model, rules, _tyre, _profile = node_physics(profile, tir)
+    samples, stats, _hashes = load_bags(bags, model, rules)
+    return samples, stats, model
+
+
+def rmse(err: np.ndarray) -> dict[str, float]:
+    """RMSE per channel of (N, 3) Fx, Fy, Mz errors."""
+    return {c: float(np.sqrt(np.mean(np.square(err[:, i])))) if len(err) else math.nan
+            for i, c in enumerate(CHANNELS)}
 
 
 @dataclass
@@ -38,128 +52,117 @@ class OfflineResult:
     samples_by_wheel: dict[str, int]
     metrics: dict[str, Any]
     replay: dict[str, Any]
-    table_markdown: str = ""
+    table_markdown: str
 
 
 def offline_evaluation(bags: Sequence[Path], checkpoint: Path, profile: Path) -> OfflineResult:
-    """Evaluate every model on `bags` with the trainer's replay and metrics (see module docstring)."""
-    from tyre_node.core.profiles import node_physics
-    from tyre_node.fusion.dataset import fxfymz, load_bags
+    """Evaluate every model on `bags` with the trainer's replay and metrics (see the module docstring)."""
+    from tyre_node.fusion.dataset import fxfymz
     from tyre_node.fusion.inference import load_fusion
     from tyre_node.fusion.metrics import as_json, compare_models, metrics_table
     from tyre_node.fusion.train import baseline_predictions
 
-    model, defaults, _tyre, _profile = node_physics(profile)
-    samples, stats, _hashes = load_bags(bags, model, defaults)
+    samples, stats, model = replay(bags, profile)
     predictions = baseline_predictions(samples, load_fusion(checkpoint, model))
     reference = fxfymz(samples.reference)
-    metrics = compare_models(predictions, reference)
-    wheel_of_stream = np.array([name.rsplit("/", 1)[-1] for name in samples.streams])
-    wheel = wheel_of_stream[samples.stream]
-    by_wheel: dict[str, dict[str, dict[str, float]]] = {}
-    counts: dict[str, int] = {}
-    for w in sorted(set(wheel.tolist())):
-        rows = wheel == w
-        counts[w] = int(rows.sum())
-        by_wheel[w] = {m: {c: _rmse(predictions[m][rows, i] - reference[rows, i]) for i, c in enumerate(CHANNELS)}
-                       for m in OFFLINE_MODELS}
+    metrics = compare_models(predictions, reference)   # the models of OFFLINE_MODELS, in that order
+    wheel = np.array([name.rsplit("/", 1)[-1] for name in samples.streams])[samples.stream]
+    wheels = sorted(set(wheel.tolist()))
     return OfflineResult(
-        samples=len(samples),
-        rmse={m: {c: metrics[m][c].rmse for c in CHANNELS} for m in OFFLINE_MODELS},
-        rmse_by_wheel=by_wheel, samples_by_wheel=counts, metrics=as_json(metrics), replay=stats.as_dict(),
-        table_markdown=metrics_table({m: metrics[m] for m in OFFLINE_MODELS}))
-
-
-def _rmse(err: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.square(err)))) if err.size else math.nan
+        samples=len(samples), rmse={m: {c: metrics[m][c].rmse for c in CHANNELS} for m in OFFLINE_MODELS},
+        rmse_by_wheel={w: {m: rmse(predictions[m][wheel == w] - reference[wheel == w]) for m in OFFLINE_MODELS}
+                       for w in wheels},
+        samples_by_wheel={w: int((wheel == w).sum()) for w in wheels},
+        metrics=as_json(metrics), replay=stats.as_dict(), table_markdown=metrics_table(metrics))
 
 
 @dataclass
 class Row:
-    model: str
-    live: dict[str, float]
-    offline: dict[str, float]
+    """One model of a comparison table: RMSE per channel live (the node's /diagnostics, None or NaN
+    when not served live), offline (the replay) and, in stage 7, `tyre fit`'s held-out table."""
+    label: str
+    live: Mapping[str, float] | None
+    offline: Mapping[str, float] | None
+    fit_table: Mapping[str, float] | None = None
 
-    def rel_diff(self, channel: str) -> float:
-        live, off = self.live.get(channel, math.nan), self.offline[channel]
-        return abs(live - off) / off if math.isfinite(live) and off > 0 else math.nan
-
-    def max_rel_diff(self) -> float:
-        """Largest relative live/offline difference over the channels (NaN when not served live)."""
-        return max((d for d in map(self.rel_diff, CHANNELS) if math.isfinite(d)), default=math.nan)
-
-
-def comparison_rows(live: DiagSample | None, offline: OfflineResult) -> list[Row]:
-    rows = []
-    for m in OFFLINE_MODELS:
-        values = ({c: live.combined_rmse(m, c) for c in CHANNELS} if live is not None and m in LIVE_MODELS
-                  else {c: math.nan for c in CHANNELS})
-        rows.append(Row(m, values, offline.rmse[m]))
-    return rows
+    def rel_diff(self) -> float:
+        """Largest relative live/offline difference over the channels (NaN without both)."""
+        if self.live is None or self.offline is None:
+            return math.nan
+        diffs = [abs(self.live[c] - self.offline[c]) / self.offline[c] for c in CHANNELS
+                 if math.isfinite(self.live[c]) and self.offline[c] > 0]
+        return max(diffs, default=math.nan)
 
 
-def _num(value: float, digits: int = 1) -> str:
-    return f"{value:.{digits}f}" if math.isfinite(value) else "n/a"
+def comparison_rows(live: DiagSample, offline: OfflineResult) -> list[Row]:
+    """Stage 6's rows, one per model of `OFFLINE_MODELS` (in that order)."""
+    return [Row("fused (learned)" if m == FUSED else m,
+                {c: live.combined_rmse(m, c) if m in MODELS else math.nan for c in CHANNELS}, offline.rmse[m])
+            for m in OFFLINE_MODELS]
 
 
-def comparison_text(rows: Sequence[Row], fused_label: str) -> str:
-    """Fixed-width table for the terminal."""
-    head = (f"{'model':<18}| {'live (node /diagnostics)':^26} | {'offline (trainer replay)':^26} | max rel. diff\n"
-            f"{'':<18}| {'Fx N':>8} {'Fy N':>8} {'Mz Nm':>8} | {'Fx N':>8} {'Fy N':>8} {'Mz Nm':>8} |")
-    lines = [head, "-" * len(head.splitlines()[0])]
+def table(header: Sequence[str], rows: Sequence[Sequence[str]], markdown: bool = True) -> str:
+    """The demo's one table printer: Markdown for the report, or aligned columns for the terminal
+    (the first column to the left, the others to the right)."""
+    if markdown:
+        return "\n".join(["| " + " | ".join(header) + " |", "|---|" + "---:|" * (len(header) - 1),
+                          *("| " + " | ".join(row) + " |" for row in rows)])
+    widths = [max(map(len, column)) for column in zip(header, *rows, strict=True)]
+
+    def line(cells: Sequence[str]) -> str:
+        padded = (c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths, strict=True)))
+        return "  ".join(padded)
+    return "\n".join([line(header), "-" * len(line(header)), *map(line, rows)])
+
+
+def _num(value: float | None, digits: int, missing: str = "n/a") -> str:
+    return f"{value:.{digits}f}" if value is not None and math.isfinite(value) else missing
+
+
+def _cells(values: Mapping[str, float] | None, digits: int, missing: str) -> list[str]:
+    return [_num(None if values is None else values[c], max(digits, 2) if c == "Mz" else digits, missing)
+            for c in CHANNELS]
+
+
+def rows_table(rows: Sequence[Row], markdown: bool) -> str:
+    """Stage 6's and 7's comparison tables (stage 7's rows have a `tyre fit` column)."""
+    digits, missing = (2, "n/a") if markdown else (1, "n/a")
+    columns = [("live", "live"), ("offline", "offline")]
+    if any(r.fit_table is not None for r in rows):
+        columns.append(("fit_table", "tyre fit"))
+        missing = "-"
+    header = ["model", *(f"{name} {c} [{UNITS[c]}]" for _, name in columns for c in CHANNELS), "live/offline"]
+    body = []
     for r in rows:
-        name = f"fused ({fused_label})" if r.model == "fused" else r.model
-        diff = r.max_rel_diff()
-        live = " ".join(f"{_num(r.live[c], 1 if c != 'Mz' else 2):>8}" for c in CHANNELS)
-        off = " ".join(f"{_num(r.offline[c], 1 if c != 'Mz' else 2):>8}" for c in CHANNELS)
-        note = f"{100 * diff:.2f} %" if math.isfinite(diff) else "not served live"
-        lines.append(f"{name:<18}| {live} | {off} | {note}")
-    return "\n".join(lines)
+        diff = r.rel_diff()
+        note = f"{100 * diff:.3f} %" if math.isfinite(diff) else ("not served live" if r.live is not None else "-")
+        body.append([r.label, *(cell for attr, _ in columns for cell in _cells(getattr(r, attr), digits, missing)),
+                     note])
+    return table(header, body, markdown)
 
 
-def comparison_markdown(rows: Sequence[Row], fused_label: str) -> str:
-    lines = ["| model | live Fx [N] | live Fy [N] | live Mz [N m] | offline Fx [N] | offline Fy [N] | "
-             "offline Mz [N m] | max rel. diff |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
-    for r in rows:
-        name = f"fused ({fused_label})" if r.model == "fused" else r.model
-        diff = r.max_rel_diff()
-        note = f"{100 * diff:.2f} %" if math.isfinite(diff) else "not served live"
-        lines.append(f"| {name} | " + " | ".join(_num(r.live[c], 2) for c in CHANNELS) + " | "
-                     + " | ".join(_num(r.offline[c], 2) for c in CHANNELS) + f" | {note} |")
-    return "\n".join(lines)
-
-
-def per_wheel_markdown(live: DiagSample | None, offline: OfflineResult) -> str:
-    lines = ["| wheel | model | live pairs | offline samples | live Fx / Fy / Mz | offline Fx / Fy / Mz |",
-             "|---|---|---:|---:|---|---|"]
+def per_wheel_markdown(live: DiagSample, offline: OfflineResult) -> str:
+    body = []
     for w, per_model in offline.rmse_by_wheel.items():
-        wd = live.wheels.get(w) if live is not None else None
-        for m in LIVE_MODELS:
-            lv = " / ".join(_num(wd.rmse[m][c], 2) for c in CHANNELS) if wd else "n/a"
-            ov = " / ".join(_num(per_model[m][c], 2) for c in CHANNELS)
-            lines.append(f"| {w} | {m} | {wd.window if wd else 0} | {offline.samples_by_wheel[w]} | {lv} | {ov} |")
-    return "\n".join(lines)
+        for m in MODELS:
+            lv = " / ".join(_num(live.rmse(w, m, c), 2) for c in CHANNELS) if w in live.wheels else "n/a"
+            body.append([w, m, str(live.window(w) if w in live.wheels else 0), str(offline.samples_by_wheel[w]), lv,
+                         " / ".join(_num(per_model[m][c], 2) for c in CHANNELS)])
+    return table(["wheel", "model", "live pairs", "offline samples", "live Fx / Fy / Mz", "offline Fx / Fy / Mz"],
+                 body)
 
 
 def headline(rows: Sequence[Row], legs: str) -> str:
     """One sentence: the learned fusion's held-out RMSE against the best single model and blend."""
-    by = {r.model: r.offline for r in rows}
+    by = {m: r.offline for m, r in zip(OFFLINE_MODELS, rows, strict=True)}
     parts = []
     for c in CHANNELS:
-        best_single = min(by["pacejka"][c], by["brush"][c])
-        best_blend = min(by["linear"][c], by["sigmoid"][c])
-        parts.append(f"{c} {by['fused'][c]:.1f} {UNITS[c]} ({by['fused'][c] / best_single:.2f} x the better of "
-                     f"pacejka/brush, {by['fused'][c] / best_blend:.2f} x the better blend)")
+        fused = by["fused"][c]
+        parts.append(f"{c} {fused:.1f} {UNITS[c]} ({fused / min(by['pacejka'][c], by['brush'][c]):.2f} x the better "
+                     f"of pacejka/brush, {fused / min(by['linear'][c], by['sigmoid'][c]):.2f} x the better blend)")
     return f"**Held out ({legs}), learned fusion RMSE:** " + "; ".join(parts) + "."
 
 
-def max_live_offline_diff(rows: Sequence[Row]) -> float:
-    """Largest relative difference, over the models served live and the three channels."""
-    diffs = [r.max_rel_diff() for r in rows if r.model in LIVE_MODELS]
-    return max((d for d in diffs if math.isfinite(d)), default=math.nan)
-
-
-# ------------------------------------------------------------------------------------------ plots
 def plot_live_error(path: Path, history: Sequence[DiagSample], title: str,
                     legs: Sequence[tuple[str, float, float]] = (), window_note: str = "") -> Path | None:
     """Live 4-wheel RMSE of pacejka, brush, fused over sim time, one panel per channel."""
@@ -173,7 +176,7 @@ def plot_live_error(path: Path, history: Sequence[DiagSample], title: str,
     t = np.array([d.stamp_s for d in points])
     fig, axes = plt.subplots(len(CHANNELS), 1, figsize=(9.0, 7.5), sharex=True)
     for ax, channel in zip(axes, CHANNELS, strict=True):
-        for m in LIVE_MODELS:
+        for m in MODELS:
             label = f"fused ({points[-1].fusion_method})" if m == "fused" else m
             ax.plot(t, [d.combined_rmse(m, channel) for d in points], marker=".", ms=3, lw=1.2,
                     color=MODEL_COLOURS[m], label=label)
@@ -193,7 +196,6 @@ def plot_live_error(path: Path, history: Sequence[DiagSample], title: str,
     return path
 
 
-# ------------------------------------------------------------------------------------------ markdown
 @dataclass
 class ReportData:
     """Everything the report folder's README.md says; filled in stage by stage."""
@@ -205,28 +207,20 @@ class ReportData:
     failed: str = ""
     headline: str = ""
 
-    def add(self, title: str, body: str) -> None:
-        self.sections.append((title, body))
+    def add(self, title: str, *lines: str) -> None:
+        self.sections.append((title, "\n".join(lines)))
 
-
-def write_markdown(data: ReportData) -> Path:
-    lines = ["# tyre_node demo report", "", f"Run started {data.started}; " +
-             ("**FAILED: " + data.failed + "**" if data.failed else "all stages passed") + ".", ""]
-    if data.headline:
-        lines += [data.headline, ""]
-    lines += ["| setting | value |", "|---|---|"]
-    lines += [f"| {k} | {v} |" for k, v in data.settings.items()]
-    lines += ["", "## Wall time per stage", "", "| stage | seconds |", "|---|---:|"]
-    lines += [f"| {k} | {v:.1f} |" for k, v in data.stage_seconds.items()]
-    lines.append(f"| **total** | **{sum(data.stage_seconds.values()):.1f}** |")
-    for title, body in data.sections:
-        lines += ["", f"## {title}", "", body]
-    path = data.out / "README.md"
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
-    return path
-
-
-def legs_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
-    lines = ["| leg | sim start [s] | samples | published | paced late |", "|---|---:|---:|---:|---:|"]
-    lines += [f"| {r['label']} | {r['start_s']:.2f} | {r['samples']} | {r['published']} | {r['late']} |" for r in rows]
-    return "\n".join(lines)
+    def write(self) -> Path:
+        lines = ["# tyre_node demo report", "", f"Run started {self.started}; " +
+                 ("**FAILED: " + self.failed + "**" if self.failed else "all stages passed") + ".", ""]
+        if self.headline:
+            lines += [self.headline, ""]
+        lines += [table(["setting", "value"], [[k, str(v)] for k, v in self.settings.items()]), "",
+                  "## Wall time per stage", "",
+                  table(["stage", "seconds"], [*([k, f"{v:.1f}"] for k, v in self.stage_seconds.items()),
+                                               ["**total**", f"**{sum(self.stage_seconds.values()):.1f}**"]])]
+        for title, body in self.sections:
+            lines += ["", f"## {title}", "", body]
+        path = self.out / "README.md"
+        path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+        return path

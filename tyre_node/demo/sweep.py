@@ -83,15 +83,10 @@ def _rows(wheels, points, received) -> list[dict[str, float | str]]:
 
 
 def format_table(rows: list[dict[str, float | str]], fusion_method: str) -> str:
-    head = (f"{'wheel':>5} {'kappa':>6} {'alpha':>6} {'Fz':>6} | "
-            f"{'pacejka Fx':>10} {'Fy':>7} {'Mz':>6} | {'brush Fx':>8} {'Fy':>7} {'Mz':>6} | "
-            f"{'fused Fx':>8} {'Fy':>7} {'Mz':>6}")
-    lines = [f"node slip sweep (fused = {fusion_method}; alpha in deg, forces N, moments N m)",
-             head, "-" * len(head)]
-    for r in rows:
-        lines.append(
-            f"{r['wheel']:>5} {r['kappa']:6.2f} {r['alpha_deg']:6.1f} {r['Fz']:6.0f} | "
-            f"{r['pacejka_Fx']:10.0f} {r['pacejka_Fy']:7.0f} {r['pacejka_Mz']:6.1f} | "
-            f"{r['brush_Fx']:8.0f} {r['brush_Fy']:7.0f} {r['brush_Mz']:6.1f} | "
-            f"{r['fused_Fx']:8.0f} {r['fused_Fy']:7.0f} {r['fused_Mz']:6.1f}")
-    return "\n".join(lines)
+    from tyre_node.demo.report import table
+    header = ["wheel", "kappa", "alpha", "Fz", *(f"{m} {c}" for m in MODELS for c in ("Fx", "Fy", "Mz"))]
+    body = [[str(r["wheel"]), f"{r['kappa']:.2f}", f"{r['alpha_deg']:.1f}", f"{r['Fz']:.0f}",
+             *(f"{r[f'{m}_{c}']:.{1 if c == 'Mz' else 0}f}" for m in MODELS for c in ("Fx", "Fy", "Mz"))]
+            for r in rows]
+    return (f"node slip sweep (fused = {fusion_method}; alpha in deg, forces N, moments N m)\n"
+            + table(header, body, markdown=False))
