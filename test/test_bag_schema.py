@@ -29,7 +29,9 @@ def _python_class(type_name: str):
 
 def test_msg_defs_holds_every_recorded_type_and_dependency():
     for type_name in RECORDED:
-        needed = [type_name, *schema.all_dependencies(type_name)]
+        text = schema.message_definition(type_name)  # names every dependency once, in "MSG: " lines
+        needed = [type_name, *(schema.normalize_type_name(line[5:]) for line in text.splitlines()
+                               if line.startswith("MSG: "))]
         missing = [t for t in needed if t not in MSG_DEFS]
         assert not missing, f"{type_name} needs {missing} in msg_defs/"
         for t in needed:  # resolved from the repository, not from the share/ fallback
@@ -46,11 +48,9 @@ def test_msg_defs_file_equals_installed_share_file(type_name):
 @pytest.mark.parametrize("type_name", MSG_DEFS)
 def test_fields_match_the_rclpy_message_class(type_name):
     cls = _python_class(type_name)
-    ours = schema.field_names(type_name)
-    theirs = list(cls.get_fields_and_field_types())
-    if not theirs:
-        theirs = ["structure_needs_at_least_one_member"]
-    assert ours == theirs
+    placeholder = "structure_needs_at_least_one_member"  # of an empty struct, on either side or not
+    ours = [n for n, _ in schema.typestore(type_name).fielddefs[type_name][1] if n != placeholder]
+    assert ours == [n for n in cls.get_fields_and_field_types() if n != placeholder]
 
 
 @pytest.mark.parametrize("type_name", MSG_DEFS)

@@ -26,19 +26,21 @@ class FileInfo:
     message_count: int
 
 
-@dataclass(frozen=True)
-class TopicInfo:
+@dataclass
+class TopicSummary:
+    """A topic of a bag: what the reader reports per topic and metadata.yaml lists (QoS as the
+    version-8 text of the channel metadata)."""
     name: str
     type_name: str
-    qos_yaml_v8: str
-    type_hash: str
-    message_count: int
+    count: int = 0
+    offered_qos_profiles: str = ""
+    type_hash: str = ""
 
 
 @dataclass
 class BagMetadata:
     files: list[FileInfo]
-    topics: list[TopicInfo]
+    topics: list[TopicSummary]
     custom_data: dict[str, str] = field(default_factory=dict)
 
 
@@ -55,9 +57,9 @@ def to_dict(meta: BagMetadata) -> dict:
         "message_count": sum(f.message_count for f in meta.files),
         "topics_with_message_count": [
             {"topic_metadata": {"name": t.name, "type": t.type_name, "serialization_format": "cdr",
-                                "offered_qos_profiles": v8_to_v9(t.qos_yaml_v8),
+                                "offered_qos_profiles": v8_to_v9(t.offered_qos_profiles),
                                 "type_description_hash": t.type_hash},
-             "message_count": t.message_count}
+             "message_count": t.count}
             for t in meta.topics],
         # chunk compression is inside MCAP (storage level); rosbag2 reports no file compression
         "compression_format": "",

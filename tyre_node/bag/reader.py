@@ -24,6 +24,7 @@ from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
 
 from tyre_node.bag import metadata_yaml
+from tyre_node.bag.metadata_yaml import TopicSummary
 
 PROVENANCE_RECORD = "tyre_node"
 RECORD_SIZE_LIMIT = 1 << 30  # no single record of ours comes near 1 GiB; refuse absurd lengths
@@ -51,15 +52,6 @@ class BagMessage(NamedTuple):
     def __repr__(self) -> str:
         return (f"BagMessage(topic={self.topic!r}, type_name={self.type_name!r}, log_time_ns={self.log_time_ns}, "
                 f"publish_time_ns={self.publish_time_ns}, {len(self.data)} bytes, msg={self.msg!r})")
-
-
-@dataclass
-class TopicSummary:
-    name: str
-    type_name: str
-    count: int = 0
-    offered_qos_profiles: str = ""
-    type_hash: str = ""
 
 
 @dataclass

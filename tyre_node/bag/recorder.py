@@ -27,6 +27,7 @@ and the provenance attachments (e.g. the .tir text).
 from __future__ import annotations
 
 import collections
+import dataclasses
 import datetime as _dt
 import fcntl
 import functools
@@ -49,6 +50,7 @@ from tyre_node.bag.writer_process import (  # noqa: F401 - re-exported
     PROFILE,
     PROVENANCE_RECORD,
     STOP_SIGNALS,
+    RecorderConfig,
 )
 
 _IDLE_SLEEP_S = 0.02  # feeder poll period when the queue is empty: the latency to the pipe. Not
@@ -57,36 +59,6 @@ _BATCH_MESSAGES = 4096  # messages per pipe write at most
 _BATCH_BYTES = 1 << 20
 _PIPE_BYTES = 1 << 20  # kernel pipe buffer asked for (Linux default max); messages in it survive a kill -9
 _PACKAGE_ROOT = Path(__file__).resolve().parents[2]
-
-
-@dataclass
-class RecorderConfig:
-    """Where and how to record. Sizes in bytes, times in seconds."""
-
-    directory: Path
-    name: str = "tyre_node"
-    max_bytes: int = 512 * 2**20
-    max_duration_s: float = 3600.0
-    flush_period_s: float = 0.5
-    queue_size: int = 100_000
-    compression: str = "zstd"
-    chunk_size: int | None = None  # default: max_bytes/8 clamped to [16 KiB, 1 MiB]
-
-    def __post_init__(self) -> None:
-        self.directory = Path(self.directory)
-        if self.compression not in COMPRESSION:
-            raise ValueError(f"compression must be one of {sorted(COMPRESSION)}, not {self.compression!r}")
-        if self.max_bytes <= 0 or self.max_duration_s <= 0 or self.flush_period_s <= 0:
-            raise ValueError("max_bytes, max_duration_s and flush_period_s must be positive")
-        if self.queue_size < 1:
-            raise ValueError("queue_size must be at least 1")
-        if not self.name or "/" in self.name:
-            raise ValueError(f"invalid recording name {self.name!r}")
-
-    def effective_chunk_size(self) -> int:
-        if self.chunk_size:
-            return self.chunk_size
-        return int(min(2**20, max(16 * 2**10, self.max_bytes // 8)))
 
 
 @dataclass(frozen=True)
@@ -331,10 +303,7 @@ class Recorder:
         os.close(frames_r)  # the writer's copies only: its end of file is our exit, ours its stop
         os.close(status_w)
         self._frames_fd, self._status_fd = frames_w, status_r
-        config = {"folder": str(self._folder), "name": self.cfg.name, "max_bytes": self.cfg.max_bytes,
-                  "max_duration_s": self.cfg.max_duration_s, "flush_period_s": self.cfg.flush_period_s,
-                  "compression": self.cfg.compression, "chunk_size": self.cfg.effective_chunk_size(),
-                  "provenance": self.provenance}
+        config = {**dataclasses.asdict(self.cfg), "directory": str(self._folder), "provenance": self.provenance}
         preamble = [frames.encode_json(frames.CONFIG, config)]
         preamble += [frames.encode_attachment(name, data) for name, data in self.attachments.items()]
         preamble.append(frames.encode(frames.ATTACHMENTS_END, b""))

@@ -117,7 +117,5 @@ def rebuild_metadata_yaml(folder: Path) -> Path:
     files = [metadata_yaml.FileInfo(r.path.name, r.start_ns or 0,
                                     (r.end_ns or 0) - (r.start_ns or 0), r.messages)
              for r in reader.reports]
-    topics = [metadata_yaml.TopicInfo(t.name, t.type_name, t.offered_qos_profiles, t.type_hash, t.count)
-              for t in reader.topics.values()]
     custom = reader.metadata_records.get(PROVENANCE_RECORD, {})
-    return metadata_yaml.write(folder, metadata_yaml.BagMetadata(files, topics, dict(custom)))
+    return metadata_yaml.write(folder, metadata_yaml.BagMetadata(files, list(reader.topics.values()), dict(custom)))

@@ -132,13 +132,6 @@ def typestore(*type_names: str) -> Typestore:
     return store
 
 
-def field_names(type_name: str) -> list[str]:
-    """The field names of a message type, as rosidl lists them (an empty struct has a placeholder)."""
-    full = normalize_type_name(type_name)
-    names = [name for name, _ in typestore(full).fielddefs[full][1]]
-    return names or ["structure_needs_at_least_one_member"]
-
-
 def direct_dependencies(type_name: str) -> list[str]:
     """Nested types used by the fields, in order of first use, each once."""
     full = normalize_type_name(type_name)
@@ -151,21 +144,6 @@ def direct_dependencies(type_name: str) -> list[str]:
         if element[0] == Nodetype.NAME:
             seen.setdefault(str(element[1]), None)
     return list(seen)
-
-
-def all_dependencies(type_name: str) -> list[str]:
-    """Every type reached from type_name (excluding itself), depth first, each once."""
-    order: list[str] = []
-    root = normalize_type_name(type_name)
-
-    def visit(current: str) -> None:
-        for dep in direct_dependencies(current):
-            if dep != root and dep not in order:
-                order.append(dep)
-                visit(dep)
-
-    visit(root)
-    return order
 
 
 def _short_name(full: str) -> str:

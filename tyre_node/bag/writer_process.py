@@ -50,24 +50,34 @@ _FLUSH_MARGIN = 0.8
 
 
 @dataclass
-class WriterConfig:
-    folder: Path
-    name: str
-    max_bytes: int
-    max_duration_s: float
-    flush_period_s: float
-    compression: str
-    chunk_size: int
+class RecorderConfig:
+    """Where and how to record. Sizes in bytes, times in seconds. The writer process gets it with
+    `directory` set to the recording folder (`Recorder.start()` makes that below `directory`)."""
 
-    @classmethod
-    def from_json(cls, data: dict) -> WriterConfig:
-        cfg = cls(Path(str(data["folder"])), str(data["name"]), int(data["max_bytes"]),
-                  float(data["max_duration_s"]), float(data["flush_period_s"]), str(data["compression"]),
-                  int(data["chunk_size"]))
-        if cfg.compression not in COMPRESSION or cfg.max_bytes <= 0 or cfg.flush_period_s <= 0 \
-                or cfg.max_duration_s <= 0 or cfg.chunk_size <= 0 or not cfg.name or "/" in cfg.name:
-            raise ValueError(f"invalid writer configuration {data!r}")
-        return cfg
+    directory: Path
+    name: str = "tyre_node"
+    max_bytes: int = 512 * 2**20
+    max_duration_s: float = 3600.0
+    flush_period_s: float = 0.5
+    queue_size: int = 100_000
+    compression: str = "zstd"
+    chunk_size: int | None = None  # default: max_bytes/8 clamped to [16 KiB, 1 MiB]
+
+    def __post_init__(self) -> None:
+        self.directory = Path(self.directory)
+        if self.compression not in COMPRESSION:
+            raise ValueError(f"compression must be one of {sorted(COMPRESSION)}, not {self.compression!r}")
+        if min(self.max_bytes, self.max_duration_s, self.flush_period_s, self.chunk_size or 1) <= 0:
+            raise ValueError("max_bytes, max_duration_s, flush_period_s and chunk_size must be positive")
+        if self.queue_size < 1:
+            raise ValueError("queue_size must be at least 1")
+        if not self.name or "/" in self.name:
+            raise ValueError(f"invalid recording name {self.name!r}")
+
+    def effective_chunk_size(self) -> int:
+        if self.chunk_size:
+            return self.chunk_size
+        return int(min(2**20, max(16 * 2**10, self.max_bytes // 8)))
 
 
 _NO_TIME = (2**63, -(2**63))  # (start, end) before the first message: any time replaces them
@@ -152,12 +162,13 @@ def compact_chunk_indexes(writer: Writer) -> bool:
 class OpenFile:
     """One MCAP file being written: its Writer, channel ids and stats."""
 
-    def __init__(self, path: Path, cfg: WriterConfig, provenance: dict[str, str],
+    def __init__(self, path: Path, cfg: RecorderConfig, provenance: dict[str, str],
                  attachments: dict[str, bytes]) -> None:
         self.stats = FileStats(path)
         self.stream = open(path, "xb")
         try:
-            self.writer = Writer(self.stream, chunk_size=cfg.chunk_size, compression=COMPRESSION[cfg.compression])
+            self.writer = Writer(self.stream, chunk_size=cfg.effective_chunk_size(),
+                                 compression=COMPRESSION[cfg.compression])
             compact_chunk_indexes(self.writer)
             self.writer.start(profile=PROFILE, library=f"tyre_node {__version__}, mcap {mcap.__version__}")
             self.writer.add_metadata(PROVENANCE_RECORD, provenance)
@@ -237,7 +248,7 @@ class OpenFile:
 class Session:
     """The recording: files in one folder, rotation, the error state and its automatic retry."""
 
-    def __init__(self, cfg: WriterConfig, provenance: dict[str, str], attachments: dict[str, bytes],
+    def __init__(self, cfg: RecorderConfig, provenance: dict[str, str], attachments: dict[str, bytes],
                  report: Callable[[dict[str, Any]], None]) -> None:
         self.cfg = cfg
         self.provenance = provenance
@@ -303,10 +314,10 @@ class Session:
 
     def open_first(self) -> None:
         try:
-            self.cfg.folder.mkdir(parents=True, exist_ok=True)
+            self.cfg.directory.mkdir(parents=True, exist_ok=True)
             self._open_next_file()
         except Exception as exc:  # noqa: BLE001 — an unwritable folder pauses the recording, says why
-            self._fail(exc, self.cfg.folder)
+            self._fail(exc, self.cfg.directory)
         self.send_status()
 
     def close(self) -> None:
@@ -317,11 +328,11 @@ class Session:
             self.state = "stopped"
         if self.cut:
             self._repair_cut()
-        if self.finished and self.cfg.folder.is_dir():
+        if self.finished and self.cfg.directory.is_dir():
             try:
-                metadata_yaml.write(self.cfg.folder, self._bag_metadata())
+                metadata_yaml.write(self.cfg.directory, self._bag_metadata())
             except OSError as exc:
-                self._fail(exc, self.cfg.folder / metadata_yaml.FILE_NAME)
+                self._fail(exc, self.cfg.directory / metadata_yaml.FILE_NAME)
         self.send_status()
 
     def send_status(self) -> None:
@@ -350,7 +361,7 @@ class Session:
         self._open_next_file()
 
     def _open_next_file(self) -> None:
-        path = self.cfg.folder / f"{self.cfg.name}_{len(self.finished)}.mcap"
+        path = self.cfg.directory / f"{self.cfg.name}_{len(self.finished)}.mcap"
         opened = OpenFile(path, self.cfg, self.provenance, self.attachments)
         try:
             for topic in self.topics.values():
@@ -380,7 +391,7 @@ class Session:
     def _fail(self, exc: BaseException, where: Path | None = None) -> None:
         broken, self.file = self.file, None
         if where is None:
-            where = broken.stats.path if broken is not None else self.cfg.folder
+            where = broken.stats.path if broken is not None else self.cfg.directory
         reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
         self.error = (f"cannot write {where}: {reason} (recording paused, retried every "
                       f"{self.cfg.flush_period_s:g} s; messages meanwhile are dropped)")
@@ -429,7 +440,7 @@ class Session:
 
     def _retry(self) -> None:
         try:
-            self.cfg.folder.mkdir(parents=True, exist_ok=True)
+            self.cfg.directory.mkdir(parents=True, exist_ok=True)
             self._open_next_file()
         except Exception:  # noqa: BLE001 - still no space: try again next period
             return
@@ -451,7 +462,7 @@ class Session:
             seen.setdefault(topic.name, topic)
         return metadata_yaml.BagMetadata(
             files=files,
-            topics=[metadata_yaml.TopicInfo(t.name, t.type_name, t.qos_yaml, t.type_hash, counts[t.name])
+            topics=[metadata_yaml.TopicSummary(t.name, t.type_name, counts[t.name], t.qos_yaml, t.type_hash)
                     for t in seen.values()],
             custom_data=dict(self.provenance))
 
@@ -486,7 +497,7 @@ def _next_frame(fd: int, pending: bytes) -> tuple[int | None, bytes, bytes]:
         pending += chunk
 
 
-def _read_config(fd: int) -> tuple[WriterConfig, dict[str, str], bytes]:
+def _read_config(fd: int) -> tuple[RecorderConfig, dict[str, str], bytes]:
     """The first frame (configuration) and whatever bytes followed it in the same reads."""
     kind, payload, pending = _next_frame(fd, b"")
     if kind is None:
@@ -494,8 +505,8 @@ def _read_config(fd: int) -> tuple[WriterConfig, dict[str, str], bytes]:
     if kind != frames.CONFIG:
         raise ValueError(f"expected a configuration frame, got kind {kind}")
     data = json.loads(payload.decode("utf-8"))
-    provenance = {str(k): str(v) for k, v in dict(data["provenance"]).items()}
-    return WriterConfig.from_json(data), provenance, pending
+    provenance = {str(k): str(v) for k, v in dict(data.pop("provenance")).items()}
+    return RecorderConfig(**data), provenance, pending
 
 
 def run(frames_fd: int, status_fd: int) -> int:
