@@ -87,14 +87,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
-def run(args: argparse.Namespace) -> int:
-    try:
-        return _run(args)
-    except UserError as err:
-        print(f"tyre fit: error: {err}", file=sys.stderr)
-        return 2
-
-
 def _physics(profile: Path | None, tir: Path | None) -> tuple[Any, Any]:
     """(model, rules) for a worker process (module-level: it must pickle)."""
     from tyre_node.cli.train import node_physics
@@ -121,7 +113,7 @@ def _selection(text: str) -> str | list[str]:
     return [t.strip() for t in text.split(",") if t.strip()] if "," in text or text.upper() == text else text
 
 
-def _run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     from tyre_node import __version__
     from tyre_node.cli.train import node_physics
     from tyre_node.fit import params as fit_params

@@ -1,8 +1,8 @@
 """The `tyre` command: one subcommand per module in this package (the demo's is `tyre_node.demo.main`).
 
-Each subcommand module defines `run(args) -> int` and, when it has them, `add_arguments(parser)` and
-an `EPILOG` (shown verbatim after the options by `--help`). Modules are imported only when their
-subcommand runs.
+Each subcommand module defines `run(args) -> int` (a `UserError` it raises is printed, exit status
+2) and, when it has them, `add_arguments(parser)` and an `EPILOG` (shown verbatim after the options
+by `--help`). Modules are imported only when their subcommand runs.
 """
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import sys
 from typing import Sequence
 
 from tyre_node import __version__
+from tyre_node.cli import UserError
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     # name: (module, one-line help shown before the module is imported)
@@ -60,7 +61,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     args.ros_args = ros_args
-    return int(importlib.import_module(SUBCOMMANDS[args.command][0]).run(args) or 0)
+    try:
+        return int(importlib.import_module(SUBCOMMANDS[args.command][0]).run(args) or 0)
+    except UserError as err:
+        print(f"tyre {args.command}: error: {err}", file=sys.stderr)
+        return 2
 
 
 def node_main() -> int:

@@ -138,11 +138,7 @@ def run(args) -> int:
     if args.list:
         print("\n".join(describe_maneuvers()))
         return 0
-    try:
-        sim, n_samples = _build(args)
-    except UserError as exc:
-        print(f"tyre sim: error: {exc}", file=sys.stderr)
-        return 2
+    sim, n_samples = _build(args)  # a UserError here comes before ROS starts
     if args.list_params:
         for key, value in sim.maneuver.params().items():
             print(f"{key} = {value:g}")

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -105,14 +104,6 @@ def _check_bags(paths: list[Path], what: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        return _run(args)
-    except UserError as err:
-        print(f"tyre train: error: {err}", file=sys.stderr)
-        return 2
-
-
-def _run(args: argparse.Namespace) -> int:
     from tyre_node.bag.reader import BagError
     from tyre_node.fusion.checkpoint import MAX_CHECKPOINT_BYTES, MAX_MEMBERS, CheckpointError, network_bytes
     from tyre_node.fusion.train import TrainConfig, TrainJob, rank, run_training

@@ -156,11 +156,7 @@ class WheelStats:
 
 
 def _kv(key: str, value: object) -> KeyValue:
-    if isinstance(value, float):
-        text = f"{value:.6g}"
-    else:
-        text = str(value)
-    return KeyValue(key=key, value=text)
+    return KeyValue(key=key, value=f"{value:.6g}" if isinstance(value, float) else str(value))
 
 
 def wheel_status(node_name: str, wheel: str, frame_id: str, stats: WheelStats,
@@ -181,9 +177,7 @@ def wheel_status(node_name: str, wheel: str, frame_id: str, stats: WheelStats,
         _kv("limited", stats.limited),
         _kv("stamp_backwards", stats.stamp_backwards),
         _kv("transient_restarts", stats.transient_restarts),
-        _kv("tir", model.tir_name), _kv("tir_sha256", model.tir_sha256[:12]),
-        _kv("use_mode", model.use_mode), _kv("fusion_method", model.fusion_method),
-        _kv("brush_mode", model.brush_mode), _kv("pacejka_transient", model.pacejka_transient),
+        *_model_values(model),
         _kv("references", tracker.references), _kv("reference_pairs", tracker.pairs),
         _kv("references_rejected", stats.references_rejected),
         _kv("references_absurd", stats.references_absurd),
@@ -207,6 +201,13 @@ def wheel_status(node_name: str, wheel: str, frame_id: str, stats: WheelStats,
                             hardware_id=frame_id, values=values)
 
 
+def _model_values(model: ModelInfo) -> list[KeyValue]:
+    """The active models, in the wheel and the node status alike."""
+    return [_kv("tir", model.tir_name), _kv("tir_sha256", model.tir_sha256[:12]),
+            _kv("use_mode", model.use_mode), _kv("fusion_method", model.fusion_method),
+            _kv("brush_mode", model.brush_mode), _kv("pacejka_transient", model.pacejka_transient)]
+
+
 def _rmse_values(rmse: np.ndarray | None) -> Iterable[KeyValue]:
     for m, model in enumerate(MODELS):
         for c, channel in enumerate(WRENCH_CHANNELS):
@@ -218,9 +219,7 @@ def node_status(node_name: str, model: ModelInfo, switches: int, last_switch: st
                 recorder: dict[str, object] | None) -> DiagnosticStatus:
     """The node-wide status: active models, switch history, recorder."""
     values = [
-        _kv("tir", model.tir_name), _kv("tir_sha256", model.tir_sha256[:12]),
-        _kv("use_mode", model.use_mode), _kv("fusion_method", model.fusion_method),
-        _kv("brush_mode", model.brush_mode), _kv("pacejka_transient", model.pacejka_transient),
+        *_model_values(model),
         _kv("checkpoint_sha256", model.checkpoint_sha256[:12]),
         _kv("model_version", model.version), _kv("model_switches", switches),
         _kv("last_switch", last_switch),

@@ -24,6 +24,7 @@ OPENBLAS_NUM_THREADS=1 before numpy is imported, as `tyre node` does (see `cli/n
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import gc
 import json
 import math
@@ -57,7 +58,7 @@ from sensor_msgs.msg import JointState
 from tyre_node import __version__, contract
 from tyre_node.cdr import decode_joint_state, joint_state_names, screen_joint_state, wrench_stamped_packer
 from tyre_node.contract import BRUSH, FUSED, FUSED_STD, NODE_NAME, PACEJKA
-from tyre_node.core.models import ModelBuildError, ModelBundle, ModelInfo, build_bundle
+from tyre_node.core.models import ModelBuildError, ModelBundle, build_bundle
 from tyre_node.core.params import (
     PARAMETERS,
     ConfigError,
@@ -80,10 +81,6 @@ MAX_LOGGED_NAMES = 8  # unknown names quoted in one warning line, each cut to 64
 def reliable_qos(depth: int) -> QoSProfile:
     return QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-
-
-def stamp_to_ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 @dataclass
@@ -320,16 +317,14 @@ class TyreNode(Node):
         publishers, topics = ctx.publishers, ctx.output_topics
         pacejka, brush = e.out.pacejka, e.out.brush
         # fused first: it is the output clients wait for (its latency is the one measured)
-        for model, values in ((FUSED, fused), (PACEJKA, pacejka), (BRUSH, brush)):
+        outputs = [(FUSED, fused), (PACEJKA, pacejka), (BRUSH, brush)]
+        if std is not None:
+            outputs.append((FUSED_STD, std))
+        for model, values in outputs:
             out = pack(e.sec, e.nanosec, values)  # serialized once: published and recorded as is
             publishers[model].publish(out)
             if recorder is not None:
                 recorder.write(topics[model], out, time.time_ns())
-        if std is not None:
-            out = pack(e.sec, e.nanosec, std)
-            publishers[FUSED_STD].publish(out)
-            if recorder is not None:
-                recorder.write(topics[FUSED_STD], out, time.time_ns())
         stats = ctx.stats
         stats.outputs += 1
         if e.out.limited:
@@ -337,28 +332,25 @@ class TyreNode(Node):
         ctx.tracker.add_output(e.stamp_ns, pacejka, brush, fused)
 
     def _handle_references(self, batch: Batch) -> None:
+        recorder, limit = self._recorder, self._bundle.config.limits.max_abs_reference
         for ctx, data in batch:
-            self._handle_reference(ctx, data)
-
-    def _handle_reference(self, ctx: WheelContext, data: bytes) -> None:
-        recorder = self._recorder
-        if recorder is not None:
-            recorder.write(ctx.reference_topic, data, time.time_ns())
-        try:
-            msg = deserialize_message(data, WrenchStamped)
-        except Exception:  # noqa: BLE001 - untrusted bytes
-            ctx.stats.references_rejected += 1
-            return
-        f, t = msg.wrench.force, msg.wrench.torque
-        values = (f.x, f.y, f.z, t.x, t.y, t.z)
-        if not diag.finite6(values):
-            ctx.stats.references_rejected += 1
-            return
-        if max(map(abs, values)) > self._bundle.config.limits.max_abs_reference:
-            ctx.stats.references_rejected += 1  # 1e300 would make the live RMSE inf for a whole window
-            ctx.stats.references_absurd += 1
-            return
-        ctx.tracker.add_reference(stamp_to_ns(msg.header.stamp), values)
+            if recorder is not None:
+                recorder.write(ctx.reference_topic, data, time.time_ns())
+            try:
+                msg = deserialize_message(data, WrenchStamped)
+            except Exception:  # noqa: BLE001 - untrusted bytes
+                ctx.stats.references_rejected += 1
+                continue
+            f, t = msg.wrench.force, msg.wrench.torque
+            values = (f.x, f.y, f.z, t.x, t.y, t.z)
+            if not diag.finite6(values):
+                ctx.stats.references_rejected += 1
+                continue
+            if max(map(abs, values)) > limit:  # 1e300 would make the live RMSE inf for a whole window
+                ctx.stats.references_rejected += 1
+                ctx.stats.references_absurd += 1
+                continue
+            ctx.tracker.add_reference(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, values)
 
     def _drop(self, ctx: WheelContext, reason: str, detail: str, bundle: ModelBundle) -> None:
         ctx.stats.drops[reason] += 1
@@ -464,7 +456,7 @@ class TyreNode(Node):
 
     def _switch_to(self, accepted: _Accepted) -> None:
         old, bundle, cfg = accepted.old, accepted.bundle, accepted.bundle.config
-        model_changed = bundle.info != _same_version(old.info, bundle.version) \
+        model_changed = bundle.info != dataclasses.replace(old.info, version=bundle.version) \
             or bundle.physics is not old.physics or cfg.linear_w != old.config.linear_w \
             or (cfg.sigmoid_s, cfg.sigmoid_c) != (old.config.sigmoid_s, old.config.sigmoid_c)
         self._swap_in(accepted.recorder, bundle)
@@ -588,12 +580,6 @@ def _serving_first():
         yield
     finally:
         sys.setswitchinterval(previous)
-
-
-def _same_version(info: ModelInfo, version: int) -> ModelInfo:
-    """`info` with another version number, to compare two bundles' model descriptions."""
-    from dataclasses import replace
-    return replace(info, version=version)
 
 
 def _recorder_status(recorder) -> dict[str, object]:
