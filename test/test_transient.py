@@ -9,95 +9,91 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tyre_node.physics.transient import SlipRelaxation, decay, linear_scan, relax_point, relax_sequence
+from tyre_node.physics.transient import decay, linear_scan, relax_point, relax_sequence
+
+
+class Wheel:
+    """One wheel's relaxed slips stepped sample by sample with `relax_point`, as `physics.wheel.step`
+    (the node) and the simulator's plant do: a fresh or restarted wheel starts in the steady state
+    of its first input, and the slip angle relaxes as its tangent."""
+
+    def __init__(self) -> None:
+        self.kappa: float | None = None
+        self.tan_alpha = 0.0
+
+    def step(self, kappa: float, alpha: float, Vx: float, dt: float, sigma_kappa: float,
+             sigma_alpha: float) -> tuple[float, float]:
+        if self.kappa is None:
+            self.kappa, self.tan_alpha = kappa, math.tan(alpha)
+        else:
+            self.kappa = relax_point(self.kappa, kappa, Vx, dt, sigma_kappa)
+            self.tan_alpha = relax_point(self.tan_alpha, math.tan(alpha), Vx, dt, sigma_alpha)
+        return self.kappa, math.atan(self.tan_alpha)
 
 
 def test_step_response_has_time_constant_sigma_over_speed() -> None:
     sigma, vx, dt = 0.4, 20.0, 1e-3          # tau = 20 ms
-    relax = SlipRelaxation(1)
-    relax.step(0.0, 0.0, vx, dt, sigma, sigma)          # start steady at zero slip
+    wheel = Wheel()
+    wheel.step(0.0, 0.0, vx, dt, sigma, sigma)          # start steady at zero slip
     kappa_step, alpha_step = 0.05, math.radians(4.0)
     t = np.arange(1, 101) * dt
-    out_k, out_a = [], []
-    for _ in t:
-        k, a = relax.step(kappa_step, alpha_step, vx, dt, sigma, sigma)
-        out_k.append(k[0])
-        out_a.append(a[0])
+    out_k, out_a = np.array([wheel.step(kappa_step, alpha_step, vx, dt, sigma, sigma) for _ in t]).T
     expected = 1.0 - np.exp(-t * vx / sigma)                # closed-form first-order response
-    np.testing.assert_allclose(np.array(out_k), kappa_step * expected, rtol=1e-12)
+    np.testing.assert_allclose(out_k, kappa_step * expected, rtol=1e-12)
     np.testing.assert_allclose(np.tan(out_a), math.tan(alpha_step) * expected, rtol=1e-12)
     # one time constant in: 63.2 % of the step
     tau_index = int(round(sigma / vx / dt)) - 1
     assert out_k[tau_index] / kappa_step == pytest.approx(1 - math.exp(-1), rel=1e-12)
+    # the sequence form gives the same response
+    seq_k, seq_a = relax_sequence(np.r_[0.0, np.full(t.size, kappa_step)], np.r_[0.0, np.full(t.size, alpha_step)],
+                                  vx, dt, sigma, sigma)
+    np.testing.assert_allclose(seq_k[1:], out_k, rtol=1e-12)
+    np.testing.assert_allclose(seq_a[1:], out_a, rtol=1e-12)
 
 
 def test_any_step_size_is_exact_and_stable() -> None:
     """One big step equals many small ones (exact discretisation), even for dt >> tau."""
     for dt_total in (1e-4, 0.02, 5.0):
-        coarse = SlipRelaxation(1)
-        fine = SlipRelaxation(1)
-        for r in (coarse, fine):
-            r.step(0.0, 0.0, 15.0, 0.0, 0.3, 0.5)
-        coarse.step(0.1, 0.1, 15.0, dt_total, 0.3, 0.5)
+        coarse = relax_point(0.0, 0.1, 15.0, dt_total, 0.3)
+        fine = 0.0
         for _ in range(1000):
-            fine.step(0.1, 0.1, 15.0, dt_total / 1000, 0.3, 0.5)
-        np.testing.assert_allclose(coarse.kappa, fine.kappa, rtol=1e-11, atol=1e-15)
-        np.testing.assert_allclose(coarse.tan_alpha, fine.tan_alpha, rtol=1e-11, atol=1e-15)
-        assert 0.0 <= coarse.kappa[0] <= 0.1
+            fine = relax_point(fine, 0.1, 15.0, dt_total / 1000, 0.3)
+        assert coarse == pytest.approx(fine, rel=1e-11, abs=1e-15)
+        assert 0.0 <= coarse <= 0.1
 
 
 def test_steady_state_equals_input() -> None:
-    relax = SlipRelaxation(3)
-    relax.step(0.0, 0.0, 10.0, 0.01, 0.3, 0.3)
-    target_k = np.array([0.1, -0.3, 0.0])
-    target_a = np.radians([5.0, -12.0, 80.0])
-    for _ in range(200):
-        k, a = relax.step(target_k, target_a, 10.0, 0.01, 0.3, 0.3)
-    np.testing.assert_allclose(k, target_k, rtol=1e-13, atol=1e-15)
-    np.testing.assert_allclose(a, target_a, rtol=1e-13)
+    for target_k, target_a in zip([0.1, -0.3, 0.0], np.radians([5.0, -12.0, 80.0]), strict=True):
+        k, a = relax_sequence(np.r_[0.0, np.full(200, target_k)], np.r_[0.0, np.full(200, target_a)],
+                              10.0, 0.01, 0.3, 0.3)
+        assert k[-1] == pytest.approx(target_k, rel=1e-13, abs=1e-15)
+        assert a[-1] == pytest.approx(target_a, rel=1e-13)
 
 
-def test_first_step_starts_steady_and_reset_restarts() -> None:
-    relax = SlipRelaxation(2)
-    k, a = relax.step([0.2, -0.1], [0.1, 0.0], 10.0, 0.01, 0.3, 0.3)
-    np.testing.assert_allclose(k, [0.2, -0.1])
-    np.testing.assert_allclose(a, [0.1, 0.0], rtol=1e-15)
-    k, _ = relax.step([0.0, 0.0], 0.0, 10.0, 0.01, 0.3, 0.3)
-    assert 0.0 < k[0] < 0.2
-    relax.reset(1)
-    k, _ = relax.step([0.0, 0.5], 0.0, 10.0, 0.01, 0.3, 0.3)
-    assert k[1] == 0.5 and 0.0 < k[0] < 0.2
-    relax.reset()
-    k, _ = relax.step([0.7, 0.7], 0.0, 10.0, 0.01, 0.3, 0.3)
-    np.testing.assert_array_equal(k, 0.7)
+def test_first_sample_starts_steady_and_restart_restarts() -> None:
+    kappa, alpha = [0.2, 0.0, 0.5, 0.0], [0.1, 0.0, 0.0, 0.0]
+    k, a = relax_sequence(kappa, alpha, 10.0, 0.01, 0.3, 0.3, restart=[False, False, True, False])
+    assert k[0] == 0.2 and a[0] == pytest.approx(0.1, rel=1e-15)
+    assert 0.0 < k[1] < 0.2
+    assert k[2] == 0.5 and 0.0 < k[3] < 0.5
 
 
 def test_standstill_freezes_state_without_nan() -> None:
-    relax = SlipRelaxation(2)
-    relax.step([0.1, 0.2], [0.05, 0.05], 10.0, 0.01, 0.3, 0.3)
     for dt in (0.0, 0.01, 1e6):
-        k, a = relax.step([0.9, -0.9], [0.5, -0.5], [0.0, -0.0], dt, 0.3, 0.3)
-        np.testing.assert_array_equal(k, [0.1, 0.2])
-        assert np.all(np.isfinite(a))
+        for vx in (0.0, -0.0):
+            assert relax_point(0.1, 0.9, vx, dt, 0.3) == 0.1
     # zero relaxation length: no lag, even at standstill (no 0/0)
-    k, a = relax.step([0.9, -0.9], [0.5, -0.5], 0.0, 0.01, 0.0, 0.0)
-    np.testing.assert_array_equal(k, [0.9, -0.9])
-    np.testing.assert_allclose(a, [0.5, -0.5], rtol=1e-15)
+    assert relax_point(0.1, 0.9, 0.0, 0.01, 0.0) == 0.9
 
 
 def test_reverse_speed_relaxes_with_abs_vx() -> None:
-    fwd, rev = SlipRelaxation(1), SlipRelaxation(1)
-    for r, vx in ((fwd, 12.0), (rev, -12.0)):
-        r.step(0.0, 0.0, vx, 0.01, 0.3, 0.3)
-        r.step(0.1, 0.1, vx, 0.01, 0.3, 0.3)
-    np.testing.assert_array_equal(fwd.kappa, rev.kappa)
+    assert relax_point(0.0, 0.1, 12.0, 0.01, 0.3) == relax_point(0.0, 0.1, -12.0, 0.01, 0.3)
 
 
 def test_negative_dt_is_refused() -> None:
-    with pytest.raises(ValueError, match="time steps"):
-        SlipRelaxation(1).step(0.0, 0.0, 10.0, -0.01, 0.3, 0.3)
-    with pytest.raises(ValueError, match="time steps"):
-        relax_sequence([0.0, 0.1], [0.0, 0.0], 10.0, [0.0, float("nan")], 0.3, 0.3)
+    for dt in (-0.01, float("nan")):
+        with pytest.raises(ValueError, match="time steps"):
+            relax_sequence([0.0, 0.1], [0.0, 0.0], 10.0, [0.0, dt], 0.3, 0.3)
 
 
 def test_decay_limits() -> None:
@@ -119,32 +115,19 @@ def test_sequence_form_equals_step_form(n: int) -> None:
     s = random_series(rng, n)
     restart = rng.random(n) < 0.01
     seq_k, seq_a = relax_sequence(**s, restart=restart)
-    relax = SlipRelaxation(1)
+    wheel = Wheel()
     step_k, step_a = np.empty(n), np.empty(n)
     for i in range(n):
         if restart[i]:
-            relax.reset()
-        k, a = relax.step(s["kappa"][i], s["alpha"][i], s["Vx"][i], s["dt"][i],
-                          s["sigma_kappa"][i], s["sigma_alpha"][i])
-        step_k[i], step_a[i] = k[0], a[0]
+            wheel = Wheel()
+        step_k[i], step_a[i] = wheel.step(s["kappa"][i], s["alpha"][i], s["Vx"][i], s["dt"][i],
+                                          s["sigma_kappa"][i], s["sigma_alpha"][i])
         if n > 5000 and i > 3000:
             break
     m = i + 1
     # same equations; the scan only reorders the multiplications: agreement to rounding
     np.testing.assert_allclose(seq_k[:m], step_k[:m], rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(seq_a[:m], step_a[:m], rtol=1e-12, atol=1e-14)
-
-
-def test_scalar_point_form_equals_step_form() -> None:
-    rng = np.random.default_rng(7)
-    s = random_series(rng, 500)
-    relax = SlipRelaxation(1)
-    state = None
-    for i in range(500):
-        k, _ = relax.step(s["kappa"][i], s["alpha"][i], s["Vx"][i], s["dt"][i], s["sigma_kappa"][i], 0.3)
-        state = s["kappa"][i] if state is None else relax_point(state, s["kappa"][i], s["Vx"][i],
-                                                               s["dt"][i], s["sigma_kappa"][i])
-        assert state == pytest.approx(k[0], rel=1e-14, abs=1e-16)
 
 
 @settings(max_examples=100, deadline=None)

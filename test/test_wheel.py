@@ -11,7 +11,7 @@ import pytest
 from tyre_node.physics.brush import BrushParams, brush_forces, brush_params_from_mf
 from tyre_node.physics.mf import MagicFormula
 from tyre_node.physics.tir import read_tir
-from tyre_node.physics.wheel import WheelInput, WheelModel, WheelState, inputs_as_arrays, replay, step
+from tyre_node.physics.wheel import WheelInput, WheelModel, WheelState, replay, step
 from tyre_node.resources import default_tir_path, package_share, resolve_resource
 
 MS = 1_000_000
@@ -20,6 +20,20 @@ MS = 1_000_000
 @pytest.fixture(scope="module")
 def mf() -> MagicFormula:
     return MagicFormula(read_tir(default_tir_path()), use_mode=111)
+
+
+def inputs_as_arrays(samples: list[WheelInput], model: WheelModel) -> dict[str, np.ndarray]:
+    """Stack WheelInput samples into replay()'s inputs (None Vx / P resolved to the model defaults)."""
+    out: dict[str, np.ndarray] = {}
+    for name in ("Fz", "kappa", "alpha", "gamma", "phit", "road_friction"):
+        out[name] = np.array([getattr(s, name) for s in samples], dtype=float)
+    out["Vx"] = np.array([model.default_vx if s.Vx is None else s.Vx for s in samples], dtype=float)
+    out["P"] = np.array([model.default_pressure if s.P is None else s.P for s in samples], dtype=float)
+    omegas = [s.omega for s in samples]
+    if any(o is not None for o in omegas):
+        # the MF treats omega None and 0 alike (solved from kappa), so a missing one becomes 0
+        out["omega"] = np.array([0.0 if o is None else o for o in omegas], dtype=float)
+    return out
 
 
 def random_samples(rng: np.random.Generator, n: int) -> list[WheelInput]:

@@ -22,9 +22,7 @@ it is returned as an angle, atan(theta'), so that the steady state equals the in
 A fresh or reset wheel starts in the steady state of its first input (x = u): a node started
 mid-run does not invent a transient from zero slip.
 
-Three forms, one set of equations (:func:`decay`, :func:`_relax`):
-- :class:`SlipRelaxation` — vectorised state for many wheels, one step at a time (the tests'
-  many-wheel reference; the node and the simulator step each wheel with :func:`relax_point`);
+Two forms, one set of equations (:func:`decay`, :func:`_relax`):
 - :func:`relax_point` — one state, python floats (the node's and the simulator's per-wheel path);
 - :func:`relax_sequence` — one wheel's whole time series (the trainer), as an exact linear
   scan (blocked Hillis-Steele prefix scan of the affine maps x -> E x + (1 - E) u): O(N log B)
@@ -76,43 +74,6 @@ def _check_dt(dt: ArrayLike) -> None:
         raise ValueError(f"time steps must be finite and >= 0, got {dt!r}")
 
 
-class SlipRelaxation:
-    """Relaxed slip state (kappa', tan alpha') for n wheels, stepped together."""
-
-    def __init__(self, n: int) -> None:
-        if n < 1:
-            raise ValueError(f"need at least one wheel, got n={n}")
-        self.n = n
-        self.kappa = np.zeros(n)
-        self.tan_alpha = np.zeros(n)
-        self.started = np.zeros(n, dtype=bool)
-
-    def reset(self, index: int | np.ndarray | None = None) -> None:
-        """Forget the state of wheel(s) ``index`` (all when None): they restart steady."""
-        if index is None:
-            self.started[:] = False
-        else:
-            self.started[index] = False
-
-    def step(self, kappa: ArrayLike, alpha: ArrayLike, Vx: ArrayLike, dt: ArrayLike,
-             sigma_kappa: ArrayLike, sigma_alpha: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-        """Advance every wheel by dt [s] (scalars broadcast to n) and return (kappa', alpha')."""
-        _check_dt(dt)
-        shape = (self.n,)
-        kappa = np.broadcast_to(np.asarray(kappa, dtype=float), shape)
-        tan_alpha = np.tan(np.broadcast_to(np.asarray(alpha, dtype=float), shape))
-        e_k, r_k = decay(Vx, dt, sigma_kappa)
-        e_a, r_a = decay(Vx, dt, sigma_alpha)
-        fresh = ~self.started
-        # a fresh wheel starts steady: E = 0 makes the step return its input
-        e_k, r_k = np.where(fresh, 0.0, e_k), np.where(fresh, 1.0, r_k)
-        e_a, r_a = np.where(fresh, 0.0, e_a), np.where(fresh, 1.0, r_a)
-        self.kappa = _relax(self.kappa, kappa, e_k, r_k)
-        self.tan_alpha = _relax(self.tan_alpha, tan_alpha, e_a, r_a)
-        self.started[:] = True
-        return self.kappa.copy(), np.arctan(self.tan_alpha)
-
-
 def linear_scan(a: np.ndarray, b: np.ndarray, x0: ArrayLike = 0.0) -> np.ndarray:
     """x_n = a_n x_{n-1} + b_n along the last axis (x_{-1} = x0), exactly, without a python loop.
 
@@ -150,11 +111,11 @@ def linear_scan(a: np.ndarray, b: np.ndarray, x0: ArrayLike = 0.0) -> np.ndarray
 def relax_sequence(kappa: ArrayLike, alpha: ArrayLike, Vx: ArrayLike, dt: ArrayLike,
                    sigma_kappa: ArrayLike, sigma_alpha: ArrayLike,
                    restart: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Relax one wheel's whole time series; equals :class:`SlipRelaxation` stepped sample by sample.
+    """Relax one wheel's whole time series; equals :func:`relax_point` stepped sample by sample.
 
     kappa, alpha, Vx, sigma_*: per sample (or scalars); dt[i]: time from sample i-1 to sample i
     (dt[0] is ignored: the first sample starts steady). restart: optional boolean per sample,
-    True where the state restarts steady at that sample (as after SlipRelaxation.reset).
+    True where the state restarts steady at that sample (as a fresh wheel does).
     Returns (kappa', alpha') per sample.
     """
     kappa = np.atleast_1d(np.asarray(kappa, dtype=float))

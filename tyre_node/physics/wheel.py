@@ -277,17 +277,3 @@ def replay(model: WheelModel, inputs: Mapping[str, Any], stamps_ns: Any) -> Repl
     brush = np.stack([b.Fx, b.Fy, load, zeros, zeros, b.Mz], axis=1)
     return ReplayOutput(pacejka=pacejka, brush=brush, limited=np.broadcast_to(limited, (n,)).copy(),
                         kappa_relaxed=kappa_t, alpha_relaxed=alpha_t, restarted=restarted, mf_result=r)
-
-
-def inputs_as_arrays(samples: list[WheelInput], model: WheelModel) -> dict[str, np.ndarray]:
-    """Stack WheelInput samples into replay()'s inputs (None Vx / P resolved to the model defaults)."""
-    out: dict[str, np.ndarray] = {}
-    for name in ("Fz", "kappa", "alpha", "gamma", "phit", "road_friction"):
-        out[name] = np.array([getattr(s, name) for s in samples], dtype=float)
-    out["Vx"] = np.array([model.default_vx if s.Vx is None else s.Vx for s in samples], dtype=float)
-    out["P"] = np.array([model.default_pressure if s.P is None else s.P for s in samples], dtype=float)
-    omegas = [s.omega for s in samples]
-    if any(o is not None for o in omegas):
-        # the MF treats omega None and 0 alike (solved from kappa), so a missing one becomes 0
-        out["omega"] = np.array([0.0 if o is None else o for o in omegas], dtype=float)
-    return out

@@ -9,7 +9,7 @@ departures from the tyre the node evaluates (`PlantConfig`, all switchable):
    (pneumatic trail), so the real tyre grips a bit more longitudinally, less laterally, and
    has different stiffnesses and aligning moment. A different .tir (`tir_path`) is another knob.
 2. **Transient slip**: first-order relaxation of kappa and tan(alpha) with the MF relaxation
-   lengths sigma_kappa, sigma_alpha (`physics.transient.SlipRelaxation`). The published states
+   lengths sigma_kappa, sigma_alpha (`physics.transient.relax_point`). The published states
    carry the kinematic (unrelaxed) slips, as a vehicle sim would, so a steady-state model
    sees a lag it does not model. Low-speed slip model: sigma_kappa fades to zero below
    `relaxation_fade_speed` V_fade (5 m/s; share 0 up to V_fade/2, a cosine ramp to 1 at V_fade),
@@ -206,7 +206,7 @@ class TyrePlant:
         Arguments are per-wheel sequences. The relaxation is the exact exponential step of
         `physics.transient` (zero-order hold on the newest input) with the relaxation lengths
         of the previous evaluation; a fresh plant starts in the steady state of its first
-        input, as `SlipRelaxation` does.
+        input, as the node's `physics.wheel.step` does.
 
         Low-speed damping: the relaxation-length model is almost undamped at low speed
         (damping ratio ~ |Vx|/(2 sigma omega_n)), so, as MF-Tyre does, a damping term is
