@@ -8,6 +8,10 @@ a recording is unique (the trainer pairs states with references by stamp), and t
 the node's `transient.max_gap`) restarts the node's transient slip state where the vehicle is reset.
 After the plan `/clock` ticks on until `stop()`, so the node's /diagnostics (on sim time) go on
 until it has caught up with every sample. `summary` is set as soon as the plan is published.
+
+A real vehicle sim does not wait for anyone; with `max_lag_s` > 0 this one does, so that on a loaded
+machine the node's reliable queues never overflow and the recording stays complete: before a sample
+of time t goes out, the node's latest `force/fused` stamp must be >= t - max_lag_s.
 """
 from __future__ import annotations
 
@@ -15,7 +19,7 @@ import math
 import threading
 import time
 from dataclasses import asdict, dataclass
-from typing import Callable, Sequence
+from typing import Sequence
 
 from tyre_node import contract
 
@@ -25,6 +29,7 @@ PUBLISHER_DEPTH = 1000   # reliable keep-last history: a subscriber may fall thi
 TICK_HZ = 50.0           # /clock rate during gaps and the tail
 GAP_S = 1.0              # simulated seconds between legs
 WAIT_S = 30.0            # for the node to subscribe to every wheel's topics
+STALL_S = 20.0           # the node's outputs standing still this long (wall) fail the drive
 
 
 @dataclass(frozen=True)
@@ -75,45 +80,6 @@ def schedule(legs: Sequence[Leg], rate: float, gap_s: float = GAP_S) -> list[Sch
     return out
 
 
-class Backpressure:
-    """Keeps the driver at most `max_lag_s` of sim time ahead of the node's outputs.
-
-    A real vehicle sim does not wait for anyone; the demo's driver does, so that on a loaded machine
-    the node's reliable queues never overflow and the recording stays complete: before a sample of
-    time t goes out, the node's latest `wheels/<w>/force/fused` stamp must be >= t - max_lag_s.
-    """
-
-    def __init__(self, node, wheel: str, max_lag_s: float, running: Callable[[], bool],
-                 stall_s: float = 20.0) -> None:
-        from geometry_msgs.msg import WrenchStamped
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-        self.max_lag_s, self.stall_s, self.running = max_lag_s, stall_s, running
-        self.latest_s = -math.inf
-        self.waited_s = 0.0
-        self._sub = node.create_subscription(WrenchStamped, contract.force_topic(wheel, contract.FUSED),
-                                             self._on_output,
-                                             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
-
-    def _on_output(self, msg) -> None:
-        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-        if stamp > self.latest_s:
-            self.latest_s = stamp
-
-    def wait(self, t: float, leg_start_s: float) -> None:
-        """Block until the node's outputs reach t - max_lag_s (nothing is required in a leg's first
-        max_lag_s: the outputs of the previous leg are all older than the gap)."""
-        need = t - self.max_lag_s
-        if need < leg_start_s or self.latest_s >= need:
-            return
-        start = time.monotonic()
-        while self.latest_s < need and self.running():
-            if time.monotonic() - start > self.stall_s:
-                raise RuntimeError(f"the node's outputs stalled at t = {self.latest_s:.3f} s "
-                                   f"(the driver is at t = {t:.3f} s) for {self.stall_s:.0f} s")
-            time.sleep(0.0005)
-        self.waited_s += time.monotonic() - start
-
-
 @dataclass
 class LegResult:
     label: str
@@ -143,8 +109,7 @@ class _Pacer:
 class DriveRun:
     """The plan driven on a thread of this process (`start()`), on a client node in an rclpy context
     of its own, so it shares nothing with the demo's monitor. `stop()` ends the /clock tail (or an
-    unfinished plan) and shuts the context down. With `max_lag_s` > 0 it waits for the node
-    (`Backpressure`)."""
+    unfinished plan) and shuts the context down."""
 
     def __init__(self, legs: Sequence[Leg], rate: float, realtime_factor: float, namespace: str,
                  max_lag_s: float = 0.0) -> None:
@@ -153,6 +118,7 @@ class DriveRun:
         self.plan = schedule(legs, rate)  # ValueError / KeyError for a bad leg, before ROS starts
         self.rate, self.realtime_factor, self.namespace, self.max_lag_s = rate, realtime_factor, namespace, max_lag_s
         self.summary: dict | None = None
+        self.node_s, self.waited_s = -math.inf, 0.0   # the node's latest output stamp; wall s waited for it
         self.error: str | None = None
         self._stop = threading.Event()
         self._client = None
@@ -166,6 +132,7 @@ class DriveRun:
         # A SIGTERM can land inside Thread.start() (the demo's handler raises KeyboardInterrupt there):
         # `_thread` is set only once it started, so `stop()` never joins a thread that never started
         # (RuntimeError, exit 1 instead of the interrupted demo's 130); one that did start ends on `_stop`.
+        # ClientNode.spin() does the same for its executor's thread.
         thread.start()
         self._thread = thread
         return self
@@ -197,6 +164,8 @@ class DriveRun:
                 self.error = f"{type(exc).__name__}: {exc}"
 
     def _drive(self) -> None:
+        from geometry_msgs.msg import WrenchStamped
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
 
         from tyre_node.sim.integrator import VEHICLE_SIGNALS, Simulator
@@ -204,7 +173,9 @@ class DriveRun:
         from tyre_node.sim.publisher import SimPublisher, stamp_of, wait_for_subscribers
 
         node, rate = self._client.node, self.rate
-        backpressure = Backpressure(node, "fl", self.max_lag_s, self.running) if self.max_lag_s > 0 else None
+        if self.max_lag_s > 0:
+            node.create_subscription(WrenchStamped, contract.force_topic("fl", contract.FUSED), self._on_output,
+                                     QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
         sims = [Simulator(make_maneuver(p.leg.maneuver), seed=p.leg.seed, rate=rate, road_name=p.leg.road,
                           start_time=p.start_s) for p in self.plan]
         pub = SimPublisher(node, sims[0].channels, depth=PUBLISHER_DEPTH)
@@ -226,8 +197,7 @@ class DriveRun:
                 if not self.running():
                     return
                 sample = sim.next_sample()
-                if backpressure is not None:
-                    backpressure.wait(sample.t, item.start_s)
+                self._wait_for_node(sample.t, item.start_s)
                 result.late += pacer.wait(sample.t, 1.0 / rate)
                 pub.publish(sample)
                 result.published += 1
@@ -240,9 +210,26 @@ class DriveRun:
         pub.flush(timeout=5.0)
         self.summary = {"complete": all(r.published == r.samples for r in results), "rate": rate,
                         "realtime_factor": self.realtime_factor, "max_lag_s": self.max_lag_s,
-                        "waited_for_node_s": backpressure.waited_s if backpressure is not None else 0.0,
+                        "waited_for_node_s": self.waited_s,
                         "wall_s": time.monotonic() - pacer.wall0, "legs": [asdict(r) for r in results]}
         self._tick(pub, pacer, self.plan[-1].end_s(rate), math.inf)
+
+    def _on_output(self, msg) -> None:
+        self.node_s = max(self.node_s, msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
+
+    def _wait_for_node(self, t: float, leg_start_s: float) -> None:
+        """Block until the node's outputs reach t - max_lag_s (nothing is required in a leg's first
+        max_lag_s: the outputs of the previous leg are all older than the gap)."""
+        need = t - self.max_lag_s
+        if self.max_lag_s <= 0 or need < leg_start_s or self.node_s >= need:
+            return
+        start = time.monotonic()
+        while self.node_s < need and self.running():
+            if time.monotonic() - start > STALL_S:
+                raise RuntimeError(f"the node's outputs stalled at t = {self.node_s:.3f} s "
+                                   f"(the driver is at t = {t:.3f} s) for {STALL_S:.0f} s")
+            time.sleep(0.0005)
+        self.waited_s += time.monotonic() - start
 
     def _tick(self, pub, pacer: _Pacer, t_from: float, t_to: float) -> None:
         """/clock at TICK_HZ from t_from (exclusive) while before t_to and running."""

@@ -167,38 +167,26 @@ def sha256_of(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def recordings(folder: Path) -> list[Path]:
-    """Recording folders under `folder` that hold wheel states, oldest first."""
+def check_recording(folder: Path, published: int) -> tuple[list[Path], int]:
+    """The recordings under `folder` that hold wheel states, oldest first, each closed cleanly and
+    together holding (nearly) every published state of the 4 wheels; (them, the states they hold)."""
     from tyre_node.bag.reader import BagReader
-    found = []
+    bags, states = [], 0
     for sub in sorted(p for p in folder.iterdir() if p.is_dir()):
-        topics = BagReader(sub).topics
-        if any(t.endswith("/state") and topics[t].count > 0 for t in topics):
-            found.append(sub)
-    return found
-
-
-def check_recording(bags: Sequence[Path], published: int, wheels: int = 4) -> dict[str, int]:
-    """Every bag closed cleanly and holding (nearly) every published state; per-topic counts."""
-    from tyre_node.bag.reader import BagReader
+        reader = BagReader(sub)
+        held = sum(t.count for name, t in reader.topics.items() if name.endswith("/state"))
+        if held and not reader.closed_cleanly:
+            raise DemoError(f"the recording {sub} was not closed cleanly")
+        bags, states = (bags + [sub], states + held) if held else (bags, states)
     if not bags:
         raise DemoError("the node recorded no wheel states (no recording folder with states)")
-    counts: dict[str, int] = {}
-    for bag in bags:
-        reader = BagReader(bag)
-        if not reader.closed_cleanly:
-            raise DemoError(f"the recording {bag} was not closed cleanly")
-        for name, topic in reader.topics.items():
-            counts[name] = counts.get(name, 0) + topic.count
-    states = sum(v for k, v in counts.items() if k.endswith("/state"))
-    expected = published * wheels
-    lost = expected - states
-    say(f"recorded {states} of {expected} published wheel states ({lost} missing) in "
+    expected = 4 * published
+    say(f"recorded {states} of {expected} published wheel states ({expected - states} missing) in "
         f"{', '.join(b.name for b in bags)}")
-    if lost > MAX_LOST_SHARE * expected:
+    if expected - states > MAX_LOST_SHARE * expected:
         raise DemoError(f"the node recorded only {states} of {expected} wheel states: it could not keep up; "
                         "lower --rate or --realtime-factor")
-    return counts
+    return bags, states
 
 
 def live_offline_agreement(diff: float, what: str) -> tuple[bool, str]:
@@ -315,7 +303,7 @@ class Demo:
             result = dict(drive.summary or {})
             if not result["complete"]:
                 raise DemoError(f"the simulator driver published only part of its plan: {result['legs']}")
-            published = sum(leg["published"] for leg in result["legs"])
+            result["published"] = published = sum(leg["published"] for leg in result["legs"])
             say(f"the driver published {published} samples x 4 wheels in {result['wall_s']:.1f} s "
                 f"({published / s.rate / result['wall_s']:.2f} x real time; "
                 f"{sum(leg['late'] for leg in result['legs'])} samples behind the pacing, "
@@ -376,8 +364,7 @@ class Demo:
         if not confirmed:
             raise DemoError(f"no /diagnostics from the node during the {phase} drive")
         self.stop_node(node)
-        bags = recordings(record_dir)
-        check_recording(bags, sum(leg["published"] for leg in result["legs"]))
+        bags, _ = check_recording(record_dir, result["published"])
         key, sha = provenance
         named = BagReader(bags[-1]).provenance.get(key, "")
         if named != sha:
@@ -402,10 +389,10 @@ def stage_physics(d: Demo) -> None:
 
 
 def stage_sweep(d: Demo) -> None:
-    from tyre_node.demo.sweep import format_table, run_sweep
+    from tyre_node.demo.sweep import run_sweep
     node = d.start_node("node-sweep", d.s.out / "bags" / "sweep", extra=["record.enabled:=false",
                                                                          "fusion.method:=linear"])
-    text = format_table(run_sweep(d.monitor, node), "linear")
+    text = run_sweep(d.monitor, node, "linear")
     print(text, flush=True)
     d.stop_node(node)
     d.report.add("Stage 2: the node on its own — scripted slip sweep", "```\n" + text + "\n```")
@@ -418,9 +405,7 @@ def stage_record(d: Demo) -> None:
     since = time.monotonic()
     result, _ = d.drive(s.training_legs, "train", node)
     d.stop_node(node)
-    d.train_bags = recordings(record_dir)
-    published = sum(leg["published"] for leg in result["legs"])
-    counts = check_recording(d.train_bags, published)
+    d.train_bags, states = check_recording(record_dir, result["published"])
     plot = d.live_plot("training", since, "Live RMSE while recording the training data (node /diagnostics, 4 wheels)",
                        result, "window: the node's last diagnostics.rmse_window = 1000 pairs per wheel "
                        f"({1000 / s.rate:.0f} s at {s.rate:g} Hz); fused = the profile's fusion.method")
@@ -432,8 +417,8 @@ def stage_record(d: Demo) -> None:
         table(["leg", "sim start [s]", "samples", "published", "paced late"],
               [[r["label"], f"{r['start_s']:.2f}", str(r["samples"]), str(r["published"]), str(r["late"])]
                for r in result["legs"]]), "",
-        f"Recorded {sum(v for k, v in counts.items() if k.endswith('/state'))} wheel states of "
-        f"{4 * published} published into {', '.join(f'`{b.relative_to(s.out)}`' for b in d.train_bags)}.", "",
+        f"Recorded {states} wheel states of {4 * result['published']} published into "
+        f"{', '.join(f'`{b.relative_to(s.out)}`' for b in d.train_bags)}.", "",
         plot)
 
 

@@ -1,13 +1,9 @@
-"""Child processes (of the demo, and of the tests through `tools/testing/harness.py`): each in its
-own process group, logged to a file, always stopped. The one process supervisor of the package.
-
-`ChildProcess` starts a command with `start_new_session=True` (its own session and process group,
-so a signal reaches the child and everything it spawned, and a Ctrl-C in the terminal reaches only
-the demo, which then stops the children in order). `stop()` sends SIGINT (a clean ROS shutdown:
-the node drains and closes its recording), then SIGTERM, then SIGKILL to the whole group, each
-after a timeout. `Children` keeps every child started and stops them all in a `finally`, newest
-first; it also turns SIGTERM / SIGHUP of the demo into a KeyboardInterrupt so that the `finally`
-runs.
+"""Child processes (of the demo, and of the tests through `tools/testing/harness.py`): the one
+process supervisor of the package. Each child runs in its own session and process group, so a
+signal reaches everything it spawned and a Ctrl-C in the terminal reaches only the demo, which then
+stops the children in order: SIGINT (a clean ROS shutdown: the node closes its recording), then
+SIGTERM, then SIGKILL to the whole group. `Children` also turns SIGTERM / SIGHUP of the demo into a
+KeyboardInterrupt, so that its `finally` runs.
 """
 from __future__ import annotations
 
@@ -50,10 +46,6 @@ class ChildProcess:
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
-
-    @property
-    def returncode(self) -> int | None:
-        return None if self.proc is None else self.proc.poll()
 
     def wait(self, timeout: float) -> int:
         """Wait for the child to exit by itself; ChildFailed if it is still running after timeout."""
@@ -115,8 +107,6 @@ class ChildProcess:
     def log_text(self) -> str:
         if self.log_path is None or not self.log_path.exists():
             return ""
-        if self._log is not None:
-            self._log.flush()
         return self.log_path.read_text(encoding="utf-8", errors="replace")
 
     def log_tail(self, lines: int = 25) -> str:

@@ -32,8 +32,9 @@ class ClientNode:
     def spin(self, thread_name: str) -> None:
         """Serve the node's subscriptions and clients (created by now) on a thread."""
         self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, name=thread_name, daemon=True)
-        self._thread.start()
+        thread = threading.Thread(target=self._spin, name=thread_name, daemon=True)
+        thread.start()  # `_thread` set once started: a signal inside start() must not make close() join it
+        self._thread = thread
 
     def _spin(self) -> None:
         try:
