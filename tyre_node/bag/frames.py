@@ -2,11 +2,9 @@
 
 Every frame is `kind: u8, length: u32 (payload bytes)` then the payload, little endian:
 
-- CONFIG:          UTF-8 JSON (folder, name, sizes, periods, compression, provenance)
-- ATTACHMENT:      name length u16, UTF-8 name, raw bytes
-- ATTACHMENTS_END: empty (the writer opens its first file after it)
-- TOPIC:           topic id u16, UTF-8 JSON (name, type, qos, definition, hash)
-- MESSAGE:         topic id u16, log time i64, publish time i64, CDR bytes
+- CONFIG:  UTF-8 JSON (the RecorderConfig, provenance, attachments as base64), the first frame
+- TOPIC:   topic id u16, UTF-8 JSON (name, type, qos, definition, hash)
+- MESSAGE: topic id u16, log time i64, publish time i64, CDR bytes
 
 Why not pickle: unpickling runs code chosen by whoever wrote the stream; these frames carry only
 numbers, JSON text and opaque payload bytes. The reader treats the stream as untrusted: lengths
@@ -19,7 +17,7 @@ import struct
 from dataclasses import dataclass
 from typing import Callable
 
-CONFIG, ATTACHMENT, ATTACHMENTS_END, TOPIC, MESSAGE = 1, 2, 3, 4, 5
+CONFIG, TOPIC, MESSAGE = 1, 4, 5
 HEADER = struct.Struct("<BI")
 MESSAGE_HEADER = struct.Struct("<BIHqq")  # the frame header and the message fields, packed at once
 _MESSAGE_FIELDS = MESSAGE_HEADER.size - HEADER.size
@@ -64,19 +62,9 @@ def decode_topic(payload: bytes) -> Topic:
                  str(data["definition"]), str(data["hash"]))
 
 
-def encode_attachment(name: str, data: bytes) -> bytes:
-    raw = name.encode("utf-8")
-    return encode(ATTACHMENT, struct.pack("<H", len(raw)) + raw + bytes(data))
-
-
 def message_header(topic_id: int, log_time_ns: int, publish_time_ns: int, size: int) -> bytes:
     """The 23 bytes that precede a message's CDR payload."""
     return MESSAGE_HEADER.pack(MESSAGE, _MESSAGE_FIELDS + size, topic_id, log_time_ns, publish_time_ns)
-
-
-def decode_attachment(payload: bytes) -> tuple[str, bytes]:
-    (size,) = struct.unpack_from("<H", payload)
-    return payload[2:2 + size].decode("utf-8"), payload[2 + size:]
 
 
 def first_frame(buffer: bytes) -> tuple[int | None, bytes, int]:

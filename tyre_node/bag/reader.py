@@ -10,6 +10,7 @@ unpickled, and a message that cannot be decoded is yielded with `msg=None` and c
 """
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import re
 import struct
@@ -250,6 +251,14 @@ def _merge_topic(topics: dict[str, TopicSummary], topic: TopicSummary, count: bo
         existing.count += topic.count
 
 
+def _first_of_each(mappings: Iterable[dict[str, Any]]) -> dict[str, Any]:
+    merged: dict[str, Any] = {}
+    for mapping in mappings:
+        for name, value in mapping.items():
+            merged.setdefault(name, value)
+    return merged
+
+
 class BagReader:
     """A recording folder, one .mcap file, or several, read as one bag."""
 
@@ -281,8 +290,7 @@ class BagReader:
         merged: dict[str, TopicSummary] = {}
         for report in self.reports:
             for topic in report.topics.values():
-                _merge_topic(merged, TopicSummary(topic.name, topic.type_name, topic.count,
-                                                  topic.offered_qos_profiles, topic.type_hash))
+                _merge_topic(merged, dataclasses.replace(topic))
         return merged
 
     @property
@@ -316,19 +324,13 @@ class BagReader:
 
     @property
     def metadata_records(self) -> dict[str, dict[str, str]]:
-        merged: dict[str, dict[str, str]] = {}
-        for report in self.reports:
-            for name, data in report.metadata.items():
-                merged.setdefault(name, data)
-        return merged
+        """Each metadata record by name, from the first file that has it."""
+        return _first_of_each(r.metadata for r in self.reports)
 
     @property
     def attachments(self) -> dict[str, bytes]:
-        merged: dict[str, bytes] = {}
-        for report in self.reports:
-            for name, data in report.attachments.items():
-                merged.setdefault(name, data)
-        return merged
+        """Each attachment by name, from the first file that has it."""
+        return _first_of_each(r.attachments for r in self.reports)
 
     # ----------------------------------------------------------------- messages
     def messages(self, topics: Iterable[str] | None = None, decode: bool = True,

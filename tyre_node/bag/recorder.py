@@ -26,6 +26,7 @@ and the provenance attachments (e.g. the .tir text).
 """
 from __future__ import annotations
 
+import base64
 import collections
 import dataclasses
 import datetime as _dt
@@ -303,12 +304,11 @@ class Recorder:
         os.close(frames_r)  # the writer's copies only: its end of file is our exit, ours its stop
         os.close(status_w)
         self._frames_fd, self._status_fd = frames_w, status_r
-        config = {**dataclasses.asdict(self.cfg), "directory": str(self._folder), "provenance": self.provenance}
-        preamble = [frames.encode_json(frames.CONFIG, config)]
-        preamble += [frames.encode_attachment(name, data) for name, data in self.attachments.items()]
-        preamble.append(frames.encode(frames.ATTACHMENTS_END, b""))
+        config = {**dataclasses.asdict(self.cfg), "directory": str(self._folder), "provenance": self.provenance,
+                  "attachments": {name: base64.b64encode(data).decode("ascii")
+                                  for name, data in self.attachments.items()}}
         with self._topics_lock:
-            self._control[:0] = preamble
+            self._control.insert(0, frames.encode_json(frames.CONFIG, config))
 
     def _read_status(self) -> None:
         """Status lines from the writer until it exits (blocking reads: no GIL held meanwhile)."""

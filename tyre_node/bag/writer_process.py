@@ -5,7 +5,7 @@ Why a process: the mcap Writer costs ~15 us per message of pure Python; in the n
 it competed with the 1 kHz force loop for the GIL and fell seconds behind at 20 k msgs/s.
 
 Input: length-prefixed binary frames (see `frames.py`), never pickles. The first frame is the
-JSON configuration, then attachments, topic declarations and messages (CDR bytes) in order.
+JSON configuration (with the attachments), then topic declarations and messages (CDR bytes) in order.
 Output: one JSON line of status per flush period and per state change, on the status fd.
 
 The process owns the Writer, chunking, the flush period, rotation, metadata.yaml and disk-full
@@ -17,6 +17,7 @@ cannot cut the file short; the end of the pipe is the only stop signal.
 """
 from __future__ import annotations
 
+import base64
 import collections
 import json
 import os
@@ -485,36 +486,27 @@ class _StatusPipe:
             self.fd = -1
 
 
-def _next_frame(fd: int, pending: bytes) -> tuple[int | None, bytes, bytes]:
-    """(kind, payload, the bytes after) of the next frame of `pending` + `fd`; kind None at EOF."""
-    while True:
-        kind, payload, end = frames.first_frame(pending)
-        if kind is not None:
-            return kind, payload, pending[end:]
+def _read_config(fd: int) -> tuple[RecorderConfig, dict[str, str], dict[str, bytes], bytes]:
+    """The first frame (configuration, provenance, attachments) and whatever bytes followed it."""
+    pending = b""
+    while (frame := frames.first_frame(pending))[0] is None:
         chunk = os.read(fd, _READ_SIZE)
         if not chunk:
-            return None, b"", pending
+            raise EOFError("the recorder closed the pipe before sending a configuration")
         pending += chunk
-
-
-def _read_config(fd: int) -> tuple[RecorderConfig, dict[str, str], bytes]:
-    """The first frame (configuration) and whatever bytes followed it in the same reads."""
-    kind, payload, pending = _next_frame(fd, b"")
-    if kind is None:
-        raise EOFError("the recorder closed the pipe before sending a configuration")
+    kind, payload, end = frame
+    pending = pending[end:]
     if kind != frames.CONFIG:
         raise ValueError(f"expected a configuration frame, got kind {kind}")
     data = json.loads(payload.decode("utf-8"))
     provenance = {str(k): str(v) for k, v in dict(data.pop("provenance")).items()}
-    return RecorderConfig(**data), provenance, pending
+    attachments = {str(k): base64.b64decode(v, validate=True) for k, v in dict(data.pop("attachments")).items()}
+    return RecorderConfig(**data), provenance, attachments, pending
 
 
 def run(frames_fd: int, status_fd: int) -> int:
     report = _StatusPipe(status_fd)
-    cfg, provenance, pending = _read_config(frames_fd)
-    attachments: dict[str, bytes] = {}
-    # attachments come right after the configuration: every file carries them from its header on
-    pending = _collect_attachments(frames_fd, pending, attachments)
+    cfg, provenance, attachments, pending = _read_config(frames_fd)
     session = Session(cfg, provenance, attachments, report)
     session.open_first()
     period = cfg.flush_period_s * _FLUSH_MARGIN
@@ -537,18 +529,6 @@ def run(frames_fd: int, status_fd: int) -> int:
         session.warnings.append(f"{parser.leftover} bytes of an incomplete last frame ignored")
     session.close()
     return 0 if session.state == "stopped" else 1
-
-
-def _collect_attachments(fd: int, pending: bytes, attachments: dict[str, bytes]) -> bytes:
-    """Read ATTACHMENT frames until the ATTACHMENTS_END marker; the rest stays pending."""
-    while True:
-        kind, payload, pending = _next_frame(fd, pending)
-        if kind is None or kind == frames.ATTACHMENTS_END:
-            return pending
-        if kind != frames.ATTACHMENT:
-            raise ValueError(f"expected an attachment frame, got kind {kind}")
-        name, data = frames.decode_attachment(payload)
-        attachments[name] = data
 
 
 def main(argv: list[str] | None = None) -> int:
