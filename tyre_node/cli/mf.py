@@ -17,17 +17,13 @@ import sys
 from pathlib import Path
 from typing import TextIO
 
+from tyre_node.cli import UserError
+
 HELP = "evaluate the Magic Formula of a .tir file over a CSV of operating points"
 
 INPUT_COLUMNS = ("Fz", "kappa", "alpha", "gamma", "phit", "Vx", "P")
 OPTIONAL_COLUMNS = ("omega",)
 _CHUNK_ROWS = 20000
-EXIT_BAD_INPUT = 2
-
-
-class CsvInputError(ValueError):
-    """A problem with the user's CSV (reported without a traceback)."""
-
 
 EPILOG = ("useMode digits (MFeval): hundreds 1 = limit checks on, 2 = off; tens 1 = no alpha*, "
           "2 = alpha*; units 1 = combined slip, 2 = combined + turn slip.\n"
@@ -56,42 +52,40 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from tyre_node.physics.mf import OUTPUT_COLUMNS, MagicFormula
-    from tyre_node.physics.tir import TirError, read_tir
+    from tyre_node.physics.tir import read_tir
     from tyre_node.resources import default_tir_path
 
     try:
         model = MagicFormula(read_tir(args.tir or default_tir_path()), args.use_mode)
-        columns, names = read_points(args.input)
-    except (TirError, CsvInputError, OSError) as exc:
-        return _fail(str(exc))
-    except ValueError as exc:  # e.g. an invalid use mode
-        return _fail(str(exc))
+        columns = read_points(args.input)
+    except (OSError, ValueError) as exc:  # e.g. a TirError, an invalid use mode
+        raise UserError(str(exc)) from None
     results = _evaluate(model, columns, len(columns["Fz"]))
     try:
         _write(args.output, OUTPUT_COLUMNS, results)
     except OSError as exc:
-        return _fail(f"cannot write {args.output}: {exc.strerror or exc}")
+        raise UserError(f"cannot write {args.output}: {exc.strerror or exc}") from None
     return 0
 
 
-def read_points(source: str) -> tuple[dict[str, list[float]], list[str]]:
-    """Parse and validate the input CSV -> (column name -> values, header as given)."""
+def read_points(source: str) -> dict[str, list[float]]:
+    """Parse and validate the input CSV -> column name -> values; UserError says what is wrong."""
     text = _read_text(source)
     reader = csv.reader(io.StringIO(text))
     try:
         header = next(reader)
     except StopIteration:
-        raise CsvInputError(f"{source}: empty file (expected a header {','.join(INPUT_COLUMNS)})") from None
+        raise UserError(f"{source}: empty file (expected a header {','.join(INPUT_COLUMNS)})") from None
     except csv.Error as exc:
-        raise CsvInputError(f"{source}: line 1: {exc}") from None
+        raise UserError(f"{source}: line 1: {exc}") from None
     names = [h.strip() for h in header]
     missing = [c for c in INPUT_COLUMNS if c not in names]
     if missing:
-        raise CsvInputError(f"{source}: missing column(s) {', '.join(missing)}; "
+        raise UserError(f"{source}: missing column(s) {', '.join(missing)}; "
                             f"need {','.join(INPUT_COLUMNS)} (optional omega), got {','.join(names) or '(none)'}")
     duplicates = sorted({n for n in names if names.count(n) > 1})
     if duplicates:
-        raise CsvInputError(f"{source}: duplicate column(s) {', '.join(duplicates)}")
+        raise UserError(f"{source}: duplicate column(s) {', '.join(duplicates)}")
     unknown = [n for n in names if n not in INPUT_COLUMNS + OPTIONAL_COLUMNS]
     if unknown:
         print(f"tyre mf: warning: ignoring unknown column(s) {', '.join(unknown)}", file=sys.stderr)
@@ -104,21 +98,21 @@ def read_points(source: str) -> tuple[dict[str, list[float]], list[str]]:
             if not row or all(not cell.strip() for cell in row):
                 continue
             if len(row) != len(names):
-                raise CsvInputError(f"{source}: line {line}: {len(row)} fields, header has {len(names)}")
+                raise UserError(f"{source}: line {line}: {len(row)} fields, header has {len(names)}")
             for name, i in index.items():
                 columns[name].append(_number(source, line, name, row[i]))
     except csv.Error as exc:
-        raise CsvInputError(f"{source}: line {reader.line_num}: {exc}") from None
-    return columns, names
+        raise UserError(f"{source}: line {reader.line_num}: {exc}") from None
+    return columns
 
 
 def _number(source: str, line: int, column: str, cell: str) -> float:
     try:
         value = float(cell)
     except ValueError:
-        raise CsvInputError(f"{source}: line {line}: column {column}: {cell.strip()!r} is not a number") from None
+        raise UserError(f"{source}: line {line}: column {column}: {cell.strip()!r} is not a number") from None
     if not math.isfinite(value):
-        raise CsvInputError(f"{source}: line {line}: column {column}: {cell.strip()!r} is not finite")
+        raise UserError(f"{source}: line {line}: column {column}: {cell.strip()!r} is not finite")
     return value
 
 
@@ -129,7 +123,7 @@ def _read_text(source: str) -> str:
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError:
-        raise CsvInputError(f"{source}: not a UTF-8 text file") from None
+        raise UserError(f"{source}: not a UTF-8 text file") from None
 
 
 def _evaluate(model, columns: dict[str, list[float]], n_rows: int):
@@ -163,8 +157,3 @@ def _write_rows(stream: TextIO, header, table) -> None:
     writer.writerow(header)
     for row in table:
         writer.writerow(["%.17g" % v for v in row])
-
-
-def _fail(message: str) -> int:
-    print(f"tyre mf: error: {message}", file=sys.stderr)
-    return EXIT_BAD_INPUT

@@ -1,10 +1,7 @@
 """`TyreNode`: per wheel, JointState state in -> Magic Formula, brush and fused WrenchStamped out.
 
-Topics (relative, so they live in the node's namespace), per wheel `w` of the `wheels` parameter:
-`wheels/<w>/state` (in), `wheels/<w>/force/reference` (in, optional),
-`wheels/<w>/force/{pacejka,brush,fused}` (out, stamp copied from the state, frame_id =
-frame_prefix + w), `wheels/<w>/force/fused_std` (out, learned fusion only: one standard deviation
-per component of force/fused, same stamp) and `/diagnostics` (out). All reliable, depth `qos.depth`.
+Topics: docs/DESIGN.md's topic contract (spelled in `tyre_node.contract`), relative, so they live
+in the node's namespace; all reliable, depth `qos.depth`.
 
 The active models live in one immutable `ModelBundle`. Parameter changes use Jazzy's callbacks as
 they are meant: the on-set callback validates, and its validation is building the complete new
