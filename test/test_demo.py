@@ -129,6 +129,25 @@ def test_summary_line_shows_speed_lateral_acceleration_and_every_model() -> None
     assert "| fused sigma Fx/Fy [N]:   41/  38" in summary_line(12.0, "train", {}, diag, (), (41.2, 37.9, 2.0))
 
 
+def test_the_one_table_printer_writes_markdown_and_aligned_text() -> None:
+    from tyre_node.demo.report import table
+    header, rows = ["model", "Fx", "note"], [["a", "1.0", "x"], ["bb", "-22.5", "n/a"]]
+    assert table(header, rows).splitlines() == ["| model | Fx | note |", "|---|---:|---|", "| a | 1.0 | x |",
+                                                "| bb | -22.5 | n/a |"]
+    assert table(header, rows, markdown=False).splitlines() == [
+        "model     Fx  note", "-" * 18, "a        1.0  x   ", "bb     -22.5  n/a "]
+    with pytest.raises(ValueError):
+        table(header, [["a row with one cell"]], markdown=False)
+
+
+def test_a_row_compares_live_and_offline_where_both_exist() -> None:
+    from tyre_node.demo.report import Row
+    offline = {"Fx": 10.0, "Fy": 100.0, "Mz": 0.0}
+    assert Row("m", {"Fx": 11.0, "Fy": 99.0, "Mz": 5.0}, offline).rel_diff() == pytest.approx(0.1)  # Mz: no base
+    assert math.isnan(Row("m", {"Fx": math.nan, "Fy": math.nan, "Mz": math.nan}, offline).rel_diff())
+    assert math.isnan(Row("m", None, offline).rel_diff())
+
+
 # ------------------------------------------------------------------------------------------ children
 def test_a_child_ignoring_sigint_and_sigterm_is_killed_with_its_whole_group(tmp_path: Path) -> None:
     marker = f"demo-stubborn-{os.getpid()}"
@@ -182,6 +201,8 @@ def test_quick_demo_end_to_end_leaves_no_process_behind(tmp_path: Path) -> None:
     assert (out / "fusion" / "demo_fusion.safetensors").exists() and (out / "fusion" / "report.md").exists()
     assert (out / "live_error_training.png").stat().st_size > 10_000
     assert result.returncode == 0, summary
+    # the live summary shows the driver's vehicle state (read in-process from the driver thread)
+    assert any(" train " in line and "random/dry" in line and " v=" in line for line in text.splitlines()), summary
     assert "switched at run time: fusion.method = learned" in text
     assert "/diagnostics confirm: fusion_method = learned" in text
     assert f"(agree within {100 * demo.LIVE_OFFLINE_TOLERANCE:g} %)" in text

@@ -1,17 +1,17 @@
 """The demo's driver: the embedded simulator running a plan of manoeuvres back to back on ROS 2, on a
 thread of the demo with a client node of its own (`DriveRun`).
 
-It publishes what `tyre sim` publishes (`sim.publisher.SimPublisher`), plus a demo-only record
-`sim/vehicle` (sensor_msgs/JointState, the body signals, 10 Hz wall) for the live summary.
+It publishes what `tyre sim` publishes (`sim.publisher.SimPublisher`); the live summary reads the
+body signals of the latest sample from `vehicle_state()` (the same process: no topic needed).
 Simulation time runs on across the legs: leg k starts `GAP_S` after leg k-1 ended, so every stamp of
 a recording is unique (the trainer pairs states with references by stamp), and the gap (longer than
 the node's `transient.max_gap`) restarts the node's transient slip state where the vehicle is reset.
 After the plan `/clock` ticks on until `stop()`, so the node's /diagnostics (on sim time) go on
 until it has caught up with every sample. `summary` is set as soon as the plan is published.
 
-A real vehicle sim does not wait for anyone; with `max_lag_s` > 0 this one does, so that on a loaded
-machine the node's reliable queues never overflow and the recording stays complete: before a sample
-of time t goes out, the node's latest `force/fused` stamp must be >= t - max_lag_s.
+A real vehicle sim does not wait for anyone; this one does, so that on a loaded machine the node's
+reliable queues never overflow and the recording stays complete: before a sample of time t goes out,
+the node's latest `force/fused` stamp must be >= t - MAX_LAG_S.
 """
 from __future__ import annotations
 
@@ -19,16 +19,15 @@ import math
 import threading
 import time
 from dataclasses import asdict, dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 from tyre_node import contract
 
-VEHICLE_TOPIC = "sim/vehicle"
-VEHICLE_PERIOD_S = 0.1   # wall seconds between sim/vehicle records
 PUBLISHER_DEPTH = 1000   # reliable keep-last history: a subscriber may fall this far behind (5 s at 200 Hz)
 TICK_HZ = 50.0           # /clock rate during gaps and the tail
 GAP_S = 1.0              # simulated seconds between legs
 WAIT_S = 30.0            # for the node to subscribe to every wheel's topics
+MAX_LAG_S = 0.5          # sim seconds the driver may run ahead of the node's outputs
 STALL_S = 20.0           # the node's outputs standing still this long (wall) fail the drive
 
 
@@ -90,15 +89,13 @@ class LegResult:
 
 
 class _Pacer:
-    """Maps simulation time to wall time by the real-time factor (0: as fast as possible)."""
+    """Maps simulation time to wall time by the real-time factor."""
 
     def __init__(self, factor: float) -> None:
         self.factor, self.wall0 = factor, time.monotonic()
 
     def wait(self, t: float, period: float) -> bool:
         """Sleep until `t` is due; True if it was already late by more than half a period."""
-        if self.factor <= 0:
-            return False
         delay = self.wall0 + t / self.factor - time.monotonic()
         if delay > 0:
             time.sleep(delay)
@@ -111,14 +108,14 @@ class DriveRun:
     of its own, so it shares nothing with the demo's monitor. `stop()` ends the /clock tail (or an
     unfinished plan) and shuts the context down."""
 
-    def __init__(self, legs: Sequence[Leg], rate: float, realtime_factor: float, namespace: str,
-                 max_lag_s: float = 0.0) -> None:
-        if not (rate > 0 and realtime_factor >= 0):
-            raise ValueError("the rate must be > 0 and the real-time factor >= 0")
+    def __init__(self, legs: Sequence[Leg], rate: float, realtime_factor: float, namespace: str) -> None:
+        if not (rate > 0 and realtime_factor > 0):
+            raise ValueError("the rate and the real-time factor must be > 0")
         self.plan = schedule(legs, rate)  # ValueError / KeyError for a bad leg, before ROS starts
-        self.rate, self.realtime_factor, self.namespace, self.max_lag_s = rate, realtime_factor, namespace, max_lag_s
+        self.rate, self.realtime_factor, self.namespace = rate, realtime_factor, namespace
         self.summary: dict | None = None
         self.node_s, self.waited_s = -math.inf, 0.0   # the node's latest output stamp; wall s waited for it
+        self._latest: tuple[int, float, Any] | None = None  # (leg, t, vehicle signals) of the latest sample
         self.error: str | None = None
         self._stop = threading.Event()
         self._client = None
@@ -139,6 +136,15 @@ class DriveRun:
 
     def running(self) -> bool:
         return not self._stop.is_set() and self._client is not None and self._client.context.ok()
+
+    def vehicle_state(self) -> dict[str, float]:
+        """`t`, `leg` and the body signals (`sim.integrator.VEHICLE_SIGNALS`) of the latest sample
+        published; empty before the first."""
+        from tyre_node.sim.integrator import VEHICLE_SIGNALS
+        if self._latest is None:
+            return {}
+        leg, t, vehicle = self._latest
+        return {"t": float(t), "leg": leg, **dict(zip(VEHICLE_SIGNALS, map(float, vehicle), strict=True))}
 
     def check_alive(self) -> None:
         """ChildFailed with the reason if the driver ended before publishing its plan."""
@@ -166,26 +172,23 @@ class DriveRun:
     def _drive(self) -> None:
         from geometry_msgs.msg import WrenchStamped
         from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from sensor_msgs.msg import JointState
 
-        from tyre_node.sim.integrator import VEHICLE_SIGNALS, Simulator
+        from tyre_node.sim.integrator import Simulator
         from tyre_node.sim.maneuvers import make_maneuver
-        from tyre_node.sim.publisher import SimPublisher, stamp_of, wait_for_subscribers
+        from tyre_node.sim.publisher import SimPublisher, wait_for_subscribers
 
         node, rate = self._client.node, self.rate
-        if self.max_lag_s > 0:
-            node.create_subscription(WrenchStamped, contract.force_topic("fl", contract.FUSED), self._on_output,
-                                     QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        node.create_subscription(WrenchStamped, contract.force_topic("fl", contract.FUSED), self._on_output,
+                                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
         sims = [Simulator(make_maneuver(p.leg.maneuver), seed=p.leg.seed, rate=rate, road_name=p.leg.road,
                           start_time=p.start_s) for p in self.plan]
         pub = SimPublisher(node, sims[0].channels, depth=PUBLISHER_DEPTH)
-        vehicle_pub = node.create_publisher(JointState, VEHICLE_TOPIC, 10)
         deadline = time.monotonic() + WAIT_S
         while not wait_for_subscribers(node, pub, 0.5):   # in slices: stop() must not wait for it
             if time.monotonic() > deadline or not self.running():
                 raise RuntimeError(f"the node did not subscribe to every wheel's state topic within {WAIT_S:.0f} s")
         time.sleep(0.2)  # the reverse direction (the node's readers seeing us) settles too
-        pacer, results, last_vehicle = _Pacer(self.realtime_factor), [], 0.0
+        pacer, results = _Pacer(self.realtime_factor), []
         for i, (item, sim) in enumerate(zip(self.plan, sims, strict=True)):
             result = LegResult(item.leg.label, item.start_s, item.samples, 0, 0)
             results.append(result)
@@ -201,15 +204,10 @@ class DriveRun:
                 result.late += pacer.wait(sample.t, 1.0 / rate)
                 pub.publish(sample)
                 result.published += 1
-                if time.monotonic() - last_vehicle >= VEHICLE_PERIOD_S:
-                    msg = JointState(name=["t", "leg", *VEHICLE_SIGNALS],
-                                     position=[float(sample.t), float(i), *(float(v) for v in sample.vehicle)])
-                    msg.header.stamp, msg.header.frame_id = stamp_of(sample.t), "vehicle"
-                    vehicle_pub.publish(msg)
-                    last_vehicle = time.monotonic()
+                self._latest = (i, sample.t, sample.vehicle)  # a fresh array per sample
         pub.flush(timeout=5.0)
         self.summary = {"complete": all(r.published == r.samples for r in results), "rate": rate,
-                        "realtime_factor": self.realtime_factor, "max_lag_s": self.max_lag_s,
+                        "realtime_factor": self.realtime_factor, "max_lag_s": MAX_LAG_S,
                         "waited_for_node_s": self.waited_s,
                         "wall_s": time.monotonic() - pacer.wall0, "legs": [asdict(r) for r in results]}
         self._tick(pub, pacer, self.plan[-1].end_s(rate), math.inf)
@@ -218,10 +216,10 @@ class DriveRun:
         self.node_s = max(self.node_s, msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
 
     def _wait_for_node(self, t: float, leg_start_s: float) -> None:
-        """Block until the node's outputs reach t - max_lag_s (nothing is required in a leg's first
-        max_lag_s: the outputs of the previous leg are all older than the gap)."""
-        need = t - self.max_lag_s
-        if self.max_lag_s <= 0 or need < leg_start_s or self.node_s >= need:
+        """Block until the node's outputs reach t - MAX_LAG_S (nothing is required in a leg's first
+        MAX_LAG_S: the outputs of the previous leg are all older than the gap)."""
+        need = t - MAX_LAG_S
+        if need < leg_start_s or self.node_s >= need:
             return
         start = time.monotonic()
         while self.node_s < need and self.running():

@@ -1,9 +1,9 @@
 """The demo's live view: a small rclpy monitor node in the demo process, and the one-line summary.
 
 `DemoMonitor` (a `ros.remote.ClientNode`) keeps every `/diagnostics` of the tyre node (read by
-`ros.diagnostics.node_statuses`) as a `DiagSample`, the latest `force/fused_std` of every wheel and
-the demo driver's `sim/vehicle` record, and is the parameter client that switches the node at run
-time (`parameters`, a `ros.remote.RemoteParameters`). The 4-wheel RMSE of a model is
+`ros.diagnostics.node_statuses`) as a `DiagSample` and the latest `force/fused_std` of every wheel,
+and is the parameter client that switches the node at run time (`parameters`, a
+`ros.remote.RemoteParameters`). The 4-wheel RMSE of a model is
 sqrt(sum_w n_w RMSE_w^2 / sum_w n_w), n_w the wheel's window count: the RMSE over all pairs in the windows.
 """
 from __future__ import annotations
@@ -73,30 +73,25 @@ def parse_diagnostics(msg: Any, node_fqn: str, wall_s: float) -> DiagSample | No
 
 
 class DemoMonitor:
-    """Subscriber to /diagnostics, force/fused_std and sim/vehicle, and parameter client of the tyre node."""
+    """Subscriber to /diagnostics and force/fused_std, and parameter client of the tyre node."""
 
-    def __init__(self, namespace: str = "/vehicle", node_name: str = contract.NODE_NAME) -> None:
+    def __init__(self, namespace: str) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import WrenchStamped
         from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from sensor_msgs.msg import JointState
 
-        from tyre_node.demo.drive import VEHICLE_TOPIC
         from tyre_node.ros.remote import ClientNode, RemoteParameters
 
         self.ns = namespace.rstrip("/")
-        self.target = f"{self.ns}/{node_name}"
+        self.target = f"{self.ns}/{contract.NODE_NAME}"
         self._client = ClientNode(f"tyre_demo_monitor_{os.getpid()}", namespace=self.ns)
         self.node = self._client.node
         self._lock = threading.Lock()
         self.diagnostics: list[DiagSample] = []
-        self.vehicle: tuple[float, dict[str, float]] = (0.0, {})                # (wall s, values)
         self.fused_std: dict[str, tuple[float, tuple[float, float, float]]] = {}  # wheel -> (wall s, sigma)
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        self._subs = [
-            self.node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, self._on_diagnostics,
-                                          reliable),
-            self.node.create_subscription(JointState, f"{self.ns}/{VEHICLE_TOPIC}", self._on_vehicle, 10)]
+        self._subs = [self.node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC,
+                                                    self._on_diagnostics, reliable)]
         self._subs += [self.node.create_subscription(
             WrenchStamped, contract.force_topic(w, contract.FUSED_STD, self.ns),
             lambda msg, w=w: self._on_fused_std(w, msg), 10) for w in contract.WHEELS]
@@ -114,10 +109,6 @@ class DemoMonitor:
         with self._lock:
             self.fused_std[wheel] = (time.monotonic(), (w.force.x, w.force.y, w.torque.z))
 
-    def _on_vehicle(self, msg: Any) -> None:
-        with self._lock:  # a short message gives fewer channels, not a crash of the monitor
-            self.vehicle = (time.monotonic(), dict(zip(msg.name, msg.position, strict=False)))
-
     def latest(self, since_wall_s: float = 0.0) -> DiagSample | None:
         """The newest /diagnostics of the tyre node received after `since_wall_s`."""
         with self._lock:
@@ -127,12 +118,6 @@ class DemoMonitor:
     def history(self, since_wall_s: float = 0.0) -> list[DiagSample]:
         with self._lock:
             return [d for d in self.diagnostics if d.wall_s >= since_wall_s]
-
-    def vehicle_state(self, since_wall_s: float = 0.0) -> dict[str, float]:
-        """The latest sim/vehicle record, if received after `since_wall_s` (else empty)."""
-        with self._lock:
-            wall_s, values = self.vehicle
-        return dict(values) if wall_s >= since_wall_s else {}
 
     def latest_fused_std(self, since_wall_s: float = 0.0) -> tuple[float, float, float] | None:
         """The mean over the wheels of the latest force/fused_std (sigma Fx, Fy, Mz), if one arrived

@@ -38,7 +38,6 @@ HELP = "run the main job on the embedded default and write a report folder"
 
 NAMESPACE = "/vehicle"
 NODE_FQN = f"{NAMESPACE}/tyre_node"
-MAX_LAG_S = 0.5           # the driver stays at most this far (sim time) ahead of the node's outputs
 # The node's reader queues: under CPU contention it was measured to serve the reference topics
 # less often than the state topics (references lagging seconds behind), so the queues must hold
 # that lag (20000 samples = 100 s at 200 Hz) for the recording to stay complete.
@@ -270,7 +269,7 @@ class Demo:
         from tyre_node.demo.live import summary_line
 
         s, monitor = self.s, self.monitor
-        drive = DriveRun([parse_leg(leg) for leg in legs], s.rate, s.realtime_factor, NAMESPACE, max_lag_s=MAX_LAG_S)
+        drive = DriveRun([parse_leg(leg) for leg in legs], s.rate, s.realtime_factor, NAMESPACE)
         labels = [p.leg.label for p in drive.plan]
         sim_s = drive.plan[-1].end_s(s.rate)
         say(f"driving {len(labels)} leg(s), {sim_s:.0f} s of simulation at {s.rate:g} Hz x "
@@ -291,7 +290,7 @@ class Demo:
                 if checks is not None:
                     checks(latest)
                 if now >= next_line:
-                    print(summary_line(now - start, phase, monitor.vehicle_state(start), latest, labels,
+                    print(summary_line(now - start, phase, drive.vehicle_state(), latest, labels,
                                        monitor.latest_fused_std(now - 1.0)), flush=True)
                     next_line += 1.0
                 time.sleep(0.05)
@@ -548,7 +547,8 @@ def stage_fit(d: Demo) -> None:
             Row("refit MF, relaxed slips", {c: run.final.combined_rmse("pacejka", c) for c in ("Fx", "Fy", "Mz")},
                 offline_mf(None), fit_col("refit MF")),
             Row("fused (learned, stage 6)", fused.live, fused.offline)]
-    say(f"\nheld-out {run.legs}, RMSE over all 4 wheels:\n")
+    say(f"\nheld-out {run.legs}, RMSE over all 4 wheels (offline: the replay, all rows; tyre fit: its --val "
+        "table, rows at |Vx| >= 5 m/s):\n")
     say(rows_table(rows, markdown=False))
     diff = rows[2].rel_diff()
     agree, verdict = live_offline_agreement(diff, "refit MF live vs offline")

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -102,16 +103,17 @@ def comparison_rows(live: DiagSample, offline: OfflineResult) -> list[Row]:
 
 
 def table(header: Sequence[str], rows: Sequence[Sequence[str]], markdown: bool = True) -> str:
-    """The demo's one table printer: Markdown for the report, or aligned columns for the terminal
-    (the first column to the left, the others to the right)."""
+    """The demo's one table printer: Markdown for the report, or aligned columns for the terminal;
+    columns of numbers (most cells start with one) to the right, the others to the left."""
+    columns = list(zip(header, *rows, strict=True))
+    right = [2 * sum(bool(re.match(r"[-+]?\**\d", c)) for c in column[1:]) > len(column) - 1 for column in columns]
     if markdown:
-        return "\n".join(["| " + " | ".join(header) + " |", "|---|" + "---:|" * (len(header) - 1),
+        return "\n".join(["| " + " | ".join(header) + " |", "|" + "".join("---:|" if r else "---|" for r in right),
                           *("| " + " | ".join(row) + " |" for row in rows)])
-    widths = [max(map(len, column)) for column in zip(header, *rows, strict=True)]
+    widths = [max(map(len, column)) for column in columns]
 
     def line(cells: Sequence[str]) -> str:
-        padded = (c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths, strict=True)))
-        return "  ".join(padded)
+        return "  ".join(c.rjust(w) if r else c.ljust(w) for c, w, r in zip(cells, widths, right, strict=True))
     return "\n".join([line(header), "-" * len(line(header)), *map(line, rows)])
 
 
@@ -126,11 +128,9 @@ def _cells(values: Mapping[str, float] | None, digits: int, missing: str) -> lis
 
 def rows_table(rows: Sequence[Row], markdown: bool) -> str:
     """Stage 6's and 7's comparison tables (stage 7's rows have a `tyre fit` column)."""
-    digits, missing = (2, "n/a") if markdown else (1, "n/a")
-    columns = [("live", "live"), ("offline", "offline")]
-    if any(r.fit_table is not None for r in rows):
-        columns.append(("fit_table", "tyre fit"))
-        missing = "-"
+    fit = any(r.fit_table is not None for r in rows)
+    digits, missing = 2 if markdown else 1, "-" if fit else "n/a"
+    columns = [("live", "live"), ("offline", "offline"), *([("fit_table", "tyre fit")] if fit else [])]
     header = ["model", *(f"{name} {c} [{UNITS[c]}]" for _, name in columns for c in CHANNELS), "live/offline"]
     body = []
     for r in rows:
