@@ -197,33 +197,23 @@ def explicit_brush(cfg: NodeConfig, mf: MagicFormula, tp: TyreProperties) -> Bru
                        mu_x=mu_x, mu_y=mu_y)
 
 
-def _smoke_test(physics: Physics) -> None:
-    """Evaluate once at the nominal load so that a tyre which builds but cannot run is refused."""
+def _smoke_test(physics: Physics, fuse: FuseFunction | None = None, defaults: ChannelDefaults | None = None) -> None:
+    """Evaluate once at the nominal load (with `fuse`: at the resolved `defaults`, and fuse that),
+    so that a tyre, or a fusion (a learned checkpoint may be non-finite), which builds but cannot
+    run is refused."""
     tp = physics.tyre
-    probe = wheel.WheelInput(Fz=float(tp["FNOMIN"]), kappa=0.05, alpha=0.05, gamma=0.0,
-                             Vx=float(tp["LONGVL"]), P=_nominal_pressure(tp), phit=0.0,
-                             road_friction=1.0, omega=None)
+    vx, pressure = ((float(tp["LONGVL"]), _nominal_pressure(tp)) if defaults is None
+                    else (defaults.longitudinal_speed, defaults.pressure))
+    probe = wheel.WheelInput(Fz=float(tp["FNOMIN"]), kappa=0.05, alpha=0.05, gamma=0.0, Vx=vx, P=pressure,
+                             phit=0.0, road_friction=1.0, omega=None)
+    what = tp.name if fuse is None else "fusion"
     try:
         out = wheel.step(physics.wheel_model, wheel.WheelState(), probe, 0)
-    except Exception as exc:  # noqa: BLE001 - whatever a hostile .tir makes the model raise
-        raise ModelBuildError(f"{tp.name}: evaluation at FNOMIN fails: {exc}") from None
-    if not np.all(np.isfinite(np.r_[out.pacejka, out.brush])):
-        raise ModelBuildError(f"{tp.name}: evaluation at FNOMIN gives non-finite forces")
-
-
-def _smoke_test_fusion(physics: Physics, fuse: FuseFunction, defaults: ChannelDefaults) -> None:
-    """The fused force at the nominal point must be finite too (a learned checkpoint may not be)."""
-    tp = physics.tyre
-    probe = wheel.WheelInput(Fz=float(tp["FNOMIN"]), kappa=0.05, alpha=0.05, gamma=0.0,
-                             Vx=defaults.longitudinal_speed, P=defaults.pressure, phit=0.0,
-                             road_friction=1.0, omega=None)
-    try:
-        out = wheel.step(physics.wheel_model, wheel.WheelState(), probe, 0)
-        (fused,), _ = fuse([(probe, out)])
-    except Exception as exc:  # noqa: BLE001 — whatever the fusion raises is one ModelBuildError
-        raise ModelBuildError(f"fusion: evaluation at FNOMIN fails: {exc}") from None
-    if not all(math.isfinite(x) for x in fused):
-        raise ModelBuildError("fusion: evaluation at FNOMIN gives non-finite forces")
+        forces = np.r_[out.pacejka, out.brush] if fuse is None else np.asarray(fuse([(probe, out)])[0][0])
+    except Exception as exc:  # noqa: BLE001 - whatever a hostile .tir or checkpoint makes the models raise
+        raise ModelBuildError(f"{what}: evaluation at FNOMIN fails: {exc}") from None
+    if not np.all(np.isfinite(forces)):
+        raise ModelBuildError(f"{what}: evaluation at FNOMIN gives non-finite forces")
 
 
 def _nominal_pressure(tp: TyreProperties) -> float:
@@ -276,7 +266,7 @@ def build_bundle(cfg: NodeConfig, profile_dirs: Sequence[Path], version: int,
     fuse = fusion_function(cfg, learned)
     if fresh:  # after the checkpoint's checks: a refused checkpoint costs no kernel compile
         _smoke_test(physics)
-    _smoke_test_fusion(physics, fuse, defaults)
+    _smoke_test(physics, fuse, defaults)
     info = ModelInfo(tir_name=physics.tyre.name, tir_sha256=physics.tyre.sha256,
                      use_mode=cfg.use_mode, fusion_method=cfg.fusion_method,
                      brush_mode=cfg.brush_mode, pacejka_transient=cfg.pacejka_transient,

@@ -233,21 +233,8 @@ def config_from_values(values: Mapping[str, Any]) -> NodeConfig:
         fusion_checkpoint=v["fusion.checkpoint"], publish_std=bool(v["fusion.publish_std"]),
         linear_w=float(v["fusion.linear.w"]),
         sigmoid_s=float(v["fusion.sigmoid.s"]), sigmoid_c=float(v["fusion.sigmoid.c"]),
-        defaults_raw=ChannelDefaults(
-            inclination_angle=float(v["defaults.inclination_angle"]),
-            longitudinal_speed=float(v["defaults.longitudinal_speed"]),
-            pressure=float(v["defaults.pressure"]), turn_slip=float(v["defaults.turn_slip"]),
-            road_friction=float(v["defaults.road_friction"])),
-        limits=InputLimits(
-            max_vertical_load=float(v["bad_input.max_vertical_load"]),
-            max_abs_slip_ratio=float(v["bad_input.max_abs_slip_ratio"]),
-            max_abs_slip_angle=float(v["bad_input.max_abs_slip_angle"]),
-            max_abs_speed=float(v["bad_input.max_abs_speed"]),
-            max_abs_angular_speed=float(v["bad_input.max_abs_angular_speed"]),
-            min_road_friction=float(v["bad_input.min_road_friction"]),
-            max_channels=int(v["bad_input.max_channels"]),
-            max_state_bytes=int(v["bad_input.max_state_bytes"]),
-            max_abs_reference=float(v["bad_input.max_abs_reference"])),
+        defaults_raw=ChannelDefaults(**_record_fields(v, "defaults.")),
+        limits=InputLimits(**_record_fields(v, "bad_input.")),
         record=RecordSettings(
             enabled=bool(v["record.enabled"]), directory=v["record.dir"],
             max_bytes=int(v["record.max_bytes"]), max_duration=float(v["record.max_duration"]),
@@ -257,6 +244,13 @@ def config_from_values(values: Mapping[str, Any]) -> NodeConfig:
         rmse_window=int(v["diagnostics.rmse_window"]),
         log_throttle=float(v["diagnostics.log_throttle"]),
         values={k: (list(x) if isinstance(x, (list, tuple)) else x) for k, x in v.items()})
+
+
+def _record_fields(values: Mapping[str, Any], prefix: str) -> dict[str, Any]:
+    """The `prefix`.* parameters as keyword arguments of the record they set, each named like its
+    field (`defaults.*`: ChannelDefaults, `bad_input.*`: InputLimits), as the parameter's type."""
+    return {name[len(prefix):]: type(spec.default)(values[name])
+            for name, spec in SPECS.items() if name.startswith(prefix)}
 
 
 def _check_type(name: str, default: Any, value: Any) -> None:
