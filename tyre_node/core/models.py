@@ -191,8 +191,7 @@ def explicit_brush(cfg: NodeConfig, mf: MagicFormula, tp: TyreProperties) -> Bru
     """Explicit brush parameters are magnitudes; the stiffness signs follow the .tir's ISO-W
     convention (the signs of its slip stiffnesses Kxk, Kya at FNOMIN), like the derived twin."""
     cpx, cpy, a, mu_x, mu_y = cfg.brush_explicit
-    r = mf.evaluate_point(float(tp["FNOMIN"]), 0.0, 0.0, 0.0, 0.0, float(tp["LONGVL"]),
-                          _nominal_pressure(tp))
+    r = mf.evaluate_point(float(tp["FNOMIN"]), 0.0, 0.0, 0.0, 0.0, float(tp["LONGVL"]), tp.inflation_pressure)
     return BrushParams(cpx=math.copysign(cpx, r.Kxk), cpy=math.copysign(cpy, r.Kya), a=a,
                        mu_x=mu_x, mu_y=mu_y)
 
@@ -202,7 +201,7 @@ def _smoke_test(physics: Physics, fuse: FuseFunction | None = None, defaults: Ch
     so that a tyre, or a fusion (a learned checkpoint may be non-finite), which builds but cannot
     run is refused."""
     tp = physics.tyre
-    vx, pressure = ((float(tp["LONGVL"]), _nominal_pressure(tp)) if defaults is None
+    vx, pressure = ((float(tp["LONGVL"]), tp.inflation_pressure) if defaults is None
                     else (defaults.longitudinal_speed, defaults.pressure))
     probe = wheel.WheelInput(Fz=float(tp["FNOMIN"]), kappa=0.05, alpha=0.05, gamma=0.0, Vx=vx, P=pressure,
                              phit=0.0, road_friction=1.0, omega=None)
@@ -216,18 +215,13 @@ def _smoke_test(physics: Physics, fuse: FuseFunction | None = None, defaults: Ch
         raise ModelBuildError(f"{what}: evaluation at FNOMIN gives non-finite forces")
 
 
-def _nominal_pressure(tp: TyreProperties) -> float:
-    pressure = float(tp.get("INFLPRES", 0.0) or 0.0)
-    return pressure if pressure > 0.0 else float(tp.get("NOMPRES", 0.0) or 2.2e5)
-
-
 def resolved_defaults(cfg: NodeConfig, tp: TyreProperties) -> ChannelDefaults:
     raw = cfg.defaults_raw
     return ChannelDefaults(
         inclination_angle=raw.inclination_angle,
         longitudinal_speed=raw.longitudinal_speed if raw.longitudinal_speed != 0.0
         else float(tp["LONGVL"]),
-        pressure=raw.pressure if raw.pressure > 0.0 else _nominal_pressure(tp),
+        pressure=raw.pressure if raw.pressure > 0.0 else tp.inflation_pressure,
         turn_slip=raw.turn_slip, road_friction=raw.road_friction)
 
 

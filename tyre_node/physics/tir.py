@@ -257,6 +257,16 @@ class TyreProperties(Mapping[str, float]):
     def get(self, key: str, default: float | None = None) -> float | None:  # type: ignore[override]
         return self._params.get(key, default)
 
+    @property
+    def inflation_pressure(self) -> float:
+        """INFLPRES, else NOMPRES, else 2.2e5 Pa: the pressure of a state that gives none (MF 5.2
+        has no pressure terms, so any value is inert there)."""
+        for key in ("INFLPRES", "NOMPRES"):
+            value = self._params.get(key, 0.0)
+            if value > 0.0:
+                return value
+        return 2.2e5
+
     def with_overrides(self, **overrides: float) -> "TyreProperties":
         """A copy with some numeric parameters replaced (e.g. ``LMUX=0.8`` for a mismatch study).
 

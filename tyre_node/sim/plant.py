@@ -41,6 +41,7 @@ import numpy as np
 from tyre_node.physics.mf import MagicFormula
 from tyre_node.physics.tir import read_tir
 from tyre_node.physics.transient import decay_point, relax_point
+from tyre_node.resources import default_tir_path
 
 DEFAULT_SCALING: Mapping[str, float] = MappingProxyType(
     {"LMUX": 1.05, "LMUY": 0.93, "LKX": 1.10, "LKY": 0.88, "LTR": 1.15})
@@ -108,15 +109,6 @@ def road(name: str) -> FrictionMap:
         return ROADS[name][0]
     except KeyError:
         raise ValueError(f"unknown road {name!r}; choose one of: {', '.join(ROADS)}") from None
-
-
-def default_tir_path() -> Path:
-    """The package's default tyre, through H2's resource lookup when present."""
-    try:
-        from tyre_node.resources import default_tir_path as lookup
-        return Path(lookup())
-    except ImportError:  # resources module not installed yet: the source tree copy
-        return Path(__file__).resolve().parents[2] / "config" / "tyres" / "PacejkaBook_Defaults.tir"
 
 
 @dataclass(frozen=True)
@@ -190,7 +182,7 @@ class TyrePlant:
         self.tir_path = path
         self.mf = MagicFormula(props, use_mode=config.use_mode)
         self.n = n_wheels
-        self.pressure = float(config.pressure if config.pressure is not None else _inflation_pressure(props))
+        self.pressure = float(config.pressure if config.pressure is not None else props.inflation_pressure)
         self.transient = config.transient
         self._kappa_state = [0.0] * n_wheels      # relaxed kappa'
         self._tan_state = [0.0] * n_wheels        # relaxed tan(alpha')
@@ -283,21 +275,3 @@ def _chord_share(force: float, stiffness: float, slip: float) -> float:
     if denom < 1e-9:
         return 1.0
     return min(max(abs(force) / denom, 0.05), 1.0)
-
-
-def _inflation_pressure(props) -> float:
-    for name in ("INFLPRES", "NOMPRES"):
-        value = _property(props, name)
-        if value is not None and value > 0:
-            return float(value)
-    return 220_000.0  # MF 5.2 files have no pressure terms: any value is inert
-
-
-def _property(props, name: str):
-    """A .tir value from H1's TyreProperties, by attribute or mapping access."""
-    if hasattr(props, name):
-        return getattr(props, name)
-    try:
-        return props[name]
-    except (KeyError, TypeError, IndexError):
-        return None
