@@ -12,7 +12,7 @@ from tyre_node.physics.brush import BrushParams, brush_forces, brush_params_from
 from tyre_node.physics.mf import MagicFormula
 from tyre_node.physics.tir import read_tir
 from tyre_node.physics.wheel import WheelInput, WheelModel, WheelState, replay, step
-from tyre_node.resources import default_tir_path, package_share, resolve_resource
+from tyre_node.resources import default_tir_path, package_share
 
 MS = 1_000_000
 
@@ -187,16 +187,11 @@ def test_model_validation(mf: MagicFormula) -> None:
     assert empty.pacejka.shape == (0, 6) and empty.brush.shape == (0, 6)
 
 
-def test_from_tir_and_resources(tmp_path) -> None:
+def test_from_tir_and_resources() -> None:
     model = WheelModel.from_tir(default_tir_path(), use_mode=211)
     assert model.use_mode == 211 and model.default_vx == pytest.approx(16.7)
     assert (package_share() / "package.xml").is_file()
-    rel = resolve_resource("config/tyres/PacejkaBook_Defaults.tir")
-    assert rel == default_tir_path().resolve()
-    (tmp_path / "mine.tir").write_text("x")
-    assert resolve_resource("mine.tir", base_dir=tmp_path) == (tmp_path / "mine.tir").resolve()
-    with pytest.raises(FileNotFoundError, match="looked in"):
-        resolve_resource("nope.tir", base_dir=tmp_path)
+    assert default_tir_path() == (package_share() / "config/tyres/PacejkaBook_Defaults.tir").resolve()
 
 
 def test_step_equals_replay_with_omega_and_turn_slip(mf: MagicFormula) -> None:

@@ -45,31 +45,9 @@ def package_share() -> Path:
 
 
 def default_tir_path() -> Path:
-    """The project's default tyre, PacejkaBook_Defaults.tir (205/60R15, FNOMIN 4000 N)."""
-    return resolve_resource(Path("config") / "tyres" / DEFAULT_TIR)
-
-
-def resolve_resource(path: str | os.PathLike[str], base_dir: str | os.PathLike[str] | None = None) -> Path:
-    """Resolve a file name from a profile or the command line.
-
-    An absolute path is returned as is (it must exist). A relative path is tried against
-    ``base_dir`` (e.g. the folder of the params file that named it), then against the package
-    share. Raises ResourceNotFound listing every place tried.
-    """
-    raw = Path(os.fspath(path)).expanduser()
-    if raw.is_absolute():
-        if raw.exists():
-            return raw
-        raise ResourceNotFound(f"{raw} does not exist")
-    tried: list[Path] = []
-    if base_dir is not None:
-        tried.append(Path(base_dir) / raw)
-    try:
-        tried.append(package_share() / raw)
-    except ResourceNotFound:
-        pass
-    for candidate in tried:
-        if candidate.exists():
-            return candidate.resolve()
-    looked = "\n  ".join(str(c) for c in tried) or "(no base folder and no package share found)"
-    raise ResourceNotFound(f"cannot find {str(raw)!r}; looked in:\n  {looked}")
+    """The project's default tyre, PacejkaBook_Defaults.tir (205/60R15, FNOMIN 4000 N), in the share.
+    (A model file a profile or parameter names is found by `core.params.resolve_model_path`.)"""
+    path = package_share() / "config" / "tyres" / DEFAULT_TIR
+    if not path.is_file():
+        raise ResourceNotFound(f"{path} does not exist")
+    return path.resolve()
