@@ -267,10 +267,6 @@ class Recorder:
         return self.status()
 
     @property
-    def folder(self) -> Path | None:
-        return self._folder
-
-    @property
     def writer_pid(self) -> int | None:
         """Process id of the writer process (None before start)."""
         return self._proc.pid if self._proc is not None else None

@@ -67,26 +67,13 @@ class FrictionMap:
     base: float = 1.0
     zones: tuple[FrictionZone, ...] = ()
 
-    def __call__(self, x: np.ndarray, y: np.ndarray, t: float) -> np.ndarray:
-        mu = np.full(np.shape(x), self.base, dtype=float)
-        for z in self.zones:
-            if not z.t[0] <= t < z.t[1]:
-                continue
-            inside = (x >= z.x[0]) & (x < z.x[1]) & (y >= z.y[0]) & (y < z.y[1])
-            mu = np.where(inside, z.mu, mu)
-        return mu
-
     def mu_at(self, x: float, y: float, t: float) -> float:
-        """Scalar fast path of `__call__` for one point."""
+        """The mu scale at road position (x, y) and time t."""
         mu = self.base
         for z in self.zones:
             if z.t[0] <= t < z.t[1] and z.x[0] <= x < z.x[1] and z.y[0] <= y < z.y[1]:
                 mu = z.mu
         return mu
-
-    @property
-    def peak(self) -> float:
-        return max([self.base, *(z.mu for z in self.zones)])
 
 
 ROADS: Mapping[str, tuple[FrictionMap, str]] = MappingProxyType({
