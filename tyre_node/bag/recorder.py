@@ -64,16 +64,17 @@ _PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 
 @dataclass(frozen=True)
 class RecorderStatus:
-    """A snapshot for diagnostics. `path` is the recording folder; `dropped` counts every message
-    handed to write() that is not on disk (queue full, wrong type, lost to a write error)."""
+    """A snapshot for diagnostics (its fields, in this order, are the node's `recorder.*` keys).
+    `path` is the recording folder; `dropped` counts every message handed to write() that is not
+    on disk (queue full, wrong type, lost to a write error)."""
 
+    state: str  # "recording" | "stopped" | "error"
     path: str
     files: int
-    bytes_written: int
+    bytes: int  # written
     messages: int
     dropped: int
     error: str | None
-    state: str  # "recording" | "stopped" | "error"
 
 
 def serialize_exact(msg: Any) -> bytes:
@@ -234,7 +235,7 @@ class Recorder:
         writer = self._writer_status
         return RecorderStatus(
             path=str(self._folder) if self._folder else "", files=int(writer.get("files", 0)),
-            bytes_written=int(writer.get("bytes", 0)), messages=int(writer.get("messages", 0)),
+            bytes=int(writer.get("bytes", 0)), messages=int(writer.get("messages", 0)),
             dropped=self._dropped + int(writer.get("lost", 0)), error=self._error, state=self._state)
 
     def warnings(self) -> list[str]:

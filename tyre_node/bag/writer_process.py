@@ -350,9 +350,7 @@ class Session:
 
     # --------------------------------------------------------------- files
     def _flush_and_maybe_rotate(self) -> None:
-        current = self._open
-        for topic in self.topics.values():  # topics declared but silent still appear in the file
-            current.ensure_channel(topic)
+        current = self._open  # (every declared topic has its channel: declare() and _open_next_file())
         current.flush()
         if current.size() >= self.cfg.max_bytes:
             self._rotate()

@@ -388,7 +388,7 @@ class TyreNode(Node):
             recorder = self._recorder
             statuses.append(diag.node_status(self.get_fully_qualified_name(), bundle.info,
                                              self._switches, self._last_switch,
-                                             None if recorder is None else _recorder_status(recorder)))
+                                             None if recorder is None else dataclasses.asdict(recorder.status())))
             msg = diag.diagnostic_array(self.get_clock().now().to_msg(), statuses)
             self._diag_pub.publish(msg)
             if recorder is not None:
@@ -577,12 +577,6 @@ def _serving_first():
         yield
     finally:
         sys.setswitchinterval(previous)
-
-
-def _recorder_status(recorder) -> dict[str, object]:
-    s = recorder.status()
-    return {"state": s.state, "path": s.path, "files": s.files, "bytes": s.bytes_written,
-            "messages": s.messages, "dropped": s.dropped, "error": s.error}
 
 
 def _close_in_background(recorder) -> None:
