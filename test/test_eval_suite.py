@@ -2,7 +2,7 @@
 bags as MCAP, the node's physics, the real trainer). The folds really hold out what they say, every
 bag is tested once per kind of cross-validation, the figures follow from the definitions (checked by
 recomputation), the different-tyre plant has non-zero shifts, and the report shows per-bag and
-pooled accuracy, every model, and where the fusion loses."""
+pooled accuracy, every model (the refit MF alone among them), and where the fusion loses."""
 from __future__ import annotations
 
 import json
@@ -83,21 +83,29 @@ def test_small_suite_through_the_cli(tmp_path, capsys):
     for f in data["folds"]:
         for ch in ("Fx", "Fy", "Mz"):
             sigma = data["noise"][f["plant"]][ch]
-            for model in ("pacejka", "brush", "linear", "sigmoid", "fused"):
+            for model in ("pacejka", "brush", "linear", "sigmoid", "refit", "fused"):
                 m = f["metrics"][model][ch]
                 assert m["excess_rmse"] == pytest.approx(math.sqrt(max(m["rmse"] ** 2 - sigma ** 2, 0.0)))
                 assert m["accuracy_per_bag"] is not None and m["accuracy_pooled"] is not None
             r = f["ratios"][ch]
             best = min(f["metrics"]["pacejka"][ch]["excess_rmse"], f["metrics"]["brush"][ch]["excess_rmse"])
             assert r["best_single_excess"] == best
+            # the refit MF alone is compared, not a best-single candidate (the goal's denominator stays)
+            refit = f["metrics"]["refit"][ch]
+            assert r["best_single"] in ("pacejka", "brush")
+            if best > 0:
+                assert r["refit_vs_best_single"] == pytest.approx(refit["excess_rmse"] / best)
+            if refit["excess_rmse"] > 0:
+                assert r["vs_refit"] == pytest.approx(f["metrics"]["fused"][ch]["excess_rmse"] / refit["excess_rmse"])
     # the lateral-family fold of the different tyre exercises its offsets: the MF misses them there
     lateral = next(f for f in data["folds"] if f["plant"] == "other_tyre" and f["left_out"] == "lateral")
     assert lateral["metrics"]["pacejka"]["Fy"]["excess_rmse"] > 2 * data["noise"]["other_tyre"]["Fy"]
     report = (out / "eval.md").read_text()
     assert "## Where the fusion loses" in report and "## Where the fusion wins" in report
     assert "accuracy per bag (%)" in report and "accuracy pooled (%)" in report
-    for model in ("pacejka", "brush", "linear", "sigmoid", "fused"):
+    for model in ("pacejka", "brush", "linear", "sigmoid", "refit", "fused"):
         assert f"| {model} |" in report
+    assert "| fused / refit |" in report
     assert (out / "eval_ratios.png").stat().st_size > 10_000
     # unknown road friction (item 3): every fold is also scored on copies of its test bags without the
     # channel (trained on none of them by default), and there the served fused force is the MF's

@@ -10,11 +10,14 @@ through the node's physics exactly as `tyre train` does):
   *road* left out. Each bag is one (manoeuvre, road) cell of the size's grid, so each kind of
   cross-validation tests every bag exactly once;
 - **metrics**, per fold and overall (the pooled held-out predictions of a plant's folds of one kind),
-  per channel Fx, Fy, Mz, for pacejka, brush, linear, sigmoid and fused: RMSE; the *excess* RMSE over
+  per channel Fx, Fy, Mz, for pacejka, brush, linear, sigmoid, refit (the fold's refit MF alone, the
+  physics the fused force sits on; compared, not a "best single" candidate) and fused: RMSE; the *excess* RMSE over
   the reference's noise floor, sqrt(max(RMSE^2 - sigma^2, 0)), sigma the plant's known sensor noise
   (a channel a fold barely excites sits at the floor and says nothing); the dissertation accuracy
   both per bag (mean over bags) and pooled (one peak over the fold), both labelled; and the ratios
-  fused / best single model (excess), fused / linear and fused / sigmoid (RMSE), fused Mz / MF Mz.
+  fused / best single model (excess), fused / linear and fused / sigmoid (RMSE), fused Mz / MF Mz, and
+  refit / best single (excess) and fused / refit (excess): which folds the network hurts on top of the
+  refit (refit alone passes, fused does not) and which the refit alone does not carry.
   The report lists where the fusion loses as well as where it wins;
 - **unknown road friction** (issue 16 item 3, `SuiteSize.hidden_friction`): every bag is also recorded
   without the road_friction channel (same run, same seed), and each fold is scored on the hidden copies
@@ -51,7 +54,9 @@ from tyre_node.fusion.features import OUTPUTS
 from tyre_node.fusion.inference import friction_fallback
 from tyre_node.fusion.metrics import DISSERTATION_LABEL, channel_metrics
 
-MODELS: tuple[str, ...] = ("pacejka", "brush", "linear", "sigmoid", "fused")
+MODELS: tuple[str, ...] = ("pacejka", "brush", "linear", "sigmoid", "refit", "fused")
+# the goal's "best single" candidates; "refit" (the fold's refit MF alone, what the fused force sits on) is
+# compared, not a candidate: it says whether the network helps or hurts on top of the physics
 SINGLE: tuple[str, ...] = ("pacejka", "brush")
 WRENCH_INDEX = {"Fx": 0, "Fy": 1, "Mz": 5}   # of the plant's noise_std (Fx, Fy, Fz, Mx, My, Mz)
 FLOOR_FACTOR = 2.0        # a fold counts for the Fx/Fy goal when the best single excess > 2 x sigma
@@ -223,6 +228,11 @@ def fold_ratios(metrics: Mapping[str, Mapping[str, Mapping[str, Any]]],
              "vs_sigmoid": _ratio(fused["rmse"], metrics["sigmoid"][ch]["rmse"]),
              "vs_pacejka": _ratio(fused["rmse"], metrics["pacejka"][ch]["rmse"]),
              "counts": bool(best_excess > FLOOR_FACTOR * noise[ch])}
+        if "refit" in metrics:
+            refit = metrics["refit"][ch]
+            r["refit_vs_best_single"] = _ratio(refit["excess_rmse"], best_excess)
+            r["refit_vs_pacejka"] = _ratio(refit["rmse"], metrics["pacejka"][ch]["rmse"])
+            r["vs_refit"] = _ratio(fused["excess_rmse"], refit["excess_rmse"])
         # unknown road friction (item 3): fused no worse than the MF, unless both sit at the noise floor
         mf_floor = max(metrics["pacejka"][ch]["excess_rmse"], fused["excess_rmse"]) <= FLOOR_FACTOR * noise[ch]
         r["passes_unknown_mu"] = bool(fused["rmse"] <= metrics["pacejka"][ch]["rmse"] or mf_floor)
@@ -305,6 +315,7 @@ def score_fold(fusion: Any, samples: Sequence[SampleSet], bags: Sequence[Bag], t
 
     held = SampleSet.concat([s for s, t in zip(samples, test, strict=True) if t])
     predictions = baseline_predictions(held, fusion)
+    predictions["refit"] = fusion.mf_forces(held.op, held.pacejka, held.relaxed)
     if friction == "hidden":  # what the node serves for a state without road_friction
         predictions["learned_unguarded"] = predictions["fused"]
         predictions["fused"] = np.array(friction_fallback(list(predictions["fused"]), list(predictions["pacejka"]),
@@ -402,7 +413,8 @@ def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[st
                 bar.update()
                 fold = runs["observed"][-1].fold
                 log(f"{name} / leave {kind} {key!r} out: " + ", ".join(
-                    f"{ch} fused/best {_fmt(fold.ratios[ch].get('vs_best_single'))}" for ch in ("Fx", "Fy"))
+                    f"{ch} fused/best {_fmt(fold.ratios[ch].get('vs_best_single'))} "
+                    f"(refit {_fmt(fold.ratios[ch].get('refit_vs_best_single'))})" for ch in ("Fx", "Fy"))
                     + f", Mz fused/MF {_fmt(fold.ratios['Mz'].get('vs_pacejka'))}"
                     + "; ±2σ " + "/".join(f"{100 * c:.1f}" for c in fold.coverage.values()) + " %"
                     + ("; without road_friction fused/MF " + ", ".join(
@@ -473,11 +485,13 @@ def _ratio_rows(f: FoldResult, noise: Mapping[str, float]) -> list[str]:
     for ch in OUTPUTS:
         r = f.ratios[ch]
         if r.get("unmeasured"):
-            rows.append(f"| {f.plant} | {f.kind}: {f.left_out} | {ch} | unmeasured | | | | | | |")
+            rows.append(f"| {f.plant} | {f.kind}: {f.left_out} | {ch} | unmeasured | | | | | | | | |")
             continue
         counts = "yes" if r["counts"] else f"no (< {FLOOR_FACTOR:g} σ)"
+        refit = r.get("refit_vs_pacejka" if ch == "Mz" else "refit_vs_best_single")
         rows.append(f"| {f.plant} | {f.kind}: {f.left_out} | {ch} | {r['best_single']} "
                     f"{r['best_single_excess']:.1f} | {counts} | **{_fmt(r['vs_best_single'])}** | "
+                    f"{_fmt(refit)} | {_fmt(r.get('vs_refit'))} | "
                     f"{_fmt(r['vs_linear'])} | {_fmt(r['vs_sigmoid'])} | {_fmt(r['vs_pacejka'])} | "
                     f"{'pass' if r['passes'] else '**FAIL**'} |")
     return rows
@@ -503,13 +517,15 @@ def write_report(result: SuiteResult, out_dir: Path) -> Path:
         f"Reference noise floor σ (the plant's sensor noise): {noise}.",
         "Excess RMSE = sqrt(max(RMSE² − σ², 0)). A fold counts for the Fx/Fy goal when the best single model's "
         f"excess is above {FLOOR_FACTOR:g} σ. Goal: fused / best single ≤ {GOAL_VS_BEST} (excess) on every fold that "
-        "counts, fused below both blends (RMSE); Mz: fused ≤ MF (RMSE).",
+        "counts, fused below both blends (RMSE); Mz: fused ≤ MF (RMSE). *refit* is the fold's refit MF alone (the "
+        "physics the fused force sits on; compared, not a best-single candidate): refit / best is its excess ratio "
+        "(Mz: refit / MF RMSE), fused / refit the fused excess over it (> 1: the network hurts on top of the refit).",
         "",
         "## Ratios per fold and overall",
         "",
-        "| plant | fold (left out) | channel | best single, excess | counts | fused / best (excess) | fused / linear | "
-        "fused / sigmoid | fused / MF | goal |",
-        "|---|---|---|---|---|---:|---:|---:|---:|---|",
+        "| plant | fold (left out) | channel | best single, excess | counts | fused / best (excess) | refit / best "
+        "| fused / refit | fused / linear | fused / sigmoid | fused / MF | goal |",
+        "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---|",
     ]
     for f in result.folds + result.overall:
         lines += _ratio_rows(f, result.noise[f.plant])
