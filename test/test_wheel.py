@@ -11,8 +11,8 @@ import pytest
 from tyre_node.physics.brush import BrushParams, brush_forces, brush_params_from_mf
 from tyre_node.physics.mf import MagicFormula
 from tyre_node.physics.tir import read_tir
-from tyre_node.physics.wheel import WheelInput, WheelModel, WheelState, inputs_as_arrays, replay, step
-from tyre_node.resources import default_tir_path, package_share, resolve_resource
+from tyre_node.physics.wheel import WheelInput, WheelModel, WheelState, replay, step
+from tyre_node.resources import default_tir_path, package_share
 
 MS = 1_000_000
 
@@ -20,6 +20,20 @@ MS = 1_000_000
 @pytest.fixture(scope="module")
 def mf() -> MagicFormula:
     return MagicFormula(read_tir(default_tir_path()), use_mode=111)
+
+
+def inputs_as_arrays(samples: list[WheelInput], model: WheelModel) -> dict[str, np.ndarray]:
+    """Stack WheelInput samples into replay()'s inputs (None Vx / P resolved to the model defaults)."""
+    out: dict[str, np.ndarray] = {}
+    for name in ("Fz", "kappa", "alpha", "gamma", "phit", "road_friction"):
+        out[name] = np.array([getattr(s, name) for s in samples], dtype=float)
+    out["Vx"] = np.array([model.default_vx if s.Vx is None else s.Vx for s in samples], dtype=float)
+    out["P"] = np.array([model.default_pressure if s.P is None else s.P for s in samples], dtype=float)
+    omegas = [s.omega for s in samples]
+    if any(o is not None for o in omegas):
+        # the MF treats omega None and 0 alike (solved from kappa), so a missing one becomes 0
+        out["omega"] = np.array([0.0 if o is None else o for o in omegas], dtype=float)
+    return out
 
 
 def random_samples(rng: np.random.Generator, n: int) -> list[WheelInput]:
@@ -173,16 +187,11 @@ def test_model_validation(mf: MagicFormula) -> None:
     assert empty.pacejka.shape == (0, 6) and empty.brush.shape == (0, 6)
 
 
-def test_from_tir_and_resources(tmp_path) -> None:
+def test_from_tir_and_resources() -> None:
     model = WheelModel.from_tir(default_tir_path(), use_mode=211)
     assert model.use_mode == 211 and model.default_vx == pytest.approx(16.7)
     assert (package_share() / "package.xml").is_file()
-    rel = resolve_resource("config/tyres/PacejkaBook_Defaults.tir")
-    assert rel == default_tir_path().resolve()
-    (tmp_path / "mine.tir").write_text("x")
-    assert resolve_resource("mine.tir", base_dir=tmp_path) == (tmp_path / "mine.tir").resolve()
-    with pytest.raises(FileNotFoundError, match="looked in"):
-        resolve_resource("nope.tir", base_dir=tmp_path)
+    assert default_tir_path() == (package_share() / "config/tyres/PacejkaBook_Defaults.tir").resolve()
 
 
 def test_step_equals_replay_with_omega_and_turn_slip(mf: MagicFormula) -> None:
