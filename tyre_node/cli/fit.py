@@ -10,7 +10,6 @@ from pathlib import Path
 from typing import Any
 
 from tyre_node.cli import UserError
-from tyre_node.contract import FORCE_CHANNELS
 
 HELP = "refit the Magic Formula (scaling factors or coefficients) from recorded bags; writes a .tir"
 
@@ -97,11 +96,10 @@ def _physics(profile: Path | None, tir: Path | None) -> tuple[Any, Any]:
 
 def _load(paths: list[Path], what: str, args: argparse.Namespace, model: Any, rules: Any) -> tuple[Any, Any, list]:
     from tyre_node.bag.reader import BagError
+    from tyre_node.cli.train import check_bags
     from tyre_node.fusion.dataset import load_bags
 
-    for p in paths:
-        if not p.exists():
-            raise UserError(f"{what} bag {p} does not exist")
+    check_bags(paths, what)
     try:
         return load_bags(paths, model, rules, progress=not args.quiet, jobs=args.jobs,
                          physics=functools.partial(_physics, args.profile, args.tir))
@@ -241,18 +239,13 @@ def _held_out(args: argparse.Namespace, model: Any, rules: Any, tyre: Any, writt
 
 def _rmse(base: Any, refit: Any, samples: Any, steady: Any) -> dict[str, dict[str, float]]:
     """Training RMSE per channel of base and refit, on the fitted rows and on all rows."""
-    import numpy as np
-
     from tyre_node.fusion.dataset import fxfymz
+    from tyre_node.fusion.metrics import model_metrics
 
     reference = fxfymz(samples.reference)
-    out = {}
-    for name, pred in (("base", base), ("refit", refit)):
-        for rows, suffix in ((steady, ""), (slice(None), " (all rows)")):
-            err = pred[rows] - reference[rows]
-            out[name + suffix] = {ch: float(np.sqrt(np.mean(err[:, i] ** 2)))
-                                  for i, ch in enumerate(FORCE_CHANNELS)}
-    return out
+    return {name + suffix: {ch: m.rmse for ch, m in model_metrics(pred[rows], reference[rows]).items()}
+            for name, pred in (("base", base), ("refit", refit))
+            for rows, suffix in ((steady, ""), (slice(None), " (all rows)"))}
 
 
 class _Clock:

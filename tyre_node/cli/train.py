@@ -97,7 +97,7 @@ def _hidden(text: str) -> tuple[int, ...]:
     return sizes
 
 
-def _check_bags(paths: list[Path], what: str) -> None:
+def check_bags(paths: list[Path], what: str) -> None:
     for p in paths:
         if not p.exists():
             raise UserError(f"{what} bag {p} does not exist")
@@ -117,8 +117,8 @@ def run(args: argparse.Namespace) -> int:
         train_bags, val_bags = write_default_bags(args.sim_dir, progress=not args.quiet)
     if not train_bags:
         raise UserError("give at least one training bag (or --sim-default)")
-    _check_bags(train_bags, "training")
-    _check_bags(val_bags, "evaluation")
+    check_bags(train_bags, "training")
+    check_bags(val_bags, "evaluation")
     if args.epochs < 1 or args.patience < 1 or args.batch_size < 1 or not args.lr > 0:
         raise UserError("--epochs, --patience and --batch-size must be >= 1 and --lr > 0")
     if not 1 <= args.members <= MAX_MEMBERS or not args.asymmetry_prior >= 0:

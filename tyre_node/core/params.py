@@ -141,8 +141,9 @@ SPECS: dict[str, ParamSpec] = {p.name: p for p in PARAMETERS}
 
 @dataclass(frozen=True, slots=True)
 class RecordSettings:
+    """The record.* parameters, named like them."""
     enabled: bool
-    directory: str
+    dir: str
     max_bytes: int
     max_duration: float
     flush_period: float
@@ -235,11 +236,7 @@ def config_from_values(values: Mapping[str, Any]) -> NodeConfig:
         sigmoid_s=float(v["fusion.sigmoid.s"]), sigmoid_c=float(v["fusion.sigmoid.c"]),
         defaults_raw=ChannelDefaults(**_record_fields(v, "defaults.")),
         limits=InputLimits(**_record_fields(v, "bad_input.")),
-        record=RecordSettings(
-            enabled=bool(v["record.enabled"]), directory=v["record.dir"],
-            max_bytes=int(v["record.max_bytes"]), max_duration=float(v["record.max_duration"]),
-            flush_period=float(v["record.flush_period"]), queue_size=int(v["record.queue_size"]),
-            compression=v["record.compression"]),
+        record=RecordSettings(**_record_fields(v, "record.")),
         qos_depth=int(v["qos.depth"]), diagnostics_period=float(v["diagnostics.period"]),
         rmse_window=int(v["diagnostics.rmse_window"]),
         log_throttle=float(v["diagnostics.log_throttle"]),
@@ -248,7 +245,8 @@ def config_from_values(values: Mapping[str, Any]) -> NodeConfig:
 
 def _record_fields(values: Mapping[str, Any], prefix: str) -> dict[str, Any]:
     """The `prefix`.* parameters as keyword arguments of the record they set, each named like its
-    field (`defaults.*`: ChannelDefaults, `bad_input.*`: InputLimits), as the parameter's type."""
+    field (`defaults.*`: ChannelDefaults, `bad_input.*`: InputLimits, `record.*`: RecordSettings),
+    as the parameter's type."""
     return {name[len(prefix):]: type(spec.default)(values[name])
             for name, spec in SPECS.items() if name.startswith(prefix)}
 

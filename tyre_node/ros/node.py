@@ -504,7 +504,7 @@ class TyreNode(Node):
 
         rec = cfg.record
         recorder = Recorder(
-            RecorderConfig(directory=writable_folder(rec.directory), name=NODE_NAME,
+            RecorderConfig(directory=writable_folder(rec.dir), name=NODE_NAME,
                            max_bytes=rec.max_bytes, max_duration_s=rec.max_duration,
                            flush_period_s=rec.flush_period, queue_size=rec.queue_size,
                            compression=rec.compression),
