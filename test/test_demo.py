@@ -131,11 +131,11 @@ def test_summary_line_shows_speed_lateral_acceleration_and_every_model() -> None
 
 def test_the_one_table_printer_writes_markdown_and_aligned_text() -> None:
     from tyre_node.demo.report import table
-    header, rows = ["model", "Fx", "note"], [["a", "1.0", "x"], ["bb", "-22.5", "n/a"]]
+    header, rows = ["model", "Fx", "note"], [["a", "1.0", "x"], ["bb", "-22.5", "n/a"], ["c", "-", "y"]]
     assert table(header, rows).splitlines() == ["| model | Fx | note |", "|---|---:|---|", "| a | 1.0 | x |",
-                                                "| bb | -22.5 | n/a |"]
+                                                "| bb | -22.5 | n/a |", "| c | - | y |"]
     assert table(header, rows, markdown=False).splitlines() == [
-        "model     Fx  note", "-" * 18, "a        1.0  x   ", "bb     -22.5  n/a "]
+        "model     Fx  note", "-" * 18, "a        1.0  x   ", "bb     -22.5  n/a ", "c          -  y   "]
     with pytest.raises(ValueError):
         table(header, [["a row with one cell"]], markdown=False)
 

@@ -104,9 +104,11 @@ def comparison_rows(live: DiagSample, offline: OfflineResult) -> list[Row]:
 
 def table(header: Sequence[str], rows: Sequence[Sequence[str]], markdown: bool = True) -> str:
     """The demo's one table printer: Markdown for the report, or aligned columns for the terminal;
-    columns of numbers (most cells start with one) to the right, the others to the left."""
+    columns of numbers (most cells that are not "-" or "n/a" start with one) to the right, the others
+    to the left."""
     columns = list(zip(header, *rows, strict=True))
-    right = [2 * sum(bool(re.match(r"[-+]?\**\d", c)) for c in column[1:]) > len(column) - 1 for column in columns]
+    given = [[c for c in column[1:] if c not in ("-", "n/a")] for column in columns]
+    right = [2 * sum(bool(re.match(r"[-+]?\**\d", c)) for c in cells) > len(cells) for cells in given]
     if markdown:
         return "\n".join(["| " + " | ".join(header) + " |", "|" + "".join("---:|" if r else "---|" for r in right),
                           *("| " + " | ".join(row) + " |" for row in rows)])
