@@ -42,7 +42,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from tyre_node.bag import cdr_size, frames, schema
 from tyre_node.bag.qos import qos_yaml as default_qos_yaml
@@ -163,7 +163,6 @@ class Recorder:
         self._frames_fd = -1
         self._feeder: threading.Thread | None = None
         self._status_reader: threading.Thread | None = None
-        self._serialize: Callable[[Any], bytes] | None = None
 
     # ----------------------------------------------------------------- owner API
     def add_topic(self, topic: str, type_name: str, qos_yaml: str | None = None) -> None:
@@ -415,10 +414,7 @@ class Recorder:
                                   f"the topic records {topic.type_name}")
             return None
         try:
-            if self._serialize is None:
-                from rclpy.serialization import serialize_message  # only objects need rclpy
-                self._serialize = serialize_message
-            return cdr_size.trim(topic.type_name, msg, self._serialize(msg))
+            return serialize_exact(msg)
         except Exception as exc:  # noqa: BLE001 - a bad message is dropped, the recording goes on
             self._count_drop()
             self._warnings.append(f"cannot serialize message on {topic.name}: {exc}")
