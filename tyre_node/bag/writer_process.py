@@ -81,14 +81,11 @@ class RecorderConfig:
         return int(min(2**20, max(16 * 2**10, self.max_bytes // 8)))
 
 
-_NO_TIME = (2**63, -(2**63))  # (start, end) before the first message: any time replaces them
-
-
 @dataclass
 class FileStats:
     path: Path
-    start_ns: int | None = _NO_TIME[0]
-    end_ns: int | None = _NO_TIME[1]
+    start_ns: int | None = None  # None until the first message
+    end_ns: int | None = None
     messages: int = 0
     per_topic: dict[str, int] = field(default_factory=lambda: collections.defaultdict(int))
 
@@ -204,7 +201,7 @@ class OpenFile:
         sequence = self.sequences[channel_id] + 1
         self.writer.add_message(channel_id, log_time_ns, data, publish_time_ns, sequence)
         self.sequences[channel_id] = sequence  # after success: the topic's count of messages added
-        stats = self.stats  # (the times are None only after final_stats)
+        stats = self.stats
         if stats.end_ns is None or log_time_ns > stats.end_ns:
             stats.end_ns = log_time_ns
         if stats.start_ns is None or log_time_ns < stats.start_ns:
@@ -216,8 +213,6 @@ class OpenFile:
         by_channel = {cid: name for name, cid in self.channel_ids.items()}
         stats.per_topic = collections.defaultdict(int, {by_channel[c]: n for c, n in self.sequences.items() if n})
         stats.messages = sum(stats.per_topic.values())
-        if stats.start_ns == _NO_TIME[0]:
-            stats.start_ns = stats.end_ns = None
         return stats
 
     def size(self) -> int:
