@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 
@@ -88,9 +89,8 @@ def _plant_config(args):
         except ValueError:
             raise UserError(f"--scale {key} needs a number, got {value!r}") from None
     if args.ideal_plant:
-        base = PlantConfig.ideal(args.plant_tir)
-        return PlantConfig(tir_path=base.tir_path, scaling=scales, transient=False, noise_std=(0.0,) * 6,
-                           hide_road_friction=args.hide_road_friction)
+        return dataclasses.replace(PlantConfig.ideal(args.plant_tir), scaling=scales,
+                                   hide_road_friction=args.hide_road_friction)
     return PlantConfig(tir_path=args.plant_tir, scaling={**DEFAULT_SCALING, **scales},
                        transient=not args.no_transient,
                        noise_std=tuple(s * args.noise_scale for s in DEFAULT_NOISE_STD),

@@ -46,7 +46,7 @@ DEFAULT_MAX_GAP_S = 0.5
 class WheelModel:
     """Immutable description of how a wheel is evaluated (safe to swap atomically).
 
-    mf: a MagicFormula (its use_mode is the model's).
+    mf: a MagicFormula (its use_mode is the model's), or what evaluates like one (fit's VariedMF).
     brush: "derived" (the MF twin at each load) or explicit scalar BrushParams.
     pacejka_transient: evaluate the Magic Formula on the relaxed slips too.
     relaxation_lengths: (sigma_kappa, sigma_alpha) [m]; None takes the MF's sigmax, sigmay.
@@ -66,7 +66,7 @@ class WheelModel:
     _max_gap_ns: float = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        tp = _properties_of(self.mf)
+        tp = self.mf.tp  # a MagicFormula's (or fit's VariedMF's) tyre properties
         object.__setattr__(self, "default_vx", float(tp["LONGVL"]))
         object.__setattr__(self, "default_pressure", float(tp["INFLPRES"]))
         if isinstance(self.brush, BrushParams):
@@ -101,14 +101,6 @@ class WheelModel:
         from .mf import MagicFormula
         from .tir import read_tir
         return cls(MagicFormula(read_tir(path), use_mode=use_mode), **options)
-
-
-def _properties_of(mf: Any) -> Any:
-    for name in ("tp", "properties", "tyre"):
-        tp = getattr(mf, name, None)
-        if tp is not None:
-            return tp
-    raise TypeError(f"{type(mf).__name__} exposes no tyre properties (.tp)")
 
 
 class WheelInput(NamedTuple):
