@@ -7,6 +7,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from tyre_node.cli import UserError
+
 HELP = "cross-validate the learned fusion on simulator plants, manoeuvre families and roads it has not seen"
 
 EPILOG = """\
@@ -57,12 +59,9 @@ def run(args: argparse.Namespace) -> int:
     size = replace(SIZES[args.size], train_on_hidden=args.train_on_hidden, refit=args.refit)
     out = args.output
     if out.exists() and not out.is_dir():
-        print(f"tyre eval: error: {out} exists and is not a folder", file=sys.stderr)
-        return 2
+        raise UserError(f"{out} exists and is not a folder")
     if (out / "bags").exists() and any((out / "bags").iterdir()):
-        print(f"tyre eval: error: {out / 'bags'} is not empty (bags of an earlier run); choose another --output "
-              "or remove it", file=sys.stderr)
-        return 2
+        raise UserError(f"{out / 'bags'} is not empty (bags of an earlier run); choose another --output or remove it")
     log = (lambda _m: None) if args.quiet else (lambda m: print(m, file=sys.stderr))
     result = run_suite(out, size, seed=args.seed, plants=args.plants, progress=not args.quiet, log=log)
     plants = f" --plants {' '.join(args.plants)}" if args.plants else ""
