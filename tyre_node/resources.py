@@ -26,12 +26,13 @@ def _is_share(folder: Path) -> bool:
     return (folder / "package.xml").is_file() and (folder / "config").is_dir()
 
 
+def install_prefixes() -> list[Path]:
+    """Where installed packages live, in search order: AMENT_PREFIX_PATH's prefixes, then sys.prefix."""
+    return [Path(p) for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p] + [Path(sys.prefix)]
+
+
 def _share_candidates() -> list[Path]:
-    candidates = [Path(__file__).resolve().parent.parent]
-    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
-    prefixes.append(sys.prefix)
-    candidates += [Path(p) / "share" / PACKAGE for p in prefixes]
-    return candidates
+    return [Path(__file__).resolve().parent.parent, *(p / "share" / PACKAGE for p in install_prefixes())]
 
 
 def package_share() -> Path:

@@ -20,8 +20,6 @@ No rclpy here: this module runs where only the bag files and `msg_defs/` exist.
 from __future__ import annotations
 
 import functools
-import os
-import sys
 import threading
 from pathlib import Path
 from typing import Any
@@ -30,7 +28,7 @@ from rosbags.interfaces import Nodetype
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-from tyre_node.resources import ResourceNotFound, package_share
+from tyre_node.resources import ResourceNotFound, install_prefixes, package_share
 
 SEPARATOR = "=" * 80
 _REGISTER_LOCK = threading.Lock()
@@ -66,9 +64,7 @@ def _search_roots() -> list[Path]:
         roots = [msg_defs_dir()]
     except ResourceNotFound:  # no package share: only the ROS installs' own definitions
         roots = []
-    roots += [Path(p) / "share" for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
-    roots.append(Path(sys.prefix) / "share")
-    return roots
+    return roots + [prefix / "share" for prefix in install_prefixes()]
 
 
 def msg_file(type_name: str) -> Path:
