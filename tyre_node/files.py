@@ -1,5 +1,5 @@
 """Reading an untrusted file: the one place the package reads model files (.tir, checkpoints and
-their sidecars) that a parameter, a profile or a command line names.
+their sidecars) that a parameter, a profile or a command line names; and the one atomic write.
 
 A name may lead anywhere: a FIFO (whose plain `open` blocks until someone writes to it), a device
 such as /dev/zero (endless), a folder, a symlink swapped between a check and the open, or a huge
@@ -8,11 +8,15 @@ check is made with `fstat` on the descriptor that is then read, never on the nam
 can be swapped in between. Only a regular file within the size cap is read, and the read itself
 is bounded too, in case the file grows after the check.
 
+`write_atomic` writes a temporary file in the target's folder, fsyncs it and renames it over the
+target, so a reader sees the old file or the new one, never half of either.
+
 Pure standard library: importable from every layer.
 """
 from __future__ import annotations
 
 import os
+import secrets
 import stat
 from pathlib import Path
 
@@ -51,6 +55,23 @@ def read_regular_file(path: str | os.PathLike[str], max_bytes: int) -> bytes:
     if size > max_bytes:
         raise FileRefused(f"larger than the {max_bytes} byte limit (it grew while being read)")
     return b"".join(chunks)
+
+
+def write_atomic(path: str | os.PathLike[str], data: bytes, mode: int = 0o666) -> Path:
+    """Write `data` to `path` atomically (module docstring). The file gets `mode` less the umask, as
+    `open` would give it; the folder must exist. Returns `path`."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), mode)
+    try:
+        with os.fdopen(fd, "wb") as stream:
+            stream.write(data)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
 
 
 def _why(err: BaseException) -> str:

@@ -5,13 +5,13 @@ Reading accepts every version the shared test bags use (4, 7, 9) and never evalu
 """
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
 
 from tyre_node.bag.qos import v8_to_v9
+from tyre_node.files import write_atomic
 
 FILE_NAME = "metadata.yaml"
 VERSION = 9
@@ -75,16 +75,9 @@ def to_dict(meta: BagMetadata) -> dict:
 
 def write(folder: Path, meta: BagMetadata) -> Path:
     """Write metadata.yaml atomically (temp file + rename)."""
-    path = Path(folder) / FILE_NAME
-    tmp = path.with_suffix(".yaml.tmp")
     text = yaml.safe_dump({"rosbag2_bagfile_information": to_dict(meta)}, sort_keys=False,
                           default_flow_style=False, allow_unicode=True, width=2**31 - 1)
-    with open(tmp, "w", encoding="utf-8") as out:
-        out.write(text)
-        out.flush()
-        os.fsync(out.fileno())
-    os.replace(tmp, path)
-    return path
+    return write_atomic(Path(folder) / FILE_NAME, text.encode("utf-8"))
 
 
 def read(folder: Path) -> dict | None:

@@ -17,12 +17,11 @@ Works on the base file's bytes, line by line (CR LF, LF or CR, as the reader spl
 from __future__ import annotations
 
 import math
-import os
 import re
-import tempfile
 from pathlib import Path
 from typing import Mapping, Sequence
 
+from tyre_node.files import write_atomic
 from tyre_node.physics.tir import TyreProperties, parse_tir, si_factor
 
 _LINE_END = re.compile(rb"\r\n|\r|\n")
@@ -139,14 +138,5 @@ def write_fitted(path: Path, base_path: Path, values: Mapping[str, float], tyre:
     if written.fittyp != tyre.fittyp:
         raise TirWriteError("FITTYP changed in writing (a bug): refusing to write")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as stream:
-            stream.write(data)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomic(path, data, mode=0o600)  # the mode tempfile.mkstemp gave it before the shared helper
     return written

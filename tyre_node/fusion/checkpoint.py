@@ -34,7 +34,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import re
 import struct
 from dataclasses import dataclass, field
@@ -43,7 +42,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from tyre_node.files import FileRefused, read_regular_file
+from tyre_node.files import FileRefused, read_regular_file, write_atomic
 from tyre_node.fusion.features import FEATURES, NET_OUTPUTS, OUTPUTS
 
 FORMAT = "tyre_node.fusion/3"
@@ -138,8 +137,8 @@ def write_checkpoint(path: Path | str, blob: bytes, sidecar: bytes) -> None:
     (a crash between the two leaves a pair whose hashes differ, which the loader refuses by name)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    _write_atomic(path, blob)
-    _write_atomic(sidecar_path(path), sidecar)
+    write_atomic(path, blob)
+    write_atomic(sidecar_path(path), sidecar)
 
 
 def encode_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidden: tuple[int, ...],
@@ -180,18 +179,6 @@ def encode_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidde
         raise CheckpointError(f"{sidecar_path(path)}: metadata holds a non-finite number ({err})") from None
     checkpoint = _decode(path, blob, lambda d: _parse_sidecar(sidecar_path(path), text, d, path))
     return checkpoint, blob, text
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "wb") as stream:
-            stream.write(data)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def load_checkpoint(path: Path | str) -> Checkpoint:
