@@ -1,7 +1,7 @@
 """The package's layering, checked on the code itself (issue 17).
 
 Statically, from every import statement of `tyre_node/` (module level and inside functions):
-- the leaves (`contract`, `files`, `cdr`: stdlib only) import nothing of tyre_node; `physics` imports only
+- the leaves (`contract`, `files`, `cdr`, `tables`: stdlib only) import nothing of tyre_node; `physics` imports only
   physics and the leaves;
 - `core` imports no rclpy, no ROS message package and no ROS adapter (`ros`, `cli`, `demo`);
 - `bag` imports no `ros` and no `core`; nothing below `cli` imports `cli`;
@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "tyre_node"
 
 # Stdlib-only modules every layer may import, physics included.
-LEAVES = ("tyre_node.contract", "tyre_node.files", "tyre_node.cdr")
+LEAVES = ("tyre_node.contract", "tyre_node.files", "tyre_node.cdr", "tyre_node.tables")
 # Where rclpy or a ROS message package may be imported, and why.
 ROS_IMPORTERS = {
     "tyre_node.ros": "the ROS adapter",

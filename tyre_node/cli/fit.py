@@ -287,10 +287,11 @@ def _header(version: str, args: argparse.Namespace, tyre: Any, hashes: list, out
 
 
 def _print_table(outcome: Any, rmse: dict) -> None:
-    print(f"{'name':<8} {'stage':<10} {'base':>10} {'fitted':>10} {'95 % CI':>23}  status")
-    for p in outcome.parameters:
-        ci = f"[{p.ci[0]:.5g}, {p.ci[1]:.5g}]" if p.fitted else ""
-        value = f"{p.value:.5g}" if p.fitted else "(base)"
-        print(f"{p.name:<8} {p.stage:<10} {p.base:>10.5g} {value:>10} {ci:>23}  {p.status}")
+    from tyre_node.tables import table
+
+    print(table(["name", "stage", "base", "fitted", "95 % CI", "status"],
+                [[p.name, p.stage, f"{p.base:.5g}", f"{p.value:.5g}" if p.fitted else "(base)",
+                  f"[{p.ci[0]:.5g}, {p.ci[1]:.5g}]" if p.fitted else "", p.status] for p in outcome.parameters],
+                markdown=False))
     changes = ", ".join(f"{ch} {rmse['base'][ch]:.1f} -> {rmse['refit'][ch]:.1f}" for ch in rmse["base"])
     print(f"training RMSE (fitted rows) base -> refit: {changes}")

@@ -1,5 +1,5 @@
-"""The demo's evaluation and report: the offline replay of a bag, the comparison rows, the one table
-printer, the live-error plot and the report folder's README.md.
+"""The demo's evaluation and report: the offline replay of a bag, the comparison rows and tables
+(`tyre_node.tables.table`), the live-error plot and the report folder's README.md.
 
 `offline_evaluation` is the trainer's evaluation applied to a bag the trainer never saw: the bag's
 states replayed through the node's physics (`fusion.dataset.load_bags`, the code `tyre train` runs),
@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -21,6 +20,7 @@ import numpy as np
 
 from tyre_node.contract import BRUSH, FUSED, MODELS, PACEJKA
 from tyre_node.demo.live import CHANNELS, DiagSample
+from tyre_node.tables import table
 
 OFFLINE_MODELS: tuple[str, ...] = (PACEJKA, BRUSH, "linear", "sigmoid", FUSED)
 UNITS = {"Fx": "N", "Fy": "N", "Mz": "N m"}
@@ -100,23 +100,6 @@ def comparison_rows(live: DiagSample, offline: OfflineResult) -> list[Row]:
     return [Row("fused (learned)" if m == FUSED else m,
                 {c: live.combined_rmse(m, c) if m in MODELS else math.nan for c in CHANNELS}, offline.rmse[m])
             for m in OFFLINE_MODELS]
-
-
-def table(header: Sequence[str], rows: Sequence[Sequence[str]], markdown: bool = True) -> str:
-    """The demo's one table printer: Markdown for the report, or aligned columns for the terminal;
-    columns of numbers (most cells that are not "-" or "n/a" start with one) to the right, the others
-    to the left."""
-    columns = list(zip(header, *rows, strict=True))
-    given = [[c for c in column[1:] if c not in ("-", "n/a")] for column in columns]
-    right = [2 * sum(bool(re.match(r"[-+]?\**\d", c)) for c in cells) > len(cells) for cells in given]
-    if markdown:
-        return "\n".join(["| " + " | ".join(header) + " |", "|" + "".join("---:|" if r else "---|" for r in right),
-                          *("| " + " | ".join(row) + " |" for row in rows)])
-    widths = [max(map(len, column)) for column in columns]
-
-    def line(cells: Sequence[str]) -> str:
-        return "  ".join(c.rjust(w) if r else c.ljust(w) for c, w, r in zip(cells, widths, right, strict=True))
-    return "\n".join([line(header), "-" * len(line(header)), *map(line, rows)])
 
 
 def _num(value: float | None, digits: int, missing: str = "n/a") -> str:

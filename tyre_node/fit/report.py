@@ -15,6 +15,7 @@ import numpy as np
 from tyre_node.fusion.dataset import fxfymz
 from tyre_node.fusion.metrics import CHANNELS
 from tyre_node.physics.mf import MagicFormula
+from tyre_node.tables import table
 
 UNITS = {"Fx": "N", "Fy": "N", "Mz": "N m"}
 STYLE = {"base MF": ("tab:blue", "--"), "refit MF": ("tab:red", "-"), "refit MF + fusion": ("tab:green", "-.")}
@@ -50,24 +51,19 @@ def _reach(samples: Any) -> dict[str, float]:
 
 
 def _parameter_table(summary: dict[str, Any]) -> str:
-    lines = ["| name | stage | base | fitted | 95 % CI | method | identifiability |", "|---|---|---:|---:|---|---|---|"]
+    rows = []
     for p in summary["parameters"]:
         fitted = p["status"] == "fitted" or p["status"].startswith("forced")
-        ci = f"[{p['ci95'][0]:.6g}, {p['ci95'][1]:.6g}]" if fitted else "—"
-        value = f"{p['value']:.6g}" if fitted else f"{p['base']:.6g} (base)"
-        status = p["status"] + (", at a bound" if p["at_bound"] else "")
-        method = p["method"] if fitted else "—"
-        lines.append(f"| {p['name']} | {p['stage']} | {p['base']:.6g} | {value} | {ci} | {method} | {status} |")
-    return "\n".join(lines)
+        rows.append([p["name"], p["stage"], f"{p['base']:.6g}", f"{p['value']:.6g}" + ("" if fitted else " (base)"),
+                     f"[{p['ci95'][0]:.6g}, {p['ci95'][1]:.6g}]" if fitted else "—", p["method"] if fitted else "—",
+                     p["status"] + (", at a bound" if p["at_bound"] else "")])
+    return table(["name", "stage", "base", "fitted", "95 % CI", "method", "identifiability"], rows)
 
 
 def _metrics_table(metrics: dict[str, dict[str, Any]]) -> str:
-    lines = ["| model | channel | RMSE | RMSE % of peak | R² | max error |", "|---|---|---:|---:|---:|---:|"]
-    for model, per in metrics.items():
-        for ch, m in per.items():
-            lines.append(f"| {model} | {ch} | {m.rmse:.2f} {UNITS[ch]} | {m.rmse_pct_peak:.2f} | {m.r2:.4f} | "
-                         f"{m.max_error:.1f} {UNITS[ch]} |")
-    return "\n".join(lines)
+    return table(["model", "channel", "RMSE", "RMSE % of peak", "R²", "max error"],
+                 [[model, ch, f"{m.rmse:.2f} {UNITS[ch]}", f"{m.rmse_pct_peak:.2f}", f"{m.r2:.4f}",
+                   f"{m.max_error:.1f} {UNITS[ch]}"] for model, per in metrics.items() for ch, m in per.items()])
 
 
 def _load_bins(fz: np.ndarray, n: int = 3) -> list[tuple[float, float]]:
