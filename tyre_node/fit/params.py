@@ -33,7 +33,6 @@ STAGES: tuple[Stage, ...] = (
     Stage("Mz", ("Mz",)),
     Stage("relaxation", ("Fx", "Fy"), replay=True),
 )
-_STAGE = {s.name: s for s in STAGES}
 
 
 def _names(text: str) -> tuple[str, ...]:
@@ -91,10 +90,6 @@ class FitParameter:
     upper: float
     typical: float    # a plausible change of the value: a change this big must move the channel
 
-    @property
-    def is_scaling(self) -> bool:
-        return self.name.startswith("L") and self.name not in ("LONGITUDINAL_STIFFNESS", "LATERAL_STIFFNESS")
-
 
 def bounds_of(name: str, base: float) -> tuple[float, float]:
     """Physical bounds of one name around its base value (the base is always inside)."""
@@ -121,10 +116,6 @@ def typical_change(name: str, base: float) -> float:
     if name in ("LONGITUDINAL_STIFFNESS", "LATERAL_STIFFNESS"):
         return 0.5 * abs(base)
     return 0.1 * abs(base) if base != 0.0 else 0.1
-
-
-def stage_of(name: str) -> Stage:
-    return _STAGE[STAGE_OF[name]]
 
 
 def effective_names(mf: MagicFormula, outputs: Sequence[str], candidates: Iterable[str]) -> set[str]:
@@ -191,7 +182,7 @@ def _preset_names(preset: str) -> list[str]:
     return list(dict.fromkeys(names))
 
 
-def by_stage(params: Iterable[FitParameter]) -> dict[str, list[FitParameter]]:
-    """Stage name -> its parameters, in STAGES order (only stages that have some)."""
+def by_stage(params: Iterable[FitParameter]) -> dict[Stage, list[FitParameter]]:
+    """Stage -> its parameters, in STAGES order (only stages that have some)."""
     params = list(params)
-    return {s.name: [p for p in params if p.stage == s.name] for s in STAGES if any(p.stage == s.name for p in params)}
+    return {s: [p for p in params if p.stage == s.name] for s in STAGES if any(p.stage == s.name for p in params)}

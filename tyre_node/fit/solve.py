@@ -34,12 +34,10 @@ from tyre_node.fit.data import (
     transient_model,
     with_relaxed,
 )
-from tyre_node.fit.params import STAGES, FitParameter, Stage, by_stage
+from tyre_node.fit.params import FitParameter, Stage, by_stage
 from tyre_node.fit.uncertainty import Z95, analyse, block_resample, classify, jacobian, strong_pairs, to_freeze
 from tyre_node.physics.mf import MagicFormula
 from tyre_node.physics.wheel import WheelModel
-
-_STAGE = {s.name: s for s in STAGES}
 
 
 @dataclass(frozen=True)
@@ -117,8 +115,8 @@ def fit(data: FitData, mf: MagicFormula, model: WheelModel, chosen: list[FitPara
         if n_pass and values:
             data = with_relaxed(data, replayed(transient_model(model, VariedMF(mf, values)), data.samples)[0])
         stages = []
-        for stage_name, params in by_stage(active).items():
-            job = _StageJob(_STAGE[stage_name], params, data, mf, model, config, label=f"pass {n_pass + 1}")
+        for stage, params in by_stage(active).items():
+            job = _StageJob(stage, params, data, mf, model, config, label=f"pass {n_pass + 1}")
             report, fits = job.run(values)
             stages.append(report)
             for f in fits:
@@ -275,8 +273,8 @@ def _bootstrap(parameters: list[ParameterFit], chosen: list[FitParameter], data:
                   disable=not config.progress):
         rows = base_rows[block_resample(data.block[base_rows], rng)]
         trial = dict(values)
-        for stage_name, params in by_stage(p for p in chosen if p.name in fitted).items():
-            job = _StageJob(_STAGE[stage_name], params, data, mf, model, config, "bootstrap", rows=rows)
+        for stage, params in by_stage(p for p in chosen if p.name in fitted).items():
+            job = _StageJob(stage, params, data, mf, model, config, "bootstrap", rows=rows)
             names = [p.name for p in params]
             fun = job.residual_function({k: v for k, v in trial.items() if k not in names}, names)
             x, _, _, _ = job._least_squares(fun, params, trial)

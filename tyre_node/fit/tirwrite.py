@@ -24,7 +24,6 @@ from typing import Mapping, Sequence
 from tyre_node.files import write_atomic
 from tyre_node.physics.tir import TyreProperties, parse_tir, si_factor
 
-_LINE_END = re.compile(rb"\r\n|\r|\n")
 _KEY_LINE = re.compile(rb"^(?P<lead>\s*)(?P<key>[A-Za-z_][A-Za-z0-9_]*)(?P<eq>\s*=\s*)(?P<value>[^\s$!]*)")
 
 
@@ -54,14 +53,9 @@ def format_value(value: float) -> bytes:
 
 
 def _split_lines(data: bytes) -> list[tuple[bytes, bytes]]:
-    """(content, line end) pairs; the last line may have no end."""
-    out, pos = [], 0
-    for m in _LINE_END.finditer(data):
-        out.append((data[pos:m.start()], m.group()))
-        pos = m.end()
-    if pos < len(data):
-        out.append((data[pos:], b""))
-    return out
+    """(content, line end) pairs; the last line may have no end. `bytes.splitlines` splits at CR LF,
+    CR and LF only, as the reader does (`str.splitlines` would also split at FF, VT, ...)."""
+    return [(line.rstrip(b"\r\n"), line[len(line.rstrip(b"\r\n")):]) for line in data.splitlines(keepends=True)]
 
 
 def _dominant_end(lines: list[tuple[bytes, bytes]]) -> bytes:
@@ -113,8 +107,6 @@ def render(base: bytes, values: Mapping[str, float], tyre: TyreProperties, heade
         out.insert(at, (text, end))
         section_last = {s: (i + 1 if i >= at else i) for s, i in section_last.items()}
         section_last[target] = at
-    if out and not out[-1][1]:
-        out[-1] = (out[-1][0], b"")
     head = b"".join(("$ " + h).encode("ascii", "replace") + end for h in header)
     return head + b"".join(c + e for c, e in out)
 

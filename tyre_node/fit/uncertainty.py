@@ -97,11 +97,9 @@ def classify(analysis: Analysis, x: np.ndarray, base: np.ndarray, typical: np.nd
         elif share[j] > IDENTIFIED_SHARE:
             status[j] = "not identified"
     moved = np.abs(x - base) / np.maximum(analysis.std, 1e-300)
-    corr = np.abs(analysis.correlation)
-    for i in range(len(x)):
-        for k in range(i + 1, len(x)):
-            if corr[i, k] > CORRELATION_LIMIT and status[i] == status[k] == "fitted":
-                status[i if moved[i] <= moved[k] else k] = "correlated"
+    for i, k in _strong(analysis.correlation):
+        if status[i] == status[k] == "fitted":
+            status[i if moved[i] <= moved[k] else k] = "correlated"
     return status
 
 
@@ -128,14 +126,14 @@ def to_freeze(analysis: Analysis, x: np.ndarray, base: np.ndarray, typical: np.n
     return []
 
 
+def _strong(correlation: np.ndarray) -> list[tuple[int, int]]:
+    """Index pairs (i < k, row by row) with |correlation| above CORRELATION_LIMIT."""
+    return [(int(i), int(k)) for i, k in zip(*np.nonzero(np.triu(np.abs(correlation) > CORRELATION_LIMIT, 1)))]
+
+
 def strong_pairs(correlation: np.ndarray, names: list[str]) -> list[tuple[str, str, float]]:
-    """Pairs with |correlation| above CORRELATION_LIMIT."""
-    out = []
-    for i in range(len(names)):
-        for k in range(i + 1, len(names)):
-            if abs(correlation[i, k]) > CORRELATION_LIMIT:
-                out.append((names[i], names[k], float(correlation[i, k])))
-    return out
+    """Pairs of names with |correlation| above CORRELATION_LIMIT."""
+    return [(names[i], names[k], float(correlation[i, k])) for i, k in _strong(correlation)]
 
 
 def block_resample(blocks: np.ndarray, rng: np.random.Generator) -> np.ndarray:
