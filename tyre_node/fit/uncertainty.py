@@ -128,7 +128,7 @@ def to_freeze(analysis: Analysis, x: np.ndarray, base: np.ndarray, typical: np.n
 
 def _strong(correlation: np.ndarray) -> list[tuple[int, int]]:
     """Index pairs (i < k, row by row) with |correlation| above CORRELATION_LIMIT."""
-    return [(int(i), int(k)) for i, k in zip(*np.nonzero(np.triu(np.abs(correlation) > CORRELATION_LIMIT, 1)))]
+    return [(int(i), int(k)) for i, k in np.argwhere(np.triu(np.abs(correlation) > CORRELATION_LIMIT, 1))]
 
 
 def strong_pairs(correlation: np.ndarray, names: list[str]) -> list[tuple[str, str, float]]:
