@@ -56,6 +56,7 @@ WRENCH_CHANNELS: tuple[str, ...] = ("Fx", "Fy", "Fz", "Mx", "My", "Mz")
 # The channels the estimates differ in, and that the fusion, the fit and the metrics work on: Fz, Mx and
 # My are the Magic Formula's in every estimate.
 FORCE_CHANNELS: tuple[str, ...] = ("Fx", "Fy", "Mz")
+FORCE_UNITS: dict[str, str] = {"Fx": "N", "Fy": "N", "Mz": "N m"}  # how reports and tables write them
 
 # -- message types -----------------------------------------------------------------------------
 STATE_TYPE = "sensor_msgs/msg/JointState"

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from tyre_node.cli import UserError
+from tyre_node.contract import FORCE_UNITS
 
 HELP = "refit the Magic Formula (scaling factors or coefficients) from recorded bags; writes a .tir"
 
@@ -129,11 +130,12 @@ def run(args: argparse.Namespace) -> int:
     model, rules, tyre, profile = node_physics(args.profile, args.tir)
     if args.fittyp is not None and tyre.fittyp != args.fittyp:
         raise UserError(f"{tyre.name} is FITTYP {tyre.fittyp} (MF {tyre.mf_version}), not the {args.fittyp} asked for")
+    selection = _selection(args.params)
     try:
-        chosen, unused = fit_params.resolve(_selection(args.params), model.mf)
+        chosen, unused = fit_params.resolve(selection, model.mf)
     except ValueError as err:
         raise UserError(str(err)) from None
-    if unused and not isinstance(_selection(args.params), str):
+    if unused and not isinstance(selection, str):
         raise UserError(f"{', '.join(unused)} change nothing in {tyre.name} (FITTYP {tyre.fittyp}, "
                         f"MF {tyre.mf_version}: not in its equations, or scaling a coefficient that is zero)")
     if not chosen:
@@ -280,7 +282,7 @@ def _header(version: str, args: argparse.Namespace, tyre: Any, hashes: list, out
         lines.append(f"bag {Path(h['path']).name}: sha256 {h['sha256']} ({h['paired']} paired states)")
     before, after = rmse["base"], rmse["refit"]
     lines.append("training RMSE (fitted rows) before -> after: " + ", ".join(
-        f"{ch} {before[ch]:.4g} -> {after[ch]:.4g} {'N m' if ch == 'Mz' else 'N'}" for ch in before))
+        f"{ch} {before[ch]:.4g} -> {after[ch]:.4g} {FORCE_UNITS[ch]}" for ch in before))
     if not outcome.converged:
         lines.append("WARNING: THE FIT DID NOT CONVERGE; written because --force was given")
     return lines

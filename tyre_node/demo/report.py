@@ -19,11 +19,11 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from tyre_node.contract import BRUSH, FUSED, MODELS, PACEJKA
+from tyre_node.contract import FORCE_UNITS as UNITS
 from tyre_node.demo.live import CHANNELS, DiagSample
 from tyre_node.tables import table
 
 OFFLINE_MODELS: tuple[str, ...] = (PACEJKA, BRUSH, "linear", "sigmoid", FUSED)
-UNITS = {"Fx": "N", "Fy": "N", "Mz": "N m"}
 MODEL_COLOURS = {"pacejka": "tab:blue", "brush": "tab:orange", "fused": "tab:red"}
 
 

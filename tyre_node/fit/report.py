@@ -12,12 +12,12 @@ from typing import Any
 
 import numpy as np
 
+from tyre_node.contract import FORCE_UNITS as UNITS
 from tyre_node.fusion.dataset import fxfymz
 from tyre_node.fusion.metrics import CHANNELS
 from tyre_node.physics.mf import MagicFormula
 from tyre_node.tables import table
 
-UNITS = {"Fx": "N", "Fy": "N", "Mz": "N m"}
 STYLE = {"base MF": ("tab:blue", "--"), "refit MF": ("tab:red", "-"), "refit MF + fusion": ("tab:green", "-.")}
 MAX_POINTS = 6000
 
@@ -86,20 +86,19 @@ def _plot_slip(path: Path, samples: Any, reference: np.ndarray, base: MagicFormu
         if rows.size == 0:
             ax.set_title("no pure-slip data")
             continue
-        for (lo, hi), colour in zip(_load_bins(samples.op["Fz"][rows]), ("0.2", "0.45", "0.7"), strict=True):
+        bins = _load_bins(samples.op["Fz"][rows])
+        span = np.linspace(slip[rows].min(), slip[rows].max(), 200)
+        kappa_s, alpha_s = (span, 0.0) if ch == 0 else (0.0, span)
+        vx = float(np.median(samples.op["Vx"][rows]))
+        for (lo, hi), colour in zip(bins, ("0.2", "0.45", "0.7"), strict=True):
             sel = rows[(samples.op["Fz"][rows] >= lo) & (samples.op["Fz"][rows] <= hi)][:MAX_POINTS]
             x = slip[sel] if ch == 0 else np.degrees(slip[sel])
             ax.scatter(x, reference[sel, ch], s=3, color=colour, alpha=0.5, label=f"data Fz {lo:.0f}-{hi:.0f} N")
-            span = np.linspace(slip[rows].min(), slip[rows].max(), 200)
-            fz = np.full_like(span, 0.5 * (lo + hi))
-            kappa_s, alpha_s = (span, 0.0) if ch == 0 else (0.0, span)
-            xs = span if ch == 0 else np.degrees(span)
-            vx = float(np.median(samples.op["Vx"][rows]))
             for name, mf in (("base MF", base), ("refit MF", refit)):
-                r = mf.evaluate(fz, kappa_s, alpha_s, Vx=vx, road_friction=common)
+                r = mf.evaluate(np.full_like(span, 0.5 * (lo + hi)), kappa_s, alpha_s, Vx=vx, road_friction=common)
                 c, ls = STYLE[name]
-                ax.plot(xs, r.Fx if ch == 0 else r.Fy, color=c, ls=ls, lw=1.2,
-                        label=name if lo == _load_bins(samples.op["Fz"][rows])[0][0] else None)
+                ax.plot(span if ch == 0 else np.degrees(span), r.Fx if ch == 0 else r.Fy, color=c, ls=ls, lw=1.2,
+                        label=name if lo == bins[0][0] else None)
         ax.set_xlabel(label)
         ax.set_ylabel(f"{'Fx' if ch == 0 else 'Fy'} (N)")
         ax.grid(alpha=0.3)

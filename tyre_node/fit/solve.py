@@ -137,8 +137,7 @@ class _StageJob:
 
     def __init__(self, stage: Stage, params: list[FitParameter], data: FitData, mf: MagicFormula,
                  model: WheelModel, config: FitConfig, label: str, rows: np.ndarray | None = None) -> None:
-        self.stage, self.params, self.data, self.mf, self.model, self.config = stage, params, data, mf, model, config
-        self.label = label
+        self.stage, self.params, self.mf, self.model, self.config, self.label = stage, params, mf, model, config, label
         self.columns = [CHANNELS.index(c) for c in stage.channels]
         if rows is None:
             rows = _stream_rows(data, config.max_samples, config.seed) if stage.replay else \
