@@ -6,6 +6,7 @@ import datetime as _dt
 import functools
 import json
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -254,16 +255,12 @@ class _Clock:
     """Wall seconds of each phase (the JSON's "seconds": bench/bench_fit.py reads them)."""
 
     def __init__(self) -> None:
-        import time
-
-        self._now = time.perf_counter
-        self._last = self._now()
         self.laps: dict[str, float] = {}
+        self._last = time.perf_counter()
 
     def lap(self, phase: str) -> None:
-        now = self._now()
-        self.laps[phase] = round(now - self._last, 3)
-        self._last = now
+        now = time.perf_counter()
+        self.laps[phase], self._last = round(now - self._last, 3), now
 
 
 def _now() -> str:

@@ -14,7 +14,7 @@ import numpy as np
 
 from tyre_node.contract import FORCE_UNITS as UNITS
 from tyre_node.fusion.dataset import fxfymz
-from tyre_node.fusion.metrics import CHANNELS
+from tyre_node.fusion.metrics import CHANNELS, compare_models
 from tyre_node.physics.mf import MagicFormula
 from tyre_node.tables import table
 
@@ -168,7 +168,6 @@ def write_report(output: Path, summary: dict[str, Any], outcome: Any, train: Any
     else:
         samples = train
         predictions = {"base MF": node_forces(model, base, train), "refit MF": node_forces(model, written, train)}
-        from tyre_node.fusion.metrics import compare_models
         metrics = compare_models(predictions, fxfymz(train.reference))
         where = "training bags (no --val given)"
     reference = fxfymz(samples.reference)

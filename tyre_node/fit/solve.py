@@ -192,18 +192,17 @@ class _StageJob:
                 report.nfev += nfev
                 report.success, report.message = ok, message
                 r = fun(x)
-                typical = np.array([p.typical for p in free])
+                typical, base = np.array([p.typical for p in free]), np.array([p.base for p in free])
                 J = jacobian(fun, x, typical, r0=r)
                 analysis = analyse(J, r, typical, self.clusters, x)
                 report.inflation = analysis.inflation
                 report.correlations = strong_pairs(analysis.correlation, names)
-                held_now = to_freeze(analysis, x, np.array([p.base for p in free]), typical)
+                held_now = to_freeze(analysis, x, base, typical)
                 fits = [_parameter_fit(p, x[i], analysis.std[i], analysis.sensitivity[i], "fitted")
                         for i, p in enumerate(free)]
                 if not held_now:
                     break
                 if self.config.force:
-                    base = np.array([p.base for p in free])
                     for f, status in zip(fits, classify(analysis, x, base, typical), strict=True):
                         f.status = "fitted" if status == "fitted" else f"forced ({status})"
                     break

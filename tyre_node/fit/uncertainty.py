@@ -111,7 +111,6 @@ def to_freeze(analysis: Analysis, x: np.ndarray, base: np.ndarray, typical: np.n
     one at a time (holding one often pins down the other)."""
     status = classify(analysis, x, base, typical)
     share = Z95 * analysis.std / typical
-    # hopeless ones at once; of the merely loose ones only the loosest (holding it often pins the rest)
     hopeless = [(j, s) for j, s in enumerate(status)
                 if s == "not excited" or (s == "not identified" and share[j] > HOPELESS_SHARE)]
     if hopeless:
