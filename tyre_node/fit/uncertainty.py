@@ -37,11 +37,10 @@ Z95 = 1.959963984540054
 class Analysis:
     """Jacobian analysis of one stage at its solution."""
 
-    std: np.ndarray           # (p,) standard errors (AR(1)-widened)
+    std: np.ndarray           # (p,) standard errors (cluster-robust, with the resolution floor)
     correlation: np.ndarray   # (p, p)
     sensitivity: np.ndarray   # (p,) RMS channel change (share of channel RMS) for a typical change
     inflation: float          # median variance ratio cluster-robust / classical
-    dof: int
 
 
 def jacobian(fun: Callable[[np.ndarray], np.ndarray], x: np.ndarray, typical: np.ndarray,
@@ -83,7 +82,7 @@ def analyse(J: np.ndarray, residual: np.ndarray, typical: np.ndarray, clusters: 
     np.fill_diagonal(correlation, 1.0)
     sensitivity = np.sqrt(np.mean(J ** 2, axis=0)) * typical
     finite = ratio[np.isfinite(ratio)]
-    return Analysis(std, correlation, sensitivity, float(np.median(finite)) if finite.size else 1.0, dof)
+    return Analysis(std, correlation, sensitivity, float(np.median(finite)) if finite.size else 1.0)
 
 
 def classify(analysis: Analysis, x: np.ndarray, base: np.ndarray, typical: np.ndarray) -> list[str]:
