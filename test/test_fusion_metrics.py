@@ -36,7 +36,7 @@ def test_model_metrics_table_and_json():
     res = {"pacejka": model_metrics(actual + 10, actual), "fused": model_metrics(actual, actual)}
     assert res["pacejka"]["Fx"].rmse == pytest.approx(10.0)
     assert res["fused"]["Mz"].r2 == 1.0
-    table = metrics_table(res)
+    table = metrics_table(as_json(res))
     assert "| pacejka | Fy | 10.0 N |" in table and DISSERTATION_LABEL in table
     js = as_json({"m": {"Fx": channel_metrics(np.ones(3), np.ones(3))}})
     assert js["m"]["Fx"]["r2"] is None

@@ -74,7 +74,7 @@ def offline_evaluation(bags: Sequence[Path], checkpoint: Path, profile: Path) ->
         rmse_by_wheel={w: {m: rmse(predictions[m][wheel == w] - reference[wheel == w]) for m in OFFLINE_MODELS}
                        for w in wheels},
         samples_by_wheel={w: int((wheel == w).sum()) for w in wheels},
-        metrics=as_json(metrics), replay=stats.as_dict(), table_markdown=metrics_table(metrics))
+        metrics=as_json(metrics), replay=stats.as_dict(), table_markdown=metrics_table(as_json(metrics)))
 
 
 @dataclass

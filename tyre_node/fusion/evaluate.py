@@ -48,6 +48,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from tyre_node.contract import FORCE_UNITS as UNITS
 from tyre_node.fusion.channels import blank_unmeasured, plan_channels
 from tyre_node.fusion.dataset import SampleSet, fxfymz, load_bag
 from tyre_node.fusion.features import OUTPUTS
@@ -435,7 +436,6 @@ def _fmt(x: float | None, digits: int = 3) -> str:
 
 
 # ----------------------------------------------------------------------------------------- report
-UNITS = {"Fx": "N", "Fy": "N", "Mz": "N m"}
 
 
 def verdicts(result: SuiteResult) -> dict[str, list[str]]:

@@ -15,7 +15,7 @@ from typing import Mapping
 
 import numpy as np
 
-from tyre_node.contract import FORCE_CHANNELS
+from tyre_node.contract import FORCE_CHANNELS, FORCE_UNITS as UNITS
 
 CHANNELS: tuple[str, ...] = FORCE_CHANNELS
 DISSERTATION_THRESHOLD = 0.05
@@ -74,18 +74,20 @@ def compare_models(predictions: Mapping[str, np.ndarray], actual: np.ndarray) ->
     return {name: model_metrics(pred, actual) for name, pred in predictions.items()}
 
 
-def metrics_table(results: Mapping[str, Mapping[str, ChannelMetrics]]) -> str:
-    """A Markdown table: one row per model and channel."""
-    lines = ["| model | channel | RMSE | RMSE % of peak | R^2 | max error | diss. accuracy* (%) |",
+def metrics_table(results: Mapping[str, Mapping[str, Mapping[str, float | None]]]) -> str:
+    """A Markdown table, one row per model and channel, of `as_json`'s form (None: undefined)."""
+    lines = ["| model | channel | RMSE | RMSE % of peak | R² | max error | diss. accuracy* (%) |",
              "|---|---|---:|---:|---:|---:|---:|"]
     for model, per_channel in results.items():
         for ch, m in per_channel.items():
-            unit = "N*m" if ch == "Mz" else "N"
-            if m.samples == 0:
+            unit = UNITS[ch]
+            if m["rmse"] is None:
                 lines.append(f"| {model} | {ch} | unmeasured | | | | |")
                 continue
-            lines.append(f"| {model} | {ch} | {m.rmse:.1f} {unit} | {m.rmse_pct_peak:.2f} | {m.r2:.4f} | "
-                         f"{m.max_error:.1f} {unit} | {m.dissertation_accuracy_pct:.1f} |")
+            r2 = "n/a" if m["r2"] is None else f"{m['r2']:.4f}"
+            acc = "n/a" if m["dissertation_accuracy_pct"] is None else f"{m['dissertation_accuracy_pct']:.1f}"
+            lines.append(f"| {model} | {ch} | {m['rmse']:.1f} {unit} | {m['rmse_pct_peak']:.2f} | {r2} | "
+                         f"{m['max_error']:.1f} {unit} | {acc} |")
     lines.append(f"\n\\* {DISSERTATION_LABEL}.")
     return "\n".join(lines)
 

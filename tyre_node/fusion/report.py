@@ -18,13 +18,12 @@ import numpy as np
 from tyre_node import contract
 from tyre_node.fusion.channels import blank_unmeasured
 from tyre_node.fusion.dataset import fxfymz
-from tyre_node.fusion.metrics import CHANNELS, DISSERTATION_LABEL
+from tyre_node.fusion.metrics import CHANNELS, metrics_table
 
 MODEL_STYLE = {  # colour, line width, line style
     "pacejka": ("tab:blue", 1.0, "-"), "brush": ("tab:orange", 1.0, "-"),
     "linear": ("tab:green", 0.8, "--"), "sigmoid": ("tab:purple", 0.8, ":"), "fused": ("tab:red", 1.6, "-"),
 }
-UNITS = {"Fx": "N", "Fy": "N", "Mz": "N m"}
 SCATTER_POINTS = 4000
 
 
@@ -39,23 +38,6 @@ def acceptance_ratios(metrics: dict[str, dict[str, dict[str, float]]]) -> dict[s
         out[ch] = {"vs_best_single": fused / best, "vs_linear": fused / metrics["linear"][ch]["rmse"],
                    "vs_sigmoid": fused / metrics["sigmoid"][ch]["rmse"]}
     return out
-
-
-def _table(metrics: dict[str, dict[str, dict[str, float]]]) -> str:
-    lines = ["| model | channel | RMSE | RMSE % of peak | R² | max error | diss. accuracy* (%) |",
-             "|---|---|---:|---:|---:|---:|---:|"]
-    for model, per in metrics.items():
-        for ch, m in per.items():
-            u = UNITS[ch]
-            if m["rmse"] is None:
-                lines.append(f"| {model} | {ch} | unmeasured | | | | |")
-                continue
-            r2 = "n/a" if m["r2"] is None else f"{m['r2']:.4f}"
-            acc = "n/a" if m["dissertation_accuracy_pct"] is None else f"{m['dissertation_accuracy_pct']:.1f}"
-            lines.append(f"| {model} | {ch} | {m['rmse']:.1f} {u} | {m['rmse_pct_peak']:.2f} | {r2} | "
-                         f"{m['max_error']:.1f} {u} | {acc} |")
-    lines.append(f"\n\\* {DISSERTATION_LABEL}.")
-    return "\n".join(lines)
 
 
 def _transient_stream(samples: Any) -> np.ndarray:
@@ -84,7 +66,7 @@ def _plot_transient(path: Path, samples: Any, reference: np.ndarray, predictions
         for name, pred in predictions.items():
             c, lw, ls = MODEL_STYLE[name]
             ax.plot(t, pred[rows, i], color=c, lw=lw, ls=ls, label=name)
-        ax.set_ylabel(f"{ch} ({UNITS[ch]})")
+        ax.set_ylabel(f"{ch} ({contract.FORCE_UNITS[ch]})")
         ax.grid(alpha=0.3)
     axes[0].legend(ncol=3, fontsize=8, loc="best")
     axes[0].set_title(f"held-out transient: {samples.streams[int(samples.stream[rows[0]])]}")
@@ -112,7 +94,7 @@ def _plot_histograms(path: Path, reference: np.ndarray, predictions: dict[str, n
             c, lw, ls = MODEL_STYLE[name]
             ax.hist(e, bins=bins, histtype="step", color=c, lw=lw + 0.4, ls=ls, label=name)
         ax.set_yscale("log")
-        ax.set_xlabel(f"{ch} error, model - reference ({UNITS[ch]})")
+        ax.set_xlabel(f"{ch} error, model - reference ({contract.FORCE_UNITS[ch]})")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("samples")
     axes[0].legend(fontsize=8)
@@ -190,7 +172,7 @@ def write_report(outcome: Any, info: dict[str, Any]) -> Path:
         f"Data: {outcome.held_out_label}; {len(outcome.held_out)} wheel samples. "
         "Every model is compared with the same reference force (the plant's, including its sensor noise).",
         "",
-        _table(outcome.metrics),
+        metrics_table(outcome.metrics),
         "",
         *_unmeasured_lines(outcome.channels),
         "## Acceptance (issue 6): fused RMSE <= 0.5 x the best single model's, and below both blends",
@@ -250,7 +232,7 @@ def _uncertainty_lines(uncertainty: dict[str, Any] | None) -> list[str]:
              "| channel | coverage | RMS sigma | RMS residual | a (spread scale) | b (floor) |",
              "|---|---:|---:|---:|---:|---:|"]
     for ch, c in uncertainty["channels"].items():
-        unit = "N m" if ch.startswith("M") else "N"
+        unit = contract.FORCE_UNITS[ch]
         lines.append(f"| {ch} | {100 * c['coverage']:.1f} % | {c['rms_std']:.1f} {unit} | "
                      f"{c['rms_residual']:.1f} {unit} | {c['a']:.2f} | {c['b']:.1f} {unit} |")
     return lines
