@@ -15,7 +15,8 @@ EPILOG = """\
 For each plant (a simulated "real" tyre that differs from the node's), the suite writes one simulator
 bag per (manoeuvre, road) cell of the size's grid, then trains the fusion once per fold: one
 manoeuvre family left out, and one road left out. Every model (pacejka, brush, linear, sigmoid,
-fused) is scored on the left-out bags: RMSE, excess RMSE over the plant's sensor-noise floor, the
+refit: the fold's refit MF alone, compared but not a "best single" candidate, and fused) is scored
+on the left-out bags: RMSE, excess RMSE over the plant's sensor-noise floor, the
 dissertation accuracy per bag and pooled, and the ratios of the acceptance rule (issue 16). Every
 bag is also recorded without road_friction, and every fold is scored on its test bags' copies too
 (unknown road friction; --train-on-hidden also trains on half of the copies). Writes eval.md, eval.json and
