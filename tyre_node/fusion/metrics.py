@@ -15,7 +15,8 @@ from typing import Mapping
 
 import numpy as np
 
-from tyre_node.contract import FORCE_CHANNELS, FORCE_UNITS as UNITS
+from tyre_node.contract import FORCE_CHANNELS
+from tyre_node.contract import FORCE_UNITS as UNITS
 
 CHANNELS: tuple[str, ...] = FORCE_CHANNELS
 DISSERTATION_THRESHOLD = 0.05
