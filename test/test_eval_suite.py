@@ -12,7 +12,16 @@ import numpy as np
 import pytest
 import torch
 
-from tyre_node.fusion.evaluate import PLANTS, SIZES, excess_rmse, fold_metrics, fold_ratios
+from tyre_node.fusion.evaluate import (
+    PLANTS,
+    SIZES,
+    TRANSIENT_LAG,
+    error_by_regime,
+    excess_rmse,
+    fold_metrics,
+    fold_ratios,
+    transient_states,
+)
 
 torch.set_num_threads(1)
 
@@ -45,6 +54,33 @@ def test_fold_metrics_against_a_direct_recomputation():
     assert r["Fx"]["vs_best_single"] == pytest.approx(expected)
     assert r["Fx"]["counts"] and r["Fx"]["passes"]
     assert excess_rmse(3.0, 5.0) == 0.0 and excess_rmse(5.0, 3.0) == 4.0
+
+
+def test_error_by_regime_splits_the_squared_error_by_the_relaxation_lag():
+    rng = np.random.default_rng(1)
+    n = 1000
+    kappa = rng.uniform(-0.2, 0.2, n)
+    alpha = rng.uniform(-0.1, 0.1, n)
+    relaxed = np.column_stack([kappa, alpha])
+    relaxed[:100, 0] += 2 * TRANSIENT_LAG            # a longitudinal transient in the first 100 states
+    relaxed[900:, 1] = np.arctan(np.tan(alpha[900:]) - 2 * TRANSIENT_LAG)   # a lateral one in the last 100
+    fast = transient_states({"kappa": kappa, "alpha": alpha}, relaxed)
+    assert fast[:, 0].sum() == 100 and fast[:100, 0].all()
+    assert fast[:, 1].sum() == fast[:, 2].sum() == 100 and fast[900:, 1].all() and fast[900:, 2].all()
+    ref = rng.normal(0, 1000, (n, 3))
+    err = rng.normal(0, 10, (n, 3))
+    err[:100, 0] *= 30                                # the transient Fx error dominates
+    preds = {"pacejka": ref + err, "refit": ref + err / 2, "fused": ref + err / 4, "brush": ref}
+    r = error_by_regime(preds, ref, fast)
+    assert set(r) == {"pacejka", "refit", "fused"}
+    for model, scale in (("pacejka", 1.0), ("refit", 0.5), ("fused", 0.25)):
+        e2 = (err[:, 0] * scale) ** 2
+        fx = r[model]["Fx"]
+        assert fx["transient_share"] == pytest.approx(0.1)
+        assert fx["transient_sse_share"] == pytest.approx(e2[:100].sum() / e2.sum(), rel=1e-12)
+        assert fx["rmse_transient"] == pytest.approx(math.sqrt(e2[:100].mean()), rel=1e-12)
+        assert fx["rmse_steady"] == pytest.approx(math.sqrt(e2[100:].mean()), rel=1e-12)
+    assert r["pacejka"]["Fx"]["transient_sse_share"] > 0.9
 
 
 def test_the_different_tyre_has_shifts():
@@ -97,10 +133,16 @@ def test_small_suite_through_the_cli(tmp_path, capsys):
                 assert r["refit_vs_best_single"] == pytest.approx(refit["excess_rmse"] / best)
             if refit["excess_rmse"] > 0:
                 assert r["vs_refit"] == pytest.approx(f["metrics"]["fused"][ch]["excess_rmse"] / refit["excess_rmse"])
+        for model, per in f["regimes"].items():   # the split recombines to the fold's RMSE
+            for ch, g in per.items():
+                share, fast, steady = g["transient_share"], g["rmse_transient"] or 0.0, g["rmse_steady"] or 0.0
+                assert share * fast ** 2 + (1 - share) * steady ** 2 == pytest.approx(
+                    f["metrics"][model][ch]["rmse"] ** 2, rel=1e-9)
     # the lateral-family fold of the different tyre exercises its offsets: the MF misses them there
     lateral = next(f for f in data["folds"] if f["plant"] == "other_tyre" and f["left_out"] == "lateral")
     assert lateral["metrics"]["pacejka"]["Fy"]["excess_rmse"] > 2 * data["noise"]["other_tyre"]["Fy"]
     report = (out / "eval.md").read_text()
+    assert "## Where the error lives: transient against steady states" in report
     assert "## Where the fusion loses" in report and "## Where the fusion wins" in report
     assert "accuracy per bag (%)" in report and "accuracy pooled (%)" in report
     for model in ("pacejka", "brush", "linear", "sigmoid", "refit", "fused"):

@@ -18,7 +18,8 @@ through the node's physics exactly as `tyre train` does):
   fused / best single model (excess), fused / linear and fused / sigmoid (RMSE), fused Mz / MF Mz, and
   refit / best single (excess) and fused / refit (excess): which folds the network hurts on top of the
   refit (refit alone passes, fused does not) and which the refit alone does not carry.
-  The report lists where the fusion loses as well as where it wins;
+  The report lists where the fusion loses as well as where it wins, and where each model's error
+  lives: in transient states (`transient_states`, the node's relaxation lag) or steady ones;
 - **unknown road friction** (issue 16 item 3, `SuiteSize.hidden_friction`): every bag is also recorded
   without the road_friction channel (same run, same seed), and each fold is scored on the hidden copies
   of its test bags too: the network itself, and the fused force the node serves there (the MF,
@@ -159,6 +160,7 @@ class FoldResult:
     seconds: float = 0.0
     friction: str = "observed"     # "hidden": the test bags carry no road_friction (the node's default is used)
     coverage: dict[str, float] = field(default_factory=dict)  # per learned channel: share within +-2 sigma
+    regimes: dict[str, dict[str, dict[str, float | None]]] = field(default_factory=dict)  # `error_by_regime`
 
 
 @dataclass
@@ -178,6 +180,42 @@ class SuiteResult:
 def excess_rmse(rmse: float, sigma: float) -> float:
     """sqrt(max(RMSE^2 - sigma^2, 0)): the error beyond the reference's own noise."""
     return math.sqrt(max(rmse * rmse - sigma * sigma, 0.0))
+
+
+# A state is *transient* for a channel when its slip's relaxation lag (|kappa - kappa'| for Fx,
+# |tan alpha - tan alpha'| for Fy and Mz, the node's own relaxed slips) is above this: lock, release,
+# spin-up and steering steps. Measured on the medium suite (2026-12-18): 8-9 % of the states, and most
+# of the refit MF's Fx squared error on the road folds, so the report splits the error there.
+TRANSIENT_LAG = 0.005
+REGIME_MODELS: tuple[str, ...] = ("pacejka", "refit", "fused")
+
+
+def transient_states(op: Mapping[str, np.ndarray], relaxed: np.ndarray) -> np.ndarray:
+    """(N, 3) bool, per channel Fx, Fy, Mz: the state is in a transient of that channel's slip."""
+    kappa_lag = np.abs(np.asarray(op["kappa"], float) - relaxed[:, 0])
+    alpha_lag = np.abs(np.tan(np.asarray(op["alpha"], float)) - np.tan(relaxed[:, 1]))
+    return np.column_stack([kappa_lag > TRANSIENT_LAG, alpha_lag > TRANSIENT_LAG, alpha_lag > TRANSIENT_LAG])
+
+
+def error_by_regime(predictions: Mapping[str, np.ndarray], reference: np.ndarray,
+                    transient: np.ndarray) -> dict[str, dict[str, dict[str, float | None]]]:
+    """{model: {channel: {transient_share, transient_sse_share, rmse_transient, rmse_steady}}} for
+    REGIME_MODELS: where (steady or transient states) each model's squared error lives."""
+    out: dict[str, dict[str, dict[str, float | None]]] = {}
+    for model in (m for m in REGIME_MODELS if m in predictions):
+        per: dict[str, dict[str, float | None]] = {}
+        for i, ch in enumerate(OUTPUTS):
+            ok = np.isfinite(reference[:, i])
+            if not ok.any():
+                continue
+            e2 = (predictions[model][ok, i] - reference[ok, i]) ** 2
+            fast = transient[ok, i]
+            per[ch] = {"transient_share": float(fast.mean()),
+                       "transient_sse_share": _finite(float(e2[fast].sum() / e2.sum())) if e2.sum() > 0 else None,
+                       "rmse_transient": float(np.sqrt(e2[fast].mean())) if fast.any() else None,
+                       "rmse_steady": float(np.sqrt(e2[~fast].mean())) if (~fast).any() else None}
+        out[model] = per
+    return out
 
 
 def fold_metrics(predictions: Mapping[str, np.ndarray], reference: np.ndarray, bag: np.ndarray,
@@ -307,6 +345,7 @@ class Scored:
     reference: np.ndarray
     bag: np.ndarray
     std: np.ndarray | None = None   # (N, 3) the fused sigma of Fx, Fy, Mz (observed friction only)
+    transient: np.ndarray | None = None   # (N, 3) `transient_states` of the rows
 
 
 def score_fold(fusion: Any, samples: Sequence[SampleSet], bags: Sequence[Bag], train: np.ndarray, test: np.ndarray,
@@ -328,10 +367,12 @@ def score_fold(fusion: Any, samples: Sequence[SampleSet], bags: Sequence[Bag], t
     if friction == "observed":
         std = fusion.predict_batch(held.op, held.pacejka, held.brush, held.relaxed)[1][:, [0, 1, 5]]
         inside = coverage_of(predictions["fused"], std, reference)
+    transient = transient_states(held.op, held.relaxed)
     fold = FoldResult(plant, kind, left_out, [n for n, t in zip(names, test, strict=True) if t],
                       [n for n, t in zip(names, train, strict=True) if t], len(held), metrics,
-                      fold_ratios(metrics, noise), friction=friction, coverage=inside)
-    return Scored(fold, predictions, reference, held.bag, std if friction == "observed" else None)
+                      fold_ratios(metrics, noise), friction=friction, coverage=inside,
+                      regimes=error_by_regime(predictions, reference, transient))
+    return Scored(fold, predictions, reference, held.bag, std if friction == "observed" else None, transient)
 
 
 def coverage_of(fused: np.ndarray, std: np.ndarray, reference: np.ndarray) -> dict[str, float]:
@@ -350,15 +391,18 @@ def _pooled(scored: Sequence[Scored], bags: Sequence[Bag], noise: Mapping[str, f
             friction: str) -> FoldResult:
     """The folds' held-out predictions pooled: every test bag once."""
     ref, bag = np.concatenate([x.reference for x in scored]), np.concatenate([x.bag for x in scored])
-    metrics = fold_metrics({m: np.concatenate([x.predictions[m] for x in scored]) for m in scored[0].predictions},
-                           ref, bag, noise)
+    predictions = {m: np.concatenate([x.predictions[m] for x in scored]) for m in scored[0].predictions}
+    metrics = fold_metrics(predictions, ref, bag, noise)
+    regimes = {}
+    if all(x.transient is not None for x in scored):
+        regimes = error_by_regime(predictions, ref, np.concatenate([x.transient for x in scored]))
     tested = [n for x in scored for n in x.fold.test_bags]
     inside = {}
     if all(x.std is not None for x in scored):
         inside = coverage_of(np.concatenate([x.predictions["fused"] for x in scored]),
                              np.concatenate([x.std for x in scored]), ref)
     return FoldResult(plant, kind, "all (pooled folds)", tested, [], len(ref), metrics, fold_ratios(metrics, noise),
-                      friction=friction, coverage=inside)
+                      friction=friction, coverage=inside, regimes=regimes)
 
 
 def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[str] | None = None,
@@ -497,6 +541,30 @@ def _ratio_rows(f: FoldResult, noise: Mapping[str, float]) -> list[str]:
     return rows
 
 
+def _regime_rows(folds: Sequence[FoldResult]) -> list[str]:
+    """The report's section on where the error lives: steady states against transient ones."""
+    def cell(r: Mapping[str, float | None]) -> str:
+        share = "—" if r["transient_sse_share"] is None else f"{100 * r['transient_sse_share']:.0f} %"
+        return f"{share} | {_fmt(r['rmse_transient'], 1)} / {_fmt(r['rmse_steady'], 1)}"
+
+    rows = ["", "## Where the error lives: transient against steady states", "",
+            f"A state is transient for Fx when |κ − κ′| > {TRANSIENT_LAG:g}, for Fy and Mz when "
+            f"|tan α − tan α′| > {TRANSIENT_LAG:g} (the node's own relaxed slips): lock, release, spin-up, steering "
+            "steps. Per model: the share of its squared error in those states, and its RMSE there / in the rest.", "",
+            "| plant | fold (left out) | channel | transient states | MF: SSE share | MF: RMSE transient / steady "
+            "| refit: SSE share | refit: RMSE transient / steady | fused: SSE share | fused: RMSE transient / steady |",
+            "|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for f in folds:
+        for ch in OUTPUTS:
+            per = [r for r in (f.regimes.get(m, {}).get(ch) for m in REGIME_MODELS) if r is not None]
+            if len(per) < len(REGIME_MODELS):
+                continue
+            share = 100 * (per[0]["transient_share"] or 0.0)
+            rows.append(f"| {f.plant} | {f.kind}: {f.left_out} | {ch} | {share:.1f} % | "
+                        + " | ".join(cell(r) for r in per) + " |")
+    return rows
+
+
 def write_report(result: SuiteResult, out_dir: Path) -> Path:
     """eval.md (tables), eval.json (everything) and eval_ratios.png into out_dir; returns eval.md."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -534,6 +602,7 @@ def write_report(result: SuiteResult, out_dir: Path) -> Path:
     for f in result.folds + result.overall:
         cells = [f"{100 * f.coverage[ch]:.1f} %" if ch in f.coverage else "—" for ch in OUTPUTS]
         lines.append(f"| {f.plant} | {f.kind}: {f.left_out} | " + " | ".join(cells) + " |")
+    lines += _regime_rows(result.folds + result.overall)
     lines += ["", f"![ratios]({plot.name})", "", f"## Where the fusion loses ({len(v['losses'])})", "",
               *([f"- {x}" for x in v["losses"]] or ["- nowhere"]), "",
               f"## Goal not met ({len(v['failures'])})", "", *([f"- {x}" for x in v["failures"]] or ["- none"]), "",
@@ -588,7 +657,7 @@ def _as_json(result: SuiteResult) -> dict[str, Any]:
     def fold(f: FoldResult) -> dict[str, Any]:
         return {"plant": f.plant, "kind": f.kind, "left_out": f.left_out, "test_bags": f.test_bags,
                 "train_bags": f.train_bags, "samples": f.samples, "seconds": round(f.seconds, 2),
-                "friction": f.friction, "coverage_2sigma": f.coverage,
+                "friction": f.friction, "coverage_2sigma": f.coverage, "regimes": _json_safe(f.regimes),
                 "metrics": f.metrics, "ratios": _json_safe(f.ratios)}
     return {"size": result.size, "seed": result.seed, "command": result.command, "seconds": round(result.seconds, 1),
             "noise": result.noise, "folds": [fold(f) for f in result.folds],
