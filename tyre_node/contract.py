@@ -56,7 +56,9 @@ WRENCH_CHANNELS: tuple[str, ...] = ("Fx", "Fy", "Fz", "Mx", "My", "Mz")
 # The channels the estimates differ in, and that the fusion, the fit and the metrics work on: Fz, Mx and
 # My are the Magic Formula's in every estimate.
 FORCE_CHANNELS: tuple[str, ...] = ("Fx", "Fy", "Mz")
-FORCE_UNITS: dict[str, str] = {"Fx": "N", "Fy": "N", "Mz": "N m"}  # how reports and tables write them
+# how reports and tables write the units
+WRENCH_UNITS: dict[str, str] = {ch: "N m" if ch.startswith("M") else "N" for ch in WRENCH_CHANNELS}
+FORCE_UNITS: dict[str, str] = {ch: WRENCH_UNITS[ch] for ch in FORCE_CHANNELS}
 
 # -- message types -----------------------------------------------------------------------------
 STATE_TYPE = "sensor_msgs/msg/JointState"

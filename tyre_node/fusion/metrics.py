@@ -15,8 +15,7 @@ from typing import Mapping
 
 import numpy as np
 
-from tyre_node.contract import FORCE_CHANNELS
-from tyre_node.contract import FORCE_UNITS as UNITS
+from tyre_node.contract import FORCE_CHANNELS, FORCE_UNITS
 
 CHANNELS: tuple[str, ...] = FORCE_CHANNELS
 DISSERTATION_THRESHOLD = 0.05
@@ -81,7 +80,7 @@ def metrics_table(results: Mapping[str, Mapping[str, Mapping[str, float | None]]
              "|---|---|---:|---:|---:|---:|---:|"]
     for model, per_channel in results.items():
         for ch, m in per_channel.items():
-            unit = UNITS[ch]
+            unit = FORCE_UNITS[ch]
             if m["rmse"] is None:
                 lines.append(f"| {model} | {ch} | unmeasured | | | | |")
                 continue

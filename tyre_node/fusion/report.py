@@ -232,7 +232,7 @@ def _uncertainty_lines(uncertainty: dict[str, Any] | None) -> list[str]:
              "| channel | coverage | RMS sigma | RMS residual | a (spread scale) | b (floor) |",
              "|---|---:|---:|---:|---:|---:|"]
     for ch, c in uncertainty["channels"].items():
-        unit = "N m" if ch.startswith("M") else "N"   # every wrench channel, not only FORCE_CHANNELS
+        unit = contract.WRENCH_UNITS[ch]   # every wrench channel, not only FORCE_CHANNELS
         lines.append(f"| {ch} | {100 * c['coverage']:.1f} % | {c['rms_std']:.1f} {unit} | "
                      f"{c['rms_residual']:.1f} {unit} | {c['a']:.2f} | {c['b']:.1f} {unit} |")
     return lines
