@@ -9,7 +9,7 @@ the p50 / p99 latency from publish to force/fused received. The driver publishes
     python tools/soak.py --seconds 1800            # `make soak`
     python tools/soak.py --seconds 60 --json out.json
 
-The summary's verdict uses the criteria of test/test_soak.py (`evaluate()`):
+The summary's verdict uses these criteria (`evaluate()`; test/test_soak.py judges all but the p99):
 - RSS growth < 5 %: the last window's median RSS against the first window after warm-up;
 - zero drops: every published state (warm-up included) answered on force/fused, no node or
   recorder drops; a late answer is not a drop (the run waits for stragglers, latency is the p99's);
@@ -215,8 +215,12 @@ def soak(seconds: float, window_s: float = 60.0, rate_hz: float = 1000.0, warmup
     return result
 
 
-def evaluate(result: SoakResult) -> list[str]:
-    """The soak criteria (module docstring); returns the failures (empty = pass)."""
+def evaluate(result: SoakResult, judge_latency: bool = True) -> list[str]:
+    """The soak criteria (module docstring); returns the failures (empty = pass).
+
+    `judge_latency=False` leaves out the p99 criterion: test/test_soak.py, a unit test on a shared
+    machine, judges only what does not depend on the machine's load (memory, drops, answers).
+    """
     failures = []
     w = result.windows
     if not result.node_alive:
@@ -234,6 +238,8 @@ def evaluate(result: SoakResult) -> list[str]:
     if result.node_dropped or result.recorder_dropped or result.recorder_state != "recording":
         failures.append(f"node drops {result.node_dropped}, recorder drops {result.recorder_dropped}, "
                         f"recorder {result.recorder_state}")
+    if not judge_latency:
+        return failures
     limit = max(P99_FACTOR * w[0].p99_ms, 1e3 * P99_FLOOR_S)
     worst = max(x.p99_ms for x in w)
     if worst > limit:
