@@ -1,10 +1,13 @@
 """Physics first, network second (issue 16; `fusion/refit.py`): the checkpoint carries the refit MF's
 values, the served fusion builds the refit MF from the base tyre and them, and with a zero correction
 the fused force is that refit MF at the relaxed slip angle and the kinematic slip ratio (the relaxed
-one with `pacejka.transient`), checked against an independently built MagicFormula; the node's per-state path
+one with `pacejka.transient`, or when the checkpoint's `refit_kappa` says "relaxed"; a checkpoint without
+that header entry keeps the kinematic one), checked against an independently built MagicFormula; the node's
+per-state path
 equals the batch path; a malformed map is refused."""
 from __future__ import annotations
 
+import hashlib
 import json
 
 import numpy as np
@@ -63,11 +66,14 @@ def _assert_per_state_equals_batch(fusion, op, pacejka, brush, relaxed, fused, n
     np.testing.assert_allclose(np.array(many), fused[:n], rtol=1e-9, atol=1e-6)
 
 
-@pytest.mark.parametrize("transient", [False, True])
-def test_checkpoint_carries_the_refit_and_the_fusion_serves_the_refit_mf(tmp_path, tyre, transient):
+@pytest.mark.parametrize("transient, refit_kappa", [(False, None), (True, None), (False, "relaxed"),
+                                                    (True, "kinematic")])
+def test_checkpoint_carries_the_refit_and_the_fusion_serves_the_refit_mf(tmp_path, tyre, transient, refit_kappa):
     path = tmp_path / "refit.safetensors"
-    save_checkpoint(path, _zero_correction(1), HIDDEN, {}, refit=REFIT)
+    extra = {} if refit_kappa is None else {"refit_kappa": refit_kappa}   # None: as a checkpoint before it
+    save_checkpoint(path, _zero_correction(1), HIDDEN, {}, refit=REFIT, **extra)
     assert load_checkpoint(path).refit == REFIT
+    assert load_checkpoint(path).refit_kappa == (refit_kappa or "kinematic")
     assert json.loads(path.with_suffix(".json").read_text())["mf_refit"] == REFIT
     with pytest.raises(CheckpointError, match="refit Magic Formula"):
         load_fusion(path)  # the refit needs the base tyre
@@ -75,7 +81,8 @@ def test_checkpoint_carries_the_refit_and_the_fusion_serves_the_refit_mf(tmp_pat
     op, pacejka, brush, relaxed = _sample(np.random.default_rng(2), 200, tyre)
     fused = fusion.fuse_batch(op, pacejka, brush, relaxed)
     # independent: the refit tyre's MF at the node's slips
-    kappa, alpha = (relaxed[:, 0] if transient else op["kappa"]), relaxed[:, 1]   # kappa or kappa', alpha'
+    at_relaxed = transient or refit_kappa == "relaxed"
+    kappa, alpha = (relaxed[:, 0] if at_relaxed else op["kappa"]), relaxed[:, 1]   # kappa or kappa', alpha'
     r = MagicFormula(tyre.with_overrides(**REFIT)).evaluate(op["Fz"], kappa, alpha, op["gamma"],
                                                             op["phit"], op["Vx"], op["P"], None, op["road_friction"])
     np.testing.assert_allclose(fused, np.stack([r.Fx, r.Fy, r.Mz], axis=1), rtol=1e-9, atol=1e-9)
@@ -102,6 +109,46 @@ def test_a_malformed_refit_is_refused_and_nothing_written(tmp_path, refit, match
     with pytest.raises(CheckpointError, match=match):
         save_checkpoint(path, _zero_correction(5), HIDDEN, {}, refit=refit)
     assert not path.exists()
+
+
+def test_a_checkpoint_without_refit_kappa_reads_as_kinematic_and_a_bad_one_is_refused(tmp_path, tyre):
+    """Backward compatible: the header of a checkpoint written before `refit_kappa` has no such entry."""
+    from safetensors.numpy import load, save
+
+    path = tmp_path / "old.safetensors"
+    save_checkpoint(path, _zero_correction(7), HIDDEN, {}, refit=REFIT, refit_kappa="relaxed")
+    blob = path.read_bytes()
+    header = json.loads(blob[8:8 + int.from_bytes(blob[:8], "little")])["__metadata__"]
+    for value, outcome in ((None, "kinematic"), ("steady", CheckpointError)):
+        metadata = {k: v for k, v in header.items() if k != "refit_kappa"}
+        if value is not None:
+            metadata["refit_kappa"] = value
+        old = save(load(blob), metadata=metadata)
+        path.write_bytes(old)
+        sidecar = json.loads(path.with_suffix(".json").read_text())
+        sidecar.pop("refit_kappa", None)
+        sidecar["weights_sha256"] = hashlib.sha256(old).hexdigest()
+        path.with_suffix(".json").write_text(json.dumps(sidecar))
+        if outcome is CheckpointError:
+            with pytest.raises(CheckpointError, match="invalid refit_kappa"):
+                load_checkpoint(path)
+        else:
+            assert load_checkpoint(path).refit_kappa == outcome
+
+
+def test_the_node_refuses_a_checkpoint_of_another_slip_relaxation(tmp_path, tyre):
+    """The features carry the relaxed slips: a checkpoint trained on the non-linear relaxation's is served only
+    by a wheel model that relaxes that way (and an old one, without the header entry, only by a linear one)."""
+    path = tmp_path / "nonlinear.safetensors"
+    save_checkpoint(path, _zero_correction(8), HIDDEN, {}, refit=REFIT, relaxation="nonlinear")
+    assert json.loads(path.with_suffix(".json").read_text())["relaxation"] == "nonlinear"
+    with pytest.raises(CheckpointError, match="set transient.relaxation: nonlinear"):
+        load_fusion(path, WheelModel(MagicFormula(tyre)))
+    assert load_fusion(path, WheelModel(MagicFormula(tyre), relaxation="nonlinear")).relaxation == "nonlinear"
+    old = tmp_path / "old.safetensors"
+    save_checkpoint(old, _zero_correction(8), HIDDEN, {}, refit=REFIT)
+    with pytest.raises(CheckpointError, match="set transient.relaxation: linear"):
+        load_fusion(old, WheelModel(MagicFormula(tyre), relaxation="nonlinear"))
 
 
 def test_a_refit_naming_a_parameter_the_tyre_lacks_is_refused(tmp_path, tyre):

@@ -15,8 +15,9 @@ The same measure on the old model (fade off) shows the ringing, so the test can 
 import numpy as np
 import pytest
 
+from tyre_node.physics.transient import low_speed_share_point
 from tyre_node.sim.integrator import simulate
-from tyre_node.sim.plant import PlantConfig, low_speed_relaxation_share
+from tyre_node.sim.plant import PlantConfig
 
 AMPLITUDE = {"slip_ratio": 0.02, "angular_speed": 0.5, "Fx": 400.0}
 
@@ -52,11 +53,11 @@ def test_ring_amplitude_counts_rings_not_single_overshoots():
 
 def test_the_share_of_the_relaxation_length_fades_smoothly():
     v = np.linspace(0, 6, 601)
-    share = np.array([low_speed_relaxation_share(x, 5.0) for x in v])
+    share = np.array([low_speed_share_point(x, 5.0) for x in v])
     assert share[0] == 0 and share[v <= 2.5].max() == 0 and np.all(share[v >= 5] == 1)
     assert np.all(np.diff(share) >= 0)
-    assert low_speed_relaxation_share(3.75, 5.0) == pytest.approx(0.5)
-    assert low_speed_relaxation_share(-4.0, 5.0) == low_speed_relaxation_share(4.0, 5.0)
+    assert low_speed_share_point(3.75, 5.0) == pytest.approx(0.5)
+    assert low_speed_share_point(-4.0, 5.0) == low_speed_share_point(4.0, 5.0)
 
 
 @pytest.mark.timeout(120)

@@ -70,6 +70,9 @@ MODELS = {
                                                         static_ratio=1.2),
                                    "relaxation_lengths": (0.2, 0.45)},
     "static_ratio": {"static_ratio": 1.3, "max_gap_s": 0.05},
+    "nonlinear_relaxation": {"relaxation": "nonlinear"},
+    "nonlinear_with_lengths_and_transient_mf": {"relaxation": "nonlinear", "relaxation_lengths": (0.2, 0.45),
+                                                "pacejka_transient": True, "relaxation_fade_speed": 12.0},
 }
 
 
@@ -93,6 +96,53 @@ def test_step_equals_replay(mf: MagicFormula, options: dict) -> None:
     np.testing.assert_allclose(replayed.alpha_relaxed, stepped["alpha"], rtol=1e-12, atol=1e-15)
     assert stepped["restarted"].sum() > 20       # the series really exercised the restarts
     assert np.all(np.isfinite(replayed.pacejka)) and np.all(np.isfinite(replayed.brush))
+
+
+def _relaxed_series(model: WheelModel, kappa: np.ndarray, alpha: np.ndarray, vx: float, dt_ms: int = 10,
+                    fz: float = 4000.0) -> tuple[np.ndarray, np.ndarray]:
+    samples = [WheelInput(Fz=fz, kappa=float(k), alpha=float(a), Vx=vx) for k, a in zip(kappa, alpha, strict=True)]
+    run = run_steps(model, samples, 10**9 + dt_ms * MS * np.arange(len(samples)))
+    return run["kappa"], run["alpha"]
+
+
+def test_nonlinear_relaxation_is_the_linear_one_in_the_linear_range(mf: MagicFormula) -> None:
+    """Chord share 1 (|F| = |K slip| to O(slip^2)): a 1e-4 slip step above the fade speed relaxes as the
+    linear model, and both follow the closed form x_n = u (1 - exp(-Vx t_n / sigma0)) of a step."""
+    n, vx = 60, 20.0
+    kappa = np.r_[0.0, np.full(n - 1, 1e-4)]
+    alpha = np.r_[0.0, np.full(n - 1, -1e-4)]
+    lin = _relaxed_series(WheelModel(mf), kappa, alpha, vx)
+    nonlin = _relaxed_series(WheelModel(mf, relaxation="nonlinear"), kappa, alpha, vx)
+    r = mf.evaluate_point(4000.0, 1e-4, -1e-4, 0.0, 0.0, vx, mf.tp["INFLPRES"])
+    t = 0.01 * np.arange(n)
+    closed_kappa = 1e-4 * -np.expm1(-vx * t / abs(r.sigmax))
+    np.testing.assert_allclose(lin[0][1:], closed_kappa[1:], rtol=1e-9)
+    np.testing.assert_allclose(nonlin[0][1:], closed_kappa[1:], rtol=1e-5)     # share 1 - O(1e-6)
+    np.testing.assert_allclose(nonlin[1][1:], lin[1][1:], rtol=1e-5)
+
+
+def test_nonlinear_relaxation_is_faster_in_sliding_and_has_no_lag_at_low_speed(mf: MagicFormula) -> None:
+    """Full sliding: the chord share |F| / |K kappa| is far below 1 (towards the floor), so a lock relaxes
+    faster than the linear model; below half the fade speed sigma_kappa is 0: no lag at all (kappa' =
+    kappa exactly), while the slip angle still lags (the fade is longitudinal only)."""
+    n = 40
+    lock = np.r_[0.0, np.full(n - 1, -1.0)]
+    zero = np.zeros(n)
+    lin, _ = _relaxed_series(WheelModel(mf), lock, zero, 15.0)
+    nonlin, _ = _relaxed_series(WheelModel(mf, relaxation="nonlinear"), lock, zero, 15.0)
+    assert np.all(nonlin[1:4] < lin[1:4] - 1e-3)            # nearer the input -1 on the early samples
+    # the first step: the linear pass's slip kappa_l, the share there from the MF, the exact exponential step
+    r = mf.evaluate_point(4000.0, -1.0, 0.0, 0.0, 0.0, 15.0, mf.tp["INFLPRES"])
+    sigma0 = abs(r.sigmax)
+    kappa_l = math.expm1(-15.0 * 0.01 / sigma0)        # -1 * (1 - E): the step towards -1
+    c = mf.evaluate_point(4000.0, kappa_l, 0.0, 0.0, 0.0, 15.0, mf.tp["INFLPRES"])
+    share = abs(c.Fx) / abs(c.Kxk * kappa_l)
+    assert 0.05 < share < 0.9
+    assert nonlin[1] == pytest.approx(math.expm1(-15.0 * 0.01 / (sigma0 * share)), rel=1e-12)
+    slow_kappa, slow_alpha = _relaxed_series(WheelModel(mf, relaxation="nonlinear"), lock,
+                                             np.r_[0.0, np.full(n - 1, 0.05)], 2.4)
+    np.testing.assert_array_equal(slow_kappa, lock)
+    assert abs(slow_alpha[1]) < 0.05 * 0.5                     # alpha' still relaxes (sigma_alpha > 0)
 
 
 def test_pacejka_output_is_the_magic_formula(mf: MagicFormula) -> None:
@@ -165,6 +215,10 @@ def test_edge_inputs_stay_finite(mf: MagicFormula) -> None:
 
 
 def test_model_validation(mf: MagicFormula) -> None:
+    with pytest.raises(ValueError, match="relaxation must be one of"):
+        WheelModel(mf, relaxation="chord")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="relaxation_fade_speed"):
+        WheelModel(mf, relaxation="nonlinear", relaxation_fade_speed=-1.0)
     with pytest.raises(ValueError, match="scalars"):
         WheelModel(mf, brush=BrushParams(cpx=np.ones(2), cpy=1.0, a=0.1, mu_x=1.0, mu_y=1.0))
     with pytest.raises(ValueError, match="brush must be"):
@@ -230,3 +284,14 @@ def test_physics_demo_writes_its_plots(tmp_path, capsys) -> None:
     np.testing.assert_allclose(np.tan(s["alpha_relaxed"][after]),
                                math.tan(math.radians(3.0)) * (1 - np.exp(-t * 16.7 / abs(r.sigmay))),
                                rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.parametrize("relaxation", ["linear", "nonlinear"])
+def test_the_node_parameter_selects_the_relaxation(relaxation: str) -> None:
+    from tyre_node.core.models import build_physics
+    from tyre_node.core.params import ConfigError, config_from_values
+
+    physics = build_physics(config_from_values({"transient.relaxation": relaxation}), [], smoke_test=False)
+    assert physics.wheel_model.relaxation == relaxation
+    with pytest.raises(ConfigError, match="transient.relaxation"):
+        config_from_values({"transient.relaxation": "chord"})

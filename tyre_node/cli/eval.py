@@ -36,7 +36,8 @@ examples:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from tyre_node.fusion.evaluate import PLANTS, SIZES
-    from tyre_node.fusion.refit import DEFAULT_REFIT, REFIT_CHOICES
+    from tyre_node.fusion.refit import DEFAULT_REFIT, DEFAULT_REFIT_KAPPA, REFIT_CHOICES, REFIT_KAPPA_CHOICES
+    from tyre_node.physics.wheel import RELAXATIONS
 
     parser.add_argument("--size", choices=tuple(SIZES), default="full", help="suite size (default full)")
     parser.add_argument("-o", "--output", type=Path, default=Path("out/eval"), metavar="DIR",
@@ -51,13 +52,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--refit", choices=REFIT_CHOICES, default=DEFAULT_REFIT,
                         help="the Magic Formula refit each fold's network sits on, fitted on the fold's training "
                              "bags (`tyre fit` presets; none: the base MF; default %(default)s)")
+    parser.add_argument("--refit-kappa", choices=REFIT_KAPPA_CHOICES, default=DEFAULT_REFIT_KAPPA,
+                        help="the slip ratio the refit MF is evaluated at: the state's kinematic kappa or the "
+                             "relaxed kappa' the wheel evaluator carries (fusion/refit.py; default %(default)s)")
+    parser.add_argument("--relaxation", choices=RELAXATIONS, default="linear",
+                        help="the wheel evaluator's slip relaxation the bags are replayed with: linear (sigma0 = "
+                             "K/C) or nonlinear (chord relaxation length and low-speed fade, physics/wheel.py; "
+                             "it changes force/brush too; default %(default)s)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no per-fold lines")
 
 
 def run(args: argparse.Namespace) -> int:
     from tyre_node.fusion.evaluate import SIZES, run_suite, verdicts, write_report
 
-    size = replace(SIZES[args.size], train_on_hidden=args.train_on_hidden, refit=args.refit)
+    size = replace(SIZES[args.size], train_on_hidden=args.train_on_hidden, refit=args.refit,
+                   refit_kappa=args.refit_kappa, relaxation=args.relaxation)
     out = args.output
     if out.exists() and not out.is_dir():
         raise UserError(f"{out} exists and is not a folder")
@@ -68,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     plants = f" --plants {' '.join(args.plants)}" if args.plants else ""
     hidden = " --train-on-hidden" if args.train_on_hidden else ""
     result.command = (f"tyre eval --size {args.size} -o {shlex.quote(str(out))} --seed {args.seed}{plants}{hidden}"
-                      f" --refit {args.refit}")
+                      f" --refit {args.refit} --refit-kappa {args.refit_kappa} --relaxation {args.relaxation}")
     report = write_report(result, out)
     v = verdicts(result)
     print(f"{len(result.folds)} folds in {result.seconds:.0f} s; fusion loses in {len(v['losses'])} "

@@ -27,7 +27,7 @@ examples:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from tyre_node.fusion.features import DEFAULT_ASYMMETRY_PRIOR, DEFAULT_MEMBERS
-    from tyre_node.fusion.refit import DEFAULT_REFIT, REFIT_CHOICES
+    from tyre_node.fusion.refit import DEFAULT_REFIT, DEFAULT_REFIT_KAPPA, REFIT_CHOICES, REFIT_KAPPA_CHOICES
 
     parser.add_argument("bags", nargs="*", type=Path, metavar="BAG", help="training bags (folders or .mcap files)")
     parser.add_argument("--val", nargs="+", type=Path, default=[], metavar="BAG",
@@ -61,6 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(identifiability rules: names the data do not pin down stay at base), then train the "
                              "network on top of the refit MF; the checkpoint carries the fitted values "
                              "(none: the network sits on the base MF; default %(default)s)")
+    parser.add_argument("--refit-kappa", choices=REFIT_KAPPA_CHOICES, default=DEFAULT_REFIT_KAPPA,
+                        help="the slip ratio the refit MF is evaluated at: the state's kinematic kappa or the "
+                             "relaxed kappa' the wheel evaluator carries (fusion/refit.py; default %(default)s)")
     parser.add_argument("--sim-default", action="store_true",
                         help="first write the default checkpoint's simulator bags (see tyre_node/fusion/"
                              "simbags.py DEFAULT_TRAINING/DEFAULT_EVALUATION) into --sim-dir and train on them")
@@ -132,7 +135,8 @@ def run(args: argparse.Namespace) -> int:
     config = TrainConfig(seed=args.seed, max_epochs=args.epochs, patience=args.patience,
                          batch_size=args.batch_size, learning_rate=args.lr, hidden=_hidden(args.hidden),
                          members=args.members, asymmetry_prior=args.asymmetry_prior,
-                         device=args.device, progress=not args.quiet, refit=args.refit)
+                         device=args.device, progress=not args.quiet, refit=args.refit,
+                         refit_kappa=args.refit_kappa)
     job = TrainJob(train_bags=train_bags, output=args.output, model=model, tyre=tyre, rules=rules,
                    eval_bags=val_bags, config=config, report=not args.no_report, profile=profile,
                    unmeasured=tuple(args.unmeasured))

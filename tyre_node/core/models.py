@@ -181,7 +181,8 @@ def _build_physics(cfg: NodeConfig, profile_dirs: Sequence[Path]) -> Physics:
         brush: Literal["derived"] | BrushParams = (
             "derived" if cfg.brush_mode == "derived" else explicit_brush(cfg, mf, tyre))
         model = wheel.WheelModel(mf, brush=brush, pacejka_transient=cfg.pacejka_transient,
-                                 max_gap_s=cfg.transient_max_gap)
+                                 max_gap_s=cfg.transient_max_gap,
+                                 relaxation="nonlinear" if cfg.transient_relaxation == "nonlinear" else "linear")
     except (ValueError, TypeError) as exc:
         raise ModelBuildError(f"wheel model: {exc}") from None
     return Physics(tyre, tir_path, mf, model)

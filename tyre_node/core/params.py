@@ -25,6 +25,7 @@ from typing import Any, Mapping, Sequence
 
 from tyre_node import contract
 from tyre_node.physics.state import ChannelDefaults, InputLimits
+from tyre_node.physics.transient import RELAXATIONS
 
 # what force/fused carries: a fusion of the two models, or one of them as it is
 FUSION_METHODS: tuple[str, ...] = ("learned", "linear", "sigmoid", contract.PACEJKA, contract.BRUSH)
@@ -75,6 +76,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("transient.max_gap", 0.1,
               "seconds: a larger stamp gap (or a jump back) restarts the transient slip state",
               1e-6, 3600.0),
+    ParamSpec("transient.relaxation", "linear",
+              "slip relaxation lengths: linear (sigma = K/C of the .tir) or nonlinear (chord relaxation length, "
+              "sigma_kappa faded out below 5 m/s; physics/wheel.py). A learned checkpoint needs the one it was "
+              "trained with", choices=RELAXATIONS),
     ParamSpec("brush.mode", "derived",
               "derived: brush twin of the Magic Formula at each load; explicit: brush.cpx..mu_y "
               "(magnitudes; stiffness signs follow the .tir)",
@@ -161,6 +166,7 @@ class NodeConfig:
     use_mode: int
     pacejka_transient: bool
     transient_max_gap: float
+    transient_relaxation: str
     brush_mode: str
     brush_explicit: tuple[float, ...]  # cpx, cpy, a, mu_x, mu_y
     fusion_method: str
@@ -181,7 +187,8 @@ class NodeConfig:
     def physics_key(self) -> tuple:
         """What the tyre models depend on: equal keys -> the same models can be reused."""
         return (self.tir_file, self.use_mode, self.pacejka_transient, self.transient_max_gap,
-                self.brush_mode, self.brush_explicit if self.brush_mode == "explicit" else None)
+                self.transient_relaxation, self.brush_mode,
+                self.brush_explicit if self.brush_mode == "explicit" else None)
 
 
 def default_values() -> dict[str, Any]:
@@ -229,7 +236,8 @@ def config_from_values(values: Mapping[str, Any]) -> NodeConfig:
         wheels=wheels, frame_prefix=v["frame_prefix"], model_dirs=_model_dirs(v["model_dirs"]),
         tir_file=v["pacejka.tir_file"],
         use_mode=int(v["pacejka.use_mode"]), pacejka_transient=bool(v["pacejka.transient"]),
-        transient_max_gap=float(v["transient.max_gap"]), brush_mode=v["brush.mode"],
+        transient_max_gap=float(v["transient.max_gap"]), transient_relaxation=str(v["transient.relaxation"]),
+        brush_mode=v["brush.mode"],
         brush_explicit=tuple(float(b) for b in brush), fusion_method=v["fusion.method"],
         fusion_checkpoint=v["fusion.checkpoint"], publish_std=bool(v["fusion.publish_std"]),
         linear_w=float(v["fusion.linear.w"]),

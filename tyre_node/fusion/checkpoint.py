@@ -12,7 +12,12 @@ training reference did not measure (`unmeasured`, a JSON list; absent = none: th
 fused force is the Magic Formula's for those, `channels.py`) and the refit Magic Formula the network
 sits on (`mf_refit`, a JSON map of .tir parameter names to the fitted values, applied to the base
 tyre; absent or empty = the base MF, `refit.py`) and the shrinkage of the correction (`shrinkage`,
-per output a prior std or null, `uncertainty.fit_shrinkage`). So the file's sha256 (which bags record as
+per output a prior std or null, `uncertainty.fit_shrinkage`) and the slip ratio that MF is evaluated at
+(`refit_kappa`: "kinematic", the state's kappa, or "relaxed", the node's kappa'; absent = kinematic, what
+every checkpoint before it used, `refit.py`) and the wheel evaluator's slip relaxation the features were
+replayed with (`relaxation`: "linear" or "nonlinear", `physics.wheel.WheelModel.relaxation`; absent =
+linear; the node refuses to serve a checkpoint with another relaxation than its own). So the file's
+sha256 (which bags record as
 provenance) pins the model completely.
 
 `NAME.json` describes it: the weights' sha256, the feature list, the normalisation again (for
@@ -44,6 +49,7 @@ import numpy as np
 
 from tyre_node.files import FileRefused, read_regular_file, write_atomic
 from tyre_node.fusion.features import FEATURES, NET_OUTPUTS, OUTPUTS
+from tyre_node.physics.transient import RELAXATIONS
 
 FORMAT = "tyre_node.fusion/3"
 ARCHITECTURE = "mf_gain_and_residual/mirror_average_plus_asymmetric_head/tanh_mlp_ensemble"
@@ -81,6 +87,8 @@ class Checkpoint:
     refit: dict[str, float] = field(default_factory=dict)  # the refit MF's values (`refit.py`); {}: the base MF
     # per (Fx, Fy, Mz) the prior std tau of the correction (`uncertainty.fit_shrinkage`); None: not shrunk
     shrinkage: tuple[float | None, ...] = (None, None, None)
+    refit_kappa: str = "kinematic"  # the slip ratio the refit MF is evaluated at (`refit.REFIT_KAPPA_CHOICES`)
+    relaxation: str = "linear"      # the slip relaxation the features were replayed with (`physics.wheel.RELAXATIONS`)
 
     @property
     def members(self) -> int:
@@ -123,11 +131,13 @@ def _members_of(path: Path, tensors: Mapping[str, np.ndarray]) -> int:
 def save_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidden: tuple[int, ...],
                     info: Mapping[str, Any], unmeasured: tuple[str, ...] = (),
                     refit: Mapping[str, float] | None = None,
-                    shrinkage: tuple[float | None, ...] | None = None) -> Checkpoint:
+                    shrinkage: tuple[float | None, ...] | None = None, refit_kappa: str = "kinematic",
+                    relaxation: str = "linear") -> Checkpoint:
     """Validate, then write NAME.safetensors and NAME.json; returns the checkpoint as `load_checkpoint`
     sees it. Raises `CheckpointError`, and writes nothing, when the loader would refuse it."""
     path = Path(path)
-    checkpoint, blob, sidecar = encode_checkpoint(path, tensors, hidden, info, unmeasured, refit, shrinkage)
+    checkpoint, blob, sidecar = encode_checkpoint(path, tensors, hidden, info, unmeasured, refit, shrinkage,
+                                                  refit_kappa, relaxation)
     write_checkpoint(path, blob, sidecar)
     return checkpoint
 
@@ -144,7 +154,8 @@ def write_checkpoint(path: Path | str, blob: bytes, sidecar: bytes) -> None:
 def encode_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidden: tuple[int, ...],
                       info: Mapping[str, Any], unmeasured: tuple[str, ...] = (),
                       refit: Mapping[str, float] | None = None,
-                      shrinkage: tuple[float | None, ...] | None = None) -> tuple[Checkpoint, bytes, bytes]:
+                      shrinkage: tuple[float | None, ...] | None = None,
+                      refit_kappa: str = "kinematic", relaxation: str = "linear") -> tuple[Checkpoint, bytes, bytes]:
     """(checkpoint as the loader sees it, safetensors bytes, sidecar JSON bytes), validated by the loader's
     own checks, nothing written. Raises `CheckpointError` with the reason the loader would give."""
     from safetensors.numpy import save
@@ -168,11 +179,14 @@ def encode_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidde
         metadata["shrinkage"] = json.dumps(shrink, allow_nan=False)
     except ValueError:
         raise CheckpointError(f"{path}: the refit MF or the shrinkage holds a non-finite value") from None
+    for key, value in (("refit_kappa", refit_kappa), ("relaxation", relaxation)):
+        metadata[key] = _parse_choice(path, key, value)
     blob = save(arrays, metadata=metadata)
     digest = hashlib.sha256(blob).hexdigest()
     sidecar = {"format": FORMAT, "weights_file": path.name, "weights_sha256": digest,
                "features": list(FEATURES), "outputs": list(OUTPUTS), "hidden": list(hidden),
-               "members": members, "unmeasured": list(unmeasured), "mf_refit": refit, "shrinkage": shrink, **info}
+               "members": members, "unmeasured": list(unmeasured), "mf_refit": refit, "shrinkage": shrink,
+               "refit_kappa": refit_kappa, "relaxation": relaxation, **info}
     try:
         text = (json.dumps(sidecar, indent=2, sort_keys=False, allow_nan=False) + "\n").encode()
     except ValueError as err:  # NaN or inf: Python's json would read it back, but it is not JSON
@@ -200,6 +214,7 @@ def _decode(path: Path, blob: bytes, sidecar: Callable[[str], dict[str, Any]]) -
     unmeasured = _parse_unmeasured(path, metadata.get("unmeasured"))
     refit = _parse_refit(path, metadata.get("mf_refit"))
     shrinkage = _parse_shrinkage(path, metadata.get("shrinkage"))
+    refit_kappa, relaxation = (_parse_choice(path, key, metadata.get(key)) for key in ("refit_kappa", "relaxation"))
     tensors = _load_tensors(path, blob)
     _check_tensors(path, tensors, hidden, members)
     digest = hashlib.sha256(blob).hexdigest()
@@ -211,8 +226,24 @@ def _decode(path: Path, blob: bytes, sidecar: Callable[[str], dict[str, Any]]) -
         raise CheckpointError(f"{sidecar_path(path)}: its mf_refit differs from the weights' {refit}")
     if tuple(info.get("shrinkage", [None] * len(OUTPUTS))) != shrinkage:
         raise CheckpointError(f"{sidecar_path(path)}: its shrinkage differs from the weights' {list(shrinkage)}")
+    for key, value in (("refit_kappa", refit_kappa), ("relaxation", relaxation)):
+        if info.get(key, CHOICES[key][0]) != value:
+            raise CheckpointError(f"{sidecar_path(path)}: its {key} differs from the weights' {value!r}")
     return Checkpoint(path, {k: v.astype(np.float64) for k, v in tensors.items()}, hidden, digest, info, unmeasured,
-                      refit, shrinkage)
+                      refit, shrinkage, refit_kappa, relaxation)
+
+
+# header entries that name one of a few choices; the first is what a checkpoint without the entry means
+CHOICES: dict[str, tuple[str, ...]] = {"refit_kappa": ("kinematic", "relaxed"), "relaxation": RELAXATIONS}
+
+
+def _parse_choice(path: Path, key: str, text: Any) -> str:
+    """The header's `key` (CHOICES): one of its choices; absent = the first (what older checkpoints mean)."""
+    if text is None:
+        return CHOICES[key][0]
+    if text not in CHOICES[key]:
+        raise CheckpointError(f"{path}: invalid {key} (one of {list(CHOICES[key])})")
+    return str(text)
 
 
 def _parse_shrinkage(path: Path, text: Any) -> tuple[float | None, ...]:

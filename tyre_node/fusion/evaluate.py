@@ -117,6 +117,8 @@ class SuiteSize:
     hidden_friction: bool = True    # also score every fold on copies of its test bags without road_friction
     train_on_hidden: bool = False   # and train on the copies of half the training cells (module docstring)
     refit: str = "scaling"          # the MF refit under each fold's network (`refit.py`; "none": the base MF)
+    refit_kappa: str = "kinematic"  # the slip ratio that refit MF is evaluated at (`refit.REFIT_KAPPA_CHOICES`)
+    relaxation: str = "linear"      # the node's slip relaxation in the replay (`physics.wheel.RELAXATIONS`)
 
 
 _FAMILIES_FULL: dict[str, tuple[Cell, ...]] = {
@@ -416,9 +418,11 @@ def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[st
 
     start = time.perf_counter()
     model, rules, tyre, _ = node_physics(None)
+    if size.relaxation != model.relaxation:  # the wheel evaluator the bags are replayed (and the node serves) with
+        model = replace(model, relaxation=size.relaxation)
     constants = TyreConstants.from_tir(tyre)
     train_config = TrainConfig(seed=seed, max_epochs=size.epochs, patience=size.patience, hidden=size.hidden,
-                               progress=False, refit=size.refit)
+                               progress=False, refit=size.refit, refit_kappa=size.refit_kappa)
     chosen = list(plants or size.plants)
     folds: list[FoldResult] = []
     overall: list[FoldResult] = []

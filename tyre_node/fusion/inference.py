@@ -118,12 +118,20 @@ class LearnedFusion:
         self._tau2 = [None if t is None else t * t for t in self.shrinkage]
         self._refit_mf: Any = None
         self._refit_point: Any = None
-        self._transient = bool(getattr(model, "pacejka_transient", False))
+        self.refit_kappa: str = checkpoint.refit_kappa
+        self.relaxation: str = checkpoint.relaxation
+        node_relaxation = getattr(model, "relaxation", None)
+        if node_relaxation is not None and node_relaxation != self.relaxation:
+            raise CheckpointError(f"{checkpoint.path}: trained on the slips of the {self.relaxation} relaxation, the "
+                                  f"wheel model's is {node_relaxation} (set transient.relaxation: {self.relaxation})")
+        self._transient = False
         if self.refit:
             if model is None:
                 raise CheckpointError(f"{checkpoint.path}: it carries a refit Magic Formula "
                                       f"({len(self.refit)} values); load it with the node's wheel model (its tyre)")
-            from tyre_node.fusion.refit import REFIT_OUTPUTS, refit_mf
+            from tyre_node.fusion.refit import REFIT_OUTPUTS, refit_mf, relaxed_kappa
+
+            self._transient = relaxed_kappa(self.refit_kappa, model)
 
             try:
                 self._refit_mf = refit_mf(model.mf.tp, self.refit, model.use_mode)

@@ -36,6 +36,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from tyre_node.contract import FORCE_CHANNELS
+from tyre_node.fusion.checkpoint import CHOICES as CHECKPOINT_CHOICES
 from tyre_node.fusion.dataset import SampleSet
 
 # What `tyre train --refit` fits by default: the scaling factors (recover a plant's factors within 2 %,
@@ -45,6 +46,18 @@ DEFAULT_REFIT = "scaling"
 REFIT_CHOICES = ("none", "scaling", "pure", "scaling+pure")
 REFIT_SAMPLES = 20_000
 REFIT_OUTPUTS: tuple[str, ...] = FORCE_CHANNELS
+# The slip ratio the refit MF is evaluated at (the checkpoint's `refit_kappa`): the state's kinematic kappa,
+# or the relaxed kappa' the node's wheel evaluator carries (module docstring).
+REFIT_KAPPA_CHOICES = CHECKPOINT_CHOICES["refit_kappa"]
+DEFAULT_REFIT_KAPPA = "kinematic"
+
+
+def relaxed_kappa(refit_kappa: str, model: Any) -> bool:
+    """Whether the refit MF is evaluated at the relaxed kappa': the checkpoint says so, or the node
+    evaluates its own MF there (`pacejka.transient: true`)."""
+    if refit_kappa not in REFIT_KAPPA_CHOICES:
+        raise ValueError(f"refit_kappa must be one of {REFIT_KAPPA_CHOICES}, got {refit_kappa!r}")
+    return refit_kappa == "relaxed" or bool(getattr(model, "pacejka_transient", False))
 
 
 @dataclass

@@ -49,7 +49,7 @@ from tyre_node.fusion.features import (
     force_scale,
 )
 from tyre_node.fusion.network import DEFAULT_HIDDEN, FusionNet, guard_bounds
-from tyre_node.fusion.refit import DEFAULT_REFIT
+from tyre_node.fusion.refit import DEFAULT_REFIT, DEFAULT_REFIT_KAPPA
 
 
 @dataclass
@@ -70,6 +70,7 @@ class TrainConfig:
     progress: bool = True
     unmeasured: tuple[str, ...] = ()  # outputs without a reference (`channels.py`): no loss, MF fallback
     refit: str = DEFAULT_REFIT        # the MF refit under the network (`refit.py`): a `tyre fit` preset or "none"
+    refit_kappa: str = DEFAULT_REFIT_KAPPA  # the slip ratio the refit MF is evaluated at (`refit.py`)
 
 
 @dataclass
@@ -376,7 +377,7 @@ def train_samples(samples: SampleSet, model: Any, constants: TyreConstants, conf
     `tyre train` and every fold of `tyre eval` run exactly this."""
     from tyre_node.fusion.checkpoint import Checkpoint
     from tyre_node.fusion.inference import LearnedFusion
-    from tyre_node.fusion.refit import fit_refit, refit_mf
+    from tyre_node.fusion.refit import fit_refit, refit_mf, relaxed_kappa
 
     # whole time blocks of every bag: measured against holding back whole bags (2026-12-18, the suite's
     # scaling plant with the dry road left out), training on all bags was far better (fused Fx, Fy RMSE
@@ -385,13 +386,14 @@ def train_samples(samples: SampleSet, model: Any, constants: TyreConstants, conf
     train_part, val_part = samples.subset(fit_idx), samples.subset(val_idx)
     refit = fit_refit(train_part, model, config.refit, config.seed, config.unmeasured, progress)
     mf = refit_mf(model.mf.tp, refit.values, model.use_mode) if refit.values else None
-    transient = model.pacejka_transient
+    transient = relaxed_kappa(config.refit_kappa, model)
     result = fit(prepare(train_part, constants, mf, transient), prepare(val_part, constants, mf, transient),
                  constants, config)
     fusion = LearnedFusion(Checkpoint(Path("draft.safetensors"), {k: np.asarray(v, float) for k, v in
                                                                   result.tensors.items()},
                                       result.hidden, "", unmeasured=config.unmeasured, refit=refit.values,
-                                      shrinkage=result.shrinkage),
+                                      shrinkage=result.shrinkage, refit_kappa=config.refit_kappa,
+                                      relaxation=model.relaxation),
                            model)
     return Trained(refit, result, fit_idx, val_idx, fusion)
 
@@ -533,7 +535,7 @@ def run_training(job: TrainJob) -> TrainOutcome:
         "guard": {"force_bound": float(result.tensors["guard.bounds"][0]),
                   "moment_bound": float(result.tensors["guard.bounds"][1])},
         "reference_channels": {"unmeasured": list(plan.unmeasured), "reasons": plan.reasons},
-        "refit": {"preset": config.refit, **trained.refit.as_json()},
+        "refit": {"preset": config.refit, "kappa": config.refit_kappa, **trained.refit.as_json()},
         "metrics": {"data": label, "samples": len(held_out), "models": metrics},
         "uncertainty": uncertainty,
         "versions": _versions(),
@@ -542,7 +544,8 @@ def run_training(job: TrainJob) -> TrainOutcome:
     if my_rank == 0:
         # validated and checked in memory first: a checkpoint the node would refuse is never written
         checkpoint, blob, sidecar = encode_checkpoint(job.output, result.tensors, result.hidden, info, plan.unmeasured,
-                                                      trained.refit.values, result.shrinkage)
+                                                      trained.refit.values, result.shrinkage, config.refit_kappa,
+                                                      job.model.relaxation)
         served = LearnedFusion(checkpoint, job.model).fuse_batch(
             held_out.op, held_out.pacejka, held_out.brush, held_out.relaxed)
         if not np.allclose(served, predictions["fused"], rtol=1e-9, atol=1e-6):

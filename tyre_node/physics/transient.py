@@ -28,6 +28,22 @@ Two forms, one set of equations (:func:`decay`, :func:`_relax`):
   scan (blocked Hillis-Steele prefix scan of the affine maps x -> E x + (1 - E) u): O(N log B)
   numpy work, no python loop per sample. It equals stepping to rounding (~1e-15 relative), not
   bit for bit: the scan multiplies in a different order.
+
+The relaxation lengths themselves, beyond the constant MF 6.1 sigma = K / C (used by the
+simulator's plant, `sim/plant.py`, and as an option by the node's wheel evaluator, `physics/wheel.py`
+``relaxation="nonlinear"``):
+
+- **non-linear relaxation length** (Pacejka, TVD 3rd ed., ch. 7-8, the chord form): the carcass
+  deflection sigma * slip' must equal F / C, so sigma = |F| / (C |slip'|) = sigma0 |F(slip')| / (|K| |slip'|):
+  sigma0 in the linear range, shrinking in sliding, where the deflection saturates at mu Fz / C
+  (:func:`chord_share`, floored at CHORD_SHARE_FLOOR so the length never reaches 0);
+- **low-speed fade** of sigma_kappa (this package's low-speed slip model, after MF-Tyre's treatment of
+  transient slip near standstill, TVD 3rd ed. ch. 8: the slip becomes steady-state there): the share
+  (1 - cos(pi (2|Vx|/V_fade - 1))) / 2 between V_fade/2 and V_fade, 0
+  below V_fade/2 (steady-state slip near standstill), 1 above (:func:`low_speed_share`). Why: the
+  relaxation time sigma/|Vx| grows without bound as the car slows, while the wheel's spin time does
+  not (the ringing of issue 16, `test/test_sim_release.py`).
+Each has a float form (the per-state paths) and an array form (the trainer); tests hold them equal.
 """
 from __future__ import annotations
 
@@ -141,3 +157,45 @@ def relax_sequence(kappa: ArrayLike, alpha: ArrayLike, Vx: ArrayLike, dt: ArrayL
     # b_n = (1 - E_n) u_n: the same product the step form computes
     relaxed = linear_scan(e, r * targets)
     return relaxed[0], np.arctan(relaxed[1])
+
+
+# ------------------------------------------------------------------ relaxation lengths (module docstring)
+RELAXATIONS = ("linear", "nonlinear")  # the relaxation lengths' models: sigma0, or chord share and fade
+CHORD_SHARE_FLOOR = 0.05      # the non-linear relaxation length never falls below 5 % of sigma0
+DEFAULT_FADE_SPEED = 5.0      # m/s, V_fade: sigma_kappa fades to 0 below it (the plant's and the node's default)
+_CHORD_SLIP_EPS = 1e-9        # |K slip| below this (N) is the linear range: share 1
+
+
+def chord_share_point(force: float, stiffness: float, slip: float) -> float:
+    """|F| / (|K| |slip|) clipped to [CHORD_SHARE_FLOOR, 1]: sigma / sigma0 of the non-linear relaxation
+    length (chord stiffness over slip stiffness); 1 in the linear range."""
+    denom = abs(stiffness * slip)
+    if denom < _CHORD_SLIP_EPS:
+        return 1.0
+    return min(max(abs(force) / denom, CHORD_SHARE_FLOOR), 1.0)
+
+
+def chord_share(force: ArrayLike, stiffness: ArrayLike, slip: ArrayLike) -> np.ndarray:
+    """:func:`chord_share_point` on arrays."""
+    denom = np.abs(np.asarray(stiffness, dtype=float) * np.asarray(slip, dtype=float))
+    linear = denom < _CHORD_SLIP_EPS
+    share = np.abs(np.asarray(force, dtype=float)) / np.where(linear, 1.0, denom)
+    return np.where(linear, 1.0, np.clip(share, CHORD_SHARE_FLOOR, 1.0))
+
+
+def low_speed_share_point(vx: float, fade_speed: float) -> float:
+    """The share of sigma_kappa kept at speed vx: 1 at |vx| >= fade_speed, 0 at |vx| <= fade_speed / 2,
+    a cosine ramp between (the low-speed fade of the module docstring)."""
+    speed = abs(vx)
+    if speed >= fade_speed:
+        return 1.0
+    if speed <= 0.5 * fade_speed:
+        return 0.0
+    return 0.5 * (1.0 - math.cos(math.pi * (2.0 * speed / fade_speed - 1.0)))
+
+
+def low_speed_share(vx: ArrayLike, fade_speed: float) -> np.ndarray:
+    """:func:`low_speed_share_point` on arrays."""
+    speed = np.abs(np.asarray(vx, dtype=float))
+    ramp = 0.5 * (1.0 - np.cos(np.pi * (2.0 * speed / fade_speed - 1.0)))
+    return np.where(speed >= fade_speed, 1.0, np.where(speed <= 0.5 * fade_speed, 0.0, ramp))

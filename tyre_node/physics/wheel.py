@@ -17,7 +17,18 @@ Outputs are wrench-ordered 6-tuples (Fx, Fy, Fz, Mx, My, Mz), ISO-W, SI. The bru
 describes neither overturning nor rolling-resistance moment: its Mx and My are 0, and its Fz is
 the load it was evaluated at (the input Fz, negative taken as 0).
 
-Relaxation lengths are magnitudes: |r.sigmax|, |r.sigmay| (or the explicit pair).
+Relaxation lengths are magnitudes: |r.sigmax|, |r.sigmay| (or the explicit pair): sigma0. With
+``relaxation="linear"`` (the default) they are used as they are. With ``relaxation="nonlinear"`` they are
+the simulator plant's class of model (`physics.transient`, module docstring): Pacejka's non-linear
+(chord) relaxation length sigma = sigma0 * chord_share(F, K, slip), and sigma_kappa faded out below
+``relaxation_fade_speed``. The chord share belongs to the relaxed state; to keep the trainer's replay
+one vectorised scan it is taken at the slips of the *linear* relaxation (carried alongside, its own
+state), through one more MF point (Fx, Fy, Kxk, Kya) there: two passes of the same exact step. Measured
+against the plant's sequential form (share at the previous relaxed state, a python loop) on the medium
+suite's test bags (docs/FUSION.md, 2026-12-18): within 0.03 of its Fx excess ratio on 13 of 14 folds
+(0.045 on one); the share at the input slip instead (free, no MF point) lost up to 0.06 on the dry
+folds, and its lateral form made Fy 1.5-1.75x worse there. The plant's low-speed damping (k_Vlow) is
+not modelled: at the publish rate it made Fx worse or equal on every fold measured.
 
 Two paths, same equations: :func:`step` (one sample, python floats, the node's hot path) and
 :func:`replay` (one wheel's whole series as arrays, the trainer). They agree to rounding
@@ -35,11 +46,23 @@ import numpy as np
 
 from .brush import BrushParams, brush_forces, brush_params_from_mf, brush_point, twin_point
 from .mf import WHEEL_OUTPUTS
-from .transient import relax_point, relax_sequence
+from .transient import (
+    DEFAULT_FADE_SPEED,
+    RELAXATIONS,
+    chord_share,
+    chord_share_point,
+    low_speed_share,
+    low_speed_share_point,
+    relax_point,
+    relax_sequence,
+)
 
 Wrench = tuple[float, float, float, float, float, float]
 
 DEFAULT_MAX_GAP_S = 0.5
+# what the non-linear relaxation length needs of the MF at the linear pass's slips (one tuple object:
+# `evaluate_point` is cheapest when it sees the same one each call)
+CHORD_OUTPUTS: tuple[str, ...] = ("Fx", "Fy", "Kxk", "Kya")
 
 
 @dataclass(frozen=True)
@@ -52,6 +75,8 @@ class WheelModel:
     relaxation_lengths: (sigma_kappa, sigma_alpha) [m]; None takes the MF's sigmax, sigmay.
     max_gap_s: a stamp gap longer than this restarts the slip state.
     static_ratio: static / sliding friction of the derived brush twin (1 = one coefficient).
+    relaxation: "linear" (sigma0 as it is) or "nonlinear" (chord share and low-speed fade, module docstring).
+    relaxation_fade_speed: m/s, below it sigma_kappa fades out (nonlinear only).
     """
 
     mf: Any
@@ -60,6 +85,8 @@ class WheelModel:
     relaxation_lengths: tuple[float, float] | None = None
     max_gap_s: float = DEFAULT_MAX_GAP_S
     static_ratio: float = 1.0
+    relaxation: Literal["linear", "nonlinear"] = "linear"
+    relaxation_fade_speed: float = DEFAULT_FADE_SPEED
     default_vx: float = field(init=False)
     default_pressure: float = field(init=False)
     _brush_point_params: tuple[float, ...] | None = field(init=False, repr=False)
@@ -90,6 +117,11 @@ class WheelModel:
         object.__setattr__(self, "_max_gap_ns", self.max_gap_s * 1e9)
         if not (math.isfinite(self.static_ratio) and self.static_ratio >= 1.0):
             raise ValueError(f"static_ratio must be >= 1, got {self.static_ratio!r}")
+        if self.relaxation not in RELAXATIONS:
+            raise ValueError(f"relaxation must be one of {RELAXATIONS}, got {self.relaxation!r}")
+        if not (math.isfinite(self.relaxation_fade_speed) and self.relaxation_fade_speed >= 0.0):
+            raise ValueError("relaxation_fade_speed must be a finite speed >= 0 m/s, "
+                             f"got {self.relaxation_fade_speed!r}")
 
     @property
     def use_mode(self) -> int:
@@ -123,11 +155,14 @@ class WheelInput(NamedTuple):
 
 @dataclass(slots=True)
 class WheelState:
-    """A wheel's carried state: relaxed slips and the stamp of the last sample."""
+    """A wheel's carried state: relaxed slips (and, for the non-linear relaxation, the linear pass's)
+    and the stamp of the last sample."""
 
     kappa: float = 0.0
     tan_alpha: float = 0.0
     last_stamp_ns: int | None = None
+    kappa_linear: float = 0.0
+    tan_alpha_linear: float = 0.0
 
     def reset(self) -> None:
         """The next sample restarts steady at its own input."""
@@ -163,12 +198,22 @@ def step(model: WheelModel, state: WheelState, inp: WheelInput, stamp_ns: int) -
     restarted = last is None or stamp_ns < last or (stamp_ns - last) > model._max_gap_ns
     if restarted or last is None:  # (restarted covers it; said again so the else knows `last` is set)
         kappa_t, tan_t = inp.kappa, tan_alpha
+        state.kappa_linear, state.tan_alpha_linear = kappa_t, tan_t
     else:
         dt = (stamp_ns - last) * 1e-9
         if model.relaxation_lengths is None:
             sigma_kappa, sigma_alpha = abs(r.sigmax), abs(r.sigmay)
         else:
             sigma_kappa, sigma_alpha = model.relaxation_lengths
+        if model.relaxation == "nonlinear":  # the linear pass, then sigma0 scaled at its slips (module docstring)
+            kappa_l = relax_point(state.kappa_linear, inp.kappa, vx, dt, sigma_kappa)
+            tan_l = relax_point(state.tan_alpha_linear, tan_alpha, vx, dt, sigma_alpha)
+            state.kappa_linear, state.tan_alpha_linear = kappa_l, tan_l
+            c = mf.evaluate_point(inp.Fz, kappa_l, math.atan(tan_l), inp.gamma, inp.phit, vx, pressure,
+                                  inp.omega, inp.road_friction, outputs=CHORD_OUTPUTS)
+            sigma_kappa *= chord_share_point(c.Fx, c.Kxk, kappa_l) * low_speed_share_point(
+                vx, model.relaxation_fade_speed)
+            sigma_alpha *= chord_share_point(c.Fy, c.Kya, tan_l)
         kappa_t = relax_point(state.kappa, inp.kappa, vx, dt, sigma_kappa)
         tan_t = relax_point(state.tan_alpha, tan_alpha, vx, dt, sigma_alpha)
     state.kappa, state.tan_alpha, state.last_stamp_ns = kappa_t, tan_t, stamp_ns
@@ -253,6 +298,11 @@ def replay(model: WheelModel, inputs: Mapping[str, Any], stamps_ns: Any) -> Repl
         sigma_kappa, sigma_alpha = np.abs(r.sigmax), np.abs(r.sigmay)
     else:
         sigma_kappa, sigma_alpha = model.relaxation_lengths
+    if model.relaxation == "nonlinear":  # the linear pass, then sigma0 scaled at its slips (module docstring)
+        kappa_l, alpha_l = relax_sequence(kappa, alpha, vx, dt, sigma_kappa, sigma_alpha, restart=restarted)
+        c = mf.evaluate(Fz, kappa_l, alpha_l, gamma, phit, vx, pressure, omega, mu_road, outputs=CHORD_OUTPUTS)
+        sigma_kappa = sigma_kappa * chord_share(c.Fx, c.Kxk, kappa_l) * low_speed_share(vx, model.relaxation_fade_speed)
+        sigma_alpha = sigma_alpha * chord_share(c.Fy, c.Kya, np.tan(alpha_l))
     kappa_t, alpha_t = relax_sequence(kappa, alpha, vx, dt, sigma_kappa, sigma_alpha, restart=restarted)
 
     params = model.brush if isinstance(model.brush, BrushParams) else brush_params_from_mf(r, model.static_ratio)

@@ -40,7 +40,13 @@ import numpy as np
 
 from tyre_node.physics.mf import MagicFormula
 from tyre_node.physics.tir import read_tir
-from tyre_node.physics.transient import decay_point, relax_point
+from tyre_node.physics.transient import (
+    DEFAULT_FADE_SPEED,
+    chord_share_point,
+    decay_point,
+    low_speed_share_point,
+    relax_point,
+)
 from tyre_node.resources import default_tir_path
 
 DEFAULT_SCALING: Mapping[str, float] = MappingProxyType(
@@ -111,7 +117,7 @@ class PlantConfig:
     use_mode: int = 111
     low_speed_damping: float = 3000.0                # N s/m, k_Vlow0 (transient only)
     low_speed_limit: float = 8.0                     # m/s, V_low: the damping fades out up to here
-    relaxation_fade_speed: float = 5.0               # m/s, V_fade: sigma_kappa fades to 0 below it (transient only)
+    relaxation_fade_speed: float = DEFAULT_FADE_SPEED  # m/s, V_fade: sigma_kappa fades to 0 below it (transient only)
 
     def __post_init__(self) -> None:
         if len(self.noise_std) != 6 or any(not (s >= 0 and math.isfinite(s)) for s in self.noise_std):
@@ -193,7 +199,7 @@ class TyrePlant:
         kappa_eff = kappa' + k_Vlow (omega Re - Vx)/Kxk, k_Vlow = k_Vlow0 (1 + cos(pi |Vx|/V_low))/2.
         `re` (the radius used for the kinematic slip) and `dkappa_domega` (d kappa/d omega of the
         kinematic slip) feed `dfx_domega`, which lets the integrator step the wheel implicitly.
-        Below `relaxation_fade_speed` sigma_kappa is scaled by `low_speed_relaxation_share` (module
+        Below `relaxation_fade_speed` sigma_kappa is scaled by `physics.transient.low_speed_share_point` (module
         docstring, item 2).
         """
         n, rows, cfg = self.n, [], self.config
@@ -206,7 +212,7 @@ class TyrePlant:
             if relax:
                 t_i = math.tan(a_i)
                 if self._started:
-                    sigma_k = self._sigma_kappa[i] * low_speed_relaxation_share(vx_i, cfg.relaxation_fade_speed)
+                    sigma_k = self._sigma_kappa[i] * low_speed_share_point(vx_i, cfg.relaxation_fade_speed)
                     lag_share = decay_point(vx_i, dt, sigma_k)[1]
                     k_i = relax_point(self._kappa_state[i], k_i, vx_i, dt, sigma_k)
                     t_i = relax_point(self._tan_state[i], t_i, vx_i, dt, self._sigma_alpha[i])
@@ -220,11 +226,9 @@ class TyrePlant:
             rows.append((r.Fx, r.Fy, r.Fz, r.Mx, r.My, r.Mz))
             k_eff[i], a_eff[i], re_out[i], rl[i], mux[i], muy[i] = k_i, a_i, r.Re, r.Rl, r.mux, r.muy
             self._kxk[i] = abs(r.Kxk)
-            # non-linear relaxation length (chord form): the carcass deflection sigma*kappa' must
-            # equal F/C, so sigma = |F|/(C |slip'|) = sigma0 |F|/(K |slip'|): Kxk/Cx in the linear
-            # range, shrinking in sliding, where the deflection saturates at mu*Fz/C
-            self._sigma_kappa[i] = abs(r.sigmax) * _chord_share(r.Fx, r.Kxk, k_i)
-            self._sigma_alpha[i] = abs(r.sigmay) * _chord_share(r.Fy, r.Kya, math.tan(a_i))
+            # non-linear relaxation length (`physics.transient.chord_share_point`), at this step's relaxed slips
+            self._sigma_kappa[i] = abs(r.sigmax) * chord_share_point(r.Fx, r.Kxk, k_i)
+            self._sigma_alpha[i] = abs(r.sigmay) * chord_share_point(r.Fy, r.Kya, math.tan(a_i))
             if dkappa_domega is not None:
                 gain[i] = self._kxk[i] * lag_share * float(dkappa_domega[i]) + damping * float(re[i])
         if relax:
@@ -245,20 +249,3 @@ class TyrePlant:
             return wrench.copy()
         return wrench + rng.standard_normal(wrench.shape) * std
 
-
-def low_speed_relaxation_share(vx: float, fade_speed: float) -> float:
-    """The share of sigma_kappa kept at speed vx: 1 above `fade_speed`, (1 - cos(pi |vx| / fade_speed)) / 2
-    below it, 0 at standstill (the low-speed slip model of the module docstring)."""
-    if abs(vx) >= fade_speed:
-        return 1.0
-    if abs(vx) <= 0.5 * fade_speed:
-        return 0.0
-    return 0.5 * (1.0 - math.cos(math.pi * (2.0 * abs(vx) / fade_speed - 1.0)))
-
-
-def _chord_share(force: float, stiffness: float, slip: float) -> float:
-    """|F| / (|K| |slip|), 1 in the linear range, floored at 5 % (never a zero relaxation length)."""
-    denom = abs(stiffness * slip)
-    if denom < 1e-9:
-        return 1.0
-    return min(max(abs(force) / denom, 0.05), 1.0)
