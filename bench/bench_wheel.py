@@ -13,6 +13,7 @@ import math
 import os
 import statistics
 import time
+from dataclasses import replace
 from typing import Callable
 
 import numpy as np
@@ -59,10 +60,15 @@ def scalar_latency(model: WheelModel, calls: int = 20_000) -> dict[str, float]:
     samples = [WheelInput(Fz=f, kappa=k, alpha=a, Vx=16.7) for f, k, a in zip(fz, kappa, alpha, strict=True)]
     mf = model.mf
 
-    def run_step(n: int) -> None:
+    def run_step(n: int, wheel: WheelModel = model) -> None:
         state = WheelState()
         for j in range(n):
-            step(model, state, samples[j], 1_000_000 * j)
+            step(wheel, state, samples[j], 1_000_000 * j)
+
+    nonlinear = replace(model, relaxation="nonlinear")
+
+    def run_step_nonlinear(n: int) -> None:
+        run_step(n, nonlinear)
 
     def run_mf(n: int) -> None:
         for j in range(n):
@@ -80,7 +86,9 @@ def scalar_latency(model: WheelModel, calls: int = 20_000) -> dict[str, float]:
             _floor_function(fz[j], kappa[j], alpha[j], 0.0, 0.0, 16.7, 220000.0, 1.0, 2.0)
 
     run_step(2000)  # warm-up
+    run_step_nonlinear(2000)
     return {"step (MF + relaxation + brush)": _per_call_us(run_step, calls),
+            "step, relaxation nonlinear": _per_call_us(run_step_nonlinear, calls),
             "MF evaluate_point alone": _per_call_us(run_mf, calls),
             "brush_point alone": _per_call_us(run_brush, calls),
             "floor (python 9-arg call)": _per_call_us(run_floor, calls)}
@@ -111,7 +119,8 @@ def main() -> None:
     for name, us in lat.items():
         print(f"  {name:34s} {us:8.2f} us   ({us / floor:5.1f} x floor)")
     goal = lat["step (MF + relaxation + brush)"]
-    print(f"  goal MF + brush <= 20 us per call: {'met' if goal <= 20.0 else 'NOT met'} ({goal:.1f} us)")
+    print(f"  goal MF + brush <= 20 us per call: {'met' if goal <= 20.0 else 'NOT met'} ({goal:.1f} us; "
+          f"{lat['step, relaxation nonlinear']:.1f} us with transient.relaxation nonlinear)")
     for n in (100_000, 1_000_000):
         print(f"sequence path, {n:,} states (states/s, median):")
         thr = sequence_throughput(model, n)
