@@ -1,6 +1,8 @@
 """Shared helpers of the fusion tests: random networks, random operating points (no physics needed)."""
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from tyre_node.fusion.checkpoint import mlp_shapes
@@ -58,3 +60,33 @@ def random_tensors(seed: int, hidden: tuple[int, ...] = (16, 16), weight_scale: 
 
 __all__ = ["CONSTANTS", "FEATURES", "OPERATING_POINT", "random_operating_points", "random_model_outputs",
            "random_relaxed", "random_tensors"]
+
+
+def net_from_tensors(tensors: dict[str, np.ndarray], hidden: tuple[int, ...], dtype: Any = None,
+                     unmeasured: tuple[str, ...] = ()) -> Any:
+    """The torch FusionNet holding checkpoint tensors (`train.checkpoint_tensors` the other way), float32
+    unless `dtype`: the oracle the numpy inference is held to. torch is imported here, so that the tests
+    of this module that need no torch do not load it."""
+    import torch
+
+    from tyre_node.fusion.network import FusionNet
+
+    dtype = dtype or torch.float32
+    r0 = float(tensors["tyre.constants"][1])
+    fb, mb = (float(v) for v in tensors["guard.bounds"])
+    members = int(np.shape(tensors["mlp.0.weight"])[0])
+    net = FusionNet(tensors["norm.center"], tensors["norm.scale"], r0, fb, mb, hidden, members, unmeasured)
+    with torch.no_grad():
+        for i, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
+            w.copy_(torch.as_tensor(np.asarray(tensors[f"mlp.{2 * i}.weight"])))
+            b.copy_(torch.as_tensor(np.asarray(tensors[f"mlp.{2 * i}.bias"])))
+        net.asym_weight.copy_(torch.as_tensor(np.asarray(tensors["asym.weight"])))
+        net.asym_bias.copy_(torch.as_tensor(np.asarray(tensors["asym.bias"])))
+    net = net.to(dtype)
+    if dtype == torch.float64:  # buffers at full precision, not float32 rounded up
+        net.center.copy_(torch.as_tensor(tensors["norm.center"], dtype=dtype))
+        net.scale.copy_(torch.as_tensor(tensors["norm.scale"], dtype=dtype))
+        net.R0.fill_(r0)
+        net.force_bound.fill_(fb)
+        net.moment_bound.fill_(mb)
+    return net

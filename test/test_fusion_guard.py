@@ -10,9 +10,8 @@ from hypothesis import strategies as st
 from tyre_node.fusion.checkpoint import Checkpoint
 from tyre_node.fusion.features import FORCE_SCALE_FLOOR, build_features, force_scale
 from tyre_node.fusion.inference import GAIN_LIMIT, LearnedFusion
-from tyre_node.fusion.train import net_from_tensors
 
-from _fusion_helpers import CONSTANTS, random_tensors
+from _fusion_helpers import CONSTANTS, net_from_tensors, random_tensors
 
 HIDDEN = (16, 16)
 

@@ -9,9 +9,15 @@ import torch
 from tyre_node.fusion.checkpoint import save_checkpoint
 from tyre_node.fusion.features import build_features, force_scale
 from tyre_node.fusion.inference import load_fusion
-from tyre_node.fusion.train import net_from_tensors
 
-from _fusion_helpers import CONSTANTS, random_model_outputs, random_operating_points, random_relaxed, random_tensors
+from _fusion_helpers import (
+    CONSTANTS,
+    net_from_tensors,
+    random_model_outputs,
+    random_operating_points,
+    random_relaxed,
+    random_tensors,
+)
 
 HIDDEN = (32, 32)
 

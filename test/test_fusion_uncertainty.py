@@ -9,10 +9,16 @@ import torch
 from tyre_node.fusion.checkpoint import Checkpoint
 from tyre_node.fusion.features import build_features, force_scale
 from tyre_node.fusion.inference import LearnedFusion
-from tyre_node.fusion.train import net_from_tensors
 from tyre_node.fusion.uncertainty import calibrated_std, coverage, fit_calibration
 
-from _fusion_helpers import CONSTANTS, random_model_outputs, random_operating_points, random_relaxed, random_tensors
+from _fusion_helpers import (
+    CONSTANTS,
+    net_from_tensors,
+    random_model_outputs,
+    random_operating_points,
+    random_relaxed,
+    random_tensors,
+)
 
 torch.set_num_threads(1)
 HIDDEN = (16, 16)

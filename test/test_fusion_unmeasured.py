@@ -36,7 +36,6 @@ def test_plan_names_nan_zero_and_declared_channels():
     plan = plan_channels(ref)
     assert plan.unmeasured == ("Fy", "Mz")
     assert "NaN" in plan.reasons["Fy"] and "zero" in plan.reasons["Mz"]
-    assert list(plan.measured) == [True, False, False]
     assert "Mz is unmeasured" in plan.messages()[1] and "Magic Formula" in plan.messages()[1]
     # a channel NaN in some samples only stays measured; those samples are masked
     ref[:10, 1], ref[::2, 2] = 5.0, np.nan

@@ -30,11 +30,6 @@ class ChannelPlan:
     unmeasured: tuple[str, ...]       # subset of OUTPUTS, in OUTPUTS order
     reasons: dict[str, str]           # channel -> why it is unmeasured
 
-    @property
-    def measured(self) -> np.ndarray:
-        """(3,) bool in OUTPUTS order."""
-        return np.array([ch not in self.unmeasured for ch in OUTPUTS])
-
     def messages(self) -> list[str]:
         """One line per unmeasured channel, for the console and the report."""
         return [f"reference channel {ch} is unmeasured ({self.reasons[ch]}): it is left out of the loss and the "

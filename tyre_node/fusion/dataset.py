@@ -31,7 +31,7 @@ import contextlib
 import gc
 import hashlib
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
@@ -69,16 +69,11 @@ class ReplayStats:
     no_road_friction: int = 0      # states without the road_friction channel, not paired (module docstring)
 
     def add(self, other: "ReplayStats") -> None:
-        for name in ("states", "paired", "skipped_no_reference", "orphan_references", "duplicate_stamps",
-                     "undecodable", "streams", "no_road_friction"):
-            setattr(self, name, getattr(self, name) + getattr(other, name))
-        self.invalid.update(other.invalid)
+        for f in fields(self):  # the counts add up; `invalid`, a Counter, adds per reason
+            setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
 
     def as_dict(self) -> dict[str, Any]:
-        return {"states": self.states, "paired": self.paired, "skipped_no_reference": self.skipped_no_reference,
-                "orphan_references": self.orphan_references, "duplicate_stamps": self.duplicate_stamps,
-                "undecodable": self.undecodable, "invalid": dict(self.invalid), "streams": self.streams,
-                "no_road_friction": self.no_road_friction}
+        return {**asdict(self), "invalid": dict(self.invalid)}
 
 
 @dataclass

@@ -510,7 +510,7 @@ def verdicts(result: SuiteResult) -> dict[str, list[str]]:
     return {"wins": wins, "losses": losses, "failures": failures, "unknown_mu_failures": unknown_mu}
 
 
-def _metrics_rows(f: FoldResult, noise: Mapping[str, float]) -> list[str]:
+def _metrics_rows(f: FoldResult) -> list[str]:
     rows = []
     for ch in OUTPUTS:
         for m in MODELS:
@@ -524,7 +524,7 @@ def _metrics_rows(f: FoldResult, noise: Mapping[str, float]) -> list[str]:
     return rows
 
 
-def _ratio_rows(f: FoldResult, noise: Mapping[str, float]) -> list[str]:
+def _ratio_rows(f: FoldResult) -> list[str]:
     rows = []
     for ch in OUTPUTS:
         r = f.ratios[ch]
@@ -596,7 +596,7 @@ def write_report(result: SuiteResult, out_dir: Path) -> Path:
         "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---|",
     ]
     for f in result.folds + result.overall:
-        lines += _ratio_rows(f, result.noise[f.plant])
+        lines += _ratio_rows(f)
     lines += ["", "## Uncertainty: held-out ±2σ coverage of the fused force (goal 90–98 %)", "",
               "| plant | fold (left out) | Fx | Fy | Mz |", "|---|---|---:|---:|---:|"]
     for f in result.folds + result.overall:
@@ -614,11 +614,11 @@ def write_report(result: SuiteResult, out_dir: Path) -> Path:
               "| accuracy pooled (%) |",
               "|---|---|---|---|---:|---:|---:|---:|"]
     for f in result.folds + result.overall:
-        lines += _metrics_rows(f, result.noise[f.plant])
+        lines += _metrics_rows(f)
     if result.hidden:
         lines += ["", "## Unknown road friction (the test bags carry no road_friction)", "",
                   "Each fold's network (trained on its training cells with road_friction observed"
-                  + (", plus the copies without it of half of them" if size_train_on_hidden(result) else "")
+                  + (", plus the copies without it of half of them" if result.extra.get("train_on_hidden") else "")
                   + ") is scored here on the held-out cells' copies without "
                   "road_friction (the node then uses `defaults.road_friction`, 1). *network* is the learned "
                   "correction itself; *fused* is what the node serves: the Magic Formula for such a state "
@@ -647,10 +647,6 @@ def write_report(result: SuiteResult, out_dir: Path) -> Path:
     report = out_dir / "eval.md"
     report.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return report
-
-
-def size_train_on_hidden(result: SuiteResult) -> bool:
-    return bool(result.extra.get("train_on_hidden", False))
 
 
 def _as_json(result: SuiteResult) -> dict[str, Any]:

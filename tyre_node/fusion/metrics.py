@@ -32,9 +32,6 @@ class ChannelMetrics:
     dissertation_samples: int
     samples: int
 
-    def as_dict(self) -> dict[str, float | int]:
-        return asdict(self)
-
 
 UNMEASURED = ChannelMetrics(rmse=float("nan"), rmse_pct_peak=float("nan"), r2=float("nan"), max_error=float("nan"),
                             dissertation_accuracy_pct=float("nan"), dissertation_samples=0, samples=0)
@@ -96,4 +93,4 @@ def as_json(results: Mapping[str, Mapping[str, ChannelMetrics]]) -> dict[str, di
     """Plain dicts for JSON; NaN (undefined R^2 or restricted accuracy) becomes None."""
     def clean(d: dict) -> dict:
         return {k: (None if isinstance(v, float) and v != v else v) for k, v in d.items()}
-    return {model: {ch: clean(m.as_dict()) for ch, m in per.items()} for model, per in results.items()}
+    return {model: {ch: clean(asdict(m)) for ch, m in per.items()} for model, per in results.items()}

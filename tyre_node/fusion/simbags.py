@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 import numpy as np
 
@@ -111,7 +111,7 @@ def _rename(folder: Path, name: str) -> Path:
     return target
 
 
-def write_sim_bags(directory: Path | str, specs: list[SimBagSpec], **kwargs: Any) -> list[Path]:
+def write_sim_bags(directory: Path | str, specs: Iterable[SimBagSpec], **kwargs: Any) -> list[Path]:
     """`write_sim_bag` for each spec, in order."""
     return [write_sim_bag(directory, s.maneuver, s.duration, s.seed, s.road, s.rate, params=dict(s.params), **kwargs)
             for s in specs]
@@ -151,12 +151,8 @@ def write_default_bags(directory: Path | str, progress: bool = True,
     """Write DEFAULT_TRAINING and DEFAULT_EVALUATION into directory/train and directory/eval."""
     from tqdm import tqdm
 
-    directory = Path(directory)
-    out: list[list[Path]] = []
-    for sub, specs in (("train", DEFAULT_TRAINING), ("eval", DEFAULT_EVALUATION)):
-        paths = []
-        for spec in tqdm(specs, desc=f"simulating {sub} bags", unit="bag", disable=not progress):
-            paths.append(write_sim_bag(directory / sub, spec.maneuver, spec.duration, spec.seed, spec.road,
-                                       spec.rate, internal_rate=internal_rate, params=dict(spec.params)))
-        out.append(paths)
-    return out[0], out[1]
+    def write(sub: str, specs: tuple[SimBagSpec, ...]) -> list[Path]:
+        bar = tqdm(specs, desc=f"simulating {sub} bags", unit="bag", disable=not progress)
+        return write_sim_bags(Path(directory) / sub, bar, internal_rate=internal_rate)
+
+    return write("train", DEFAULT_TRAINING), write("eval", DEFAULT_EVALUATION)

@@ -60,7 +60,6 @@ class TrainConfig:
     lr_patience: int = 5
     batch_size: int = 512
     learning_rate: float = 3e-3
-    weight_decay: float = 0.0
     hidden: tuple[int, ...] = DEFAULT_HIDDEN
     members: int = DEFAULT_MEMBERS
     # weight of |A|^2 + |c|^2 (the asymmetric heads) in the loss: the symmetry prior's strength
@@ -156,15 +155,11 @@ def _tensors(a: Arrays, device: torch.device, unmeasured: tuple[str, ...]) -> tu
                  for x in (a.features, a.pacejka, a.S, ref, mask))
 
 
-def _members_forward(model: torch.nn.Module, x: torch.Tensor, pac: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
-    """Each member's guarded forces (K, N, 3), through the DDP wrapper when there is one (its
-    forward hooks synchronise the gradients)."""
-    return model(x, pac, S, members=True)
-
-
 def _loss(model: torch.nn.Module, net: FusionNet, x: torch.Tensor, pac: torch.Tensor, S: torch.Tensor,
           ref: torch.Tensor, mask: torch.Tensor, weights: torch.Tensor, prior: float) -> torch.Tensor:
-    err = (_members_forward(model, x, pac, S) - ref) * mask
+    # each member's guarded forces (K, N, 3), through the DDP wrapper when there is one (its forward
+    # hooks synchronise the gradients)
+    err = (model(x, pac, S, members=True) - ref) * mask
     return (err * err * weights).mean(dim=1).sum() + prior * net.asymmetry_penalty()
 
 
@@ -175,7 +170,7 @@ def _evaluate(net: torch.nn.Module, data: tuple[torch.Tensor, ...], weights: tor
     x, pac, S, ref, mask = data
     total = torch.zeros((), dtype=torch.float64, device=x.device)
     for i in range(0, len(S), chunk):
-        err = (_members_forward(net, x[i:i + chunk], pac[i:i + chunk], S[i:i + chunk]) - ref[i:i + chunk]) \
+        err = (net(x[i:i + chunk], pac[i:i + chunk], S[i:i + chunk], members=True) - ref[i:i + chunk]) \
             * mask[i:i + chunk]
         total += (err * err * weights).sum().double()
     return float(total / len(S))
@@ -204,7 +199,7 @@ def fit(train: Arrays, val: Arrays, constants: TyreConstants, config: TrainConfi
         model = DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
     weights = torch.as_tensor(_channel_weights(train.reference, mask), dtype=torch.float32, device=device)
     train_t, val_t = _tensors(train, device, config.unmeasured), _tensors(val, device, config.unmeasured)
-    optimiser = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+    optimiser = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=0.0)
     schedule = torch.optim.lr_scheduler.ReduceLROnPlateau(optimiser, factor=0.5, patience=config.lr_patience)
     generator = torch.Generator().manual_seed(config.seed)
     n = len(train)
@@ -245,15 +240,20 @@ def fit(train: Arrays, val: Arrays, constants: TyreConstants, config: TrainConfi
                        time.perf_counter() - start, world, str(device), n, shrinkage=shrinkage)
 
 
-def _draft(net: FusionNet, constants: TyreConstants, shrinkage: tuple[float | None, ...] = (None, None, None)) -> Any:
-    """The served (numpy, float64) fusion of the trained ensemble, before its calibration is known."""
+def _served(tensors: dict[str, np.ndarray], hidden: tuple[int, ...], unmeasured: tuple[str, ...],
+            shrinkage: tuple[float | None, ...], refit: dict[str, float] | None = None, model: Any = None) -> Any:
+    """The served (numpy, float64) fusion of checkpoint tensors held in memory, not written."""
     from tyre_node.fusion.checkpoint import Checkpoint
     from tyre_node.fusion.inference import LearnedFusion
 
+    return LearnedFusion(Checkpoint(Path("draft.safetensors"), {k: np.asarray(v, float) for k, v in tensors.items()},
+                                    hidden, "", unmeasured=unmeasured, refit=refit or {}, shrinkage=shrinkage), model)
+
+
+def _draft(net: FusionNet, constants: TyreConstants, shrinkage: tuple[float | None, ...] = (None, None, None)) -> Any:
+    """The served fusion of the trained ensemble, before its calibration is known (a placeholder one)."""
     placeholder = np.tile([0.0, 1.0], (6, 1))
-    return LearnedFusion(Checkpoint(Path("calibration-draft.safetensors"), {k: np.asarray(v, float) for k, v in
-                                    checkpoint_tensors(net, constants, placeholder).items()},
-                                    net.hidden, "", unmeasured=net.unmeasured, shrinkage=shrinkage))
+    return _served(checkpoint_tensors(net, constants, placeholder), net.hidden, net.unmeasured, shrinkage)
 
 
 def shrink(net: FusionNet, constants: TyreConstants, val: Arrays) -> tuple[float | None, ...]:
@@ -318,29 +318,6 @@ def checkpoint_tensors(net: FusionNet, constants: TyreConstants, calibration: np
     return tensors
 
 
-def net_from_tensors(tensors: dict[str, np.ndarray], hidden: tuple[int, ...],
-                     dtype: torch.dtype = torch.float32, unmeasured: tuple[str, ...] = ()) -> FusionNet:
-    """A FusionNet holding checkpoint tensors (for tests and further training)."""
-    r0 = float(tensors["tyre.constants"][1])
-    fb, mb = (float(v) for v in tensors["guard.bounds"])
-    members = int(np.shape(tensors["mlp.0.weight"])[0])
-    net = FusionNet(tensors["norm.center"], tensors["norm.scale"], r0, fb, mb, hidden, members, unmeasured)
-    with torch.no_grad():
-        for i, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
-            w.copy_(torch.as_tensor(np.asarray(tensors[f"mlp.{2 * i}.weight"])))
-            b.copy_(torch.as_tensor(np.asarray(tensors[f"mlp.{2 * i}.bias"])))
-        net.asym_weight.copy_(torch.as_tensor(np.asarray(tensors["asym.weight"])))
-        net.asym_bias.copy_(torch.as_tensor(np.asarray(tensors["asym.bias"])))
-    net = net.to(dtype)
-    if dtype == torch.float64:  # buffers at full precision, not float32 rounded up
-        net.center.copy_(torch.as_tensor(tensors["norm.center"], dtype=dtype))
-        net.scale.copy_(torch.as_tensor(tensors["norm.scale"], dtype=dtype))
-        net.R0.fill_(r0)
-        net.force_bound.fill_(fb)
-        net.moment_bound.fill_(mb)
-    return net
-
-
 def split_blocks(samples: SampleSet, fraction: float, block_s: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """(fit index, validation index): whole time blocks of each bag go to validation, all wheels
     together, so that neighbouring (correlated) samples do not straddle the split."""
@@ -374,8 +351,6 @@ def train_samples(samples: SampleSet, model: Any, constants: TyreConstants, conf
     """Physics first, network second (`refit.py`): split, refit the MF (`config.refit`) on the fit
     split, train the residual network on top of it, and build the fusion the checkpoint will serve.
     `tyre train` and every fold of `tyre eval` run exactly this."""
-    from tyre_node.fusion.checkpoint import Checkpoint
-    from tyre_node.fusion.inference import LearnedFusion
     from tyre_node.fusion.refit import fit_refit, refit_mf
 
     # whole time blocks of every bag: measured against holding back whole bags (2026-12-18, the suite's
@@ -388,11 +363,7 @@ def train_samples(samples: SampleSet, model: Any, constants: TyreConstants, conf
     transient = model.pacejka_transient
     result = fit(prepare(train_part, constants, mf, transient), prepare(val_part, constants, mf, transient),
                  constants, config)
-    fusion = LearnedFusion(Checkpoint(Path("draft.safetensors"), {k: np.asarray(v, float) for k, v in
-                                                                  result.tensors.items()},
-                                      result.hidden, "", unmeasured=config.unmeasured, refit=refit.values,
-                                      shrinkage=result.shrinkage),
-                           model)
+    fusion = _served(result.tensors, result.hidden, config.unmeasured, result.shrinkage, refit.values, model)
     return Trained(refit, result, fit_idx, val_idx, fusion)
 
 
