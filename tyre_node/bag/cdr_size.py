@@ -37,20 +37,16 @@ def needs_trim(type_name: str) -> bool:
 
 @functools.lru_cache(maxsize=None)
 def _size_function(type_name: str) -> Any:
+    """msg -> its exact CDR length, the 4-byte encapsulation header included."""
     full = schema.normalize_type_name(type_name)
     store = schema.typestore(full)
     getsize = store.get_msgdef(full).getsize_cdr
     return lambda msg: _HEADER + getsize(0, msg, store)
 
 
-def serialized_length(type_name: str, msg: Any) -> int:
-    """Exact CDR length of msg including the 4-byte encapsulation header."""
-    return _size_function(type_name)(msg)
-
-
 def trim(type_name: str, msg: Any, data: bytes) -> bytes:
     """data cut to the exact length when rmw over-allocated it (never lengthened)."""
     if not needs_trim(type_name):
         return data
-    exact = serialized_length(type_name, msg)
+    exact = _size_function(type_name)(msg)
     return data[:exact] if exact < len(data) else data

@@ -384,6 +384,3 @@ class BagReader:
             self.decode_errors += 1
             return None
 
-    def __iter__(self) -> Iterator[BagMessage]:
-        return self.messages()
-

@@ -209,21 +209,21 @@ class Recorder:
         self._feeder.start()
         self._status_reader.start()
 
-    def write(self, topic: str, msg: Any, log_time_ns: int, publish_time_ns: int | None = None) -> bool:
-        """Enqueue one message (rclpy object or CDR bytes). Never blocks, never raises:
-        returns False when the message is dropped (queue full, not recording)."""
+    def write(self, topic: str, msg: Any, log_time_ns: int) -> bool:
+        """Enqueue one message (rclpy object or CDR bytes), published at `log_time_ns` too. Never
+        blocks, never raises: returns False when the message is dropped (queue full, not recording)."""
         try:
             queue = self._queue
             if self._state != "recording" or len(queue) >= self._queue_size:
                 self._count_drop()
                 return False
             entry = self._topics.get(topic) if msg.__class__ is bytes else None
-            if entry is not None and publish_time_ns is None and log_time_ns.__class__ is int:
+            if entry is not None and log_time_ns.__class__ is int:
                 # the common case, CDR bytes on a declared topic: framed here at once, so that the
                 # feeder thread (which competes with the caller for the GIL) only joins and writes
                 queue.append(frames.message_header(entry.topic_id, log_time_ns, log_time_ns, len(msg)) + msg)
             else:
-                queue.append((topic, msg, log_time_ns, publish_time_ns))
+                queue.append((topic, msg, log_time_ns))
             return True
         except Exception:  # noqa: BLE001 - the caller's force path must never see an exception
             self._count_drop()
@@ -379,7 +379,7 @@ class Recorder:
                 out.extend(self._take_control())
             out.append(item)
             return len(item)
-        topic_name, msg, log_time_ns, publish_time_ns = item
+        topic_name, msg, log_time_ns = item
         topic = self._topics.get(topic_name) or self._topic_for(topic_name, msg)
         if topic is None:
             return 0
@@ -396,9 +396,7 @@ class Recorder:
             out.extend(self._take_control())
         try:
             log_time_ns = int(log_time_ns)
-            header = frames.message_header(topic.topic_id, log_time_ns,
-                                           log_time_ns if publish_time_ns is None else int(publish_time_ns),
-                                           len(data))
+            header = frames.message_header(topic.topic_id, log_time_ns, log_time_ns, len(data))
         except (TypeError, ValueError, OverflowError) as exc:
             self._count_drop()
             self._warnings.append(f"dropped message on {topic_name}: bad time: {exc}")

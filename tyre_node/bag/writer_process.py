@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import base64
 import collections
+import contextlib
 import json
 import os
 import select
@@ -231,14 +232,10 @@ class OpenFile:
 
     def abandon(self) -> None:
         """Close after a write error without writing more (the buffer may hold what did not fit)."""
-        try:
+        with contextlib.suppress(OSError, ValueError):  # ValueError: already closed
             os.close(self.stream.fileno())
-        except (OSError, ValueError):
-            pass  # already closed
-        try:
+        with contextlib.suppress(OSError):
             self.stream.close()  # its fd is gone: this only marks the object closed
-        except OSError:
-            pass
 
 
 class Session:
@@ -447,10 +444,9 @@ class Session:
     def _bag_metadata(self) -> metadata_yaml.BagMetadata:
         files = [metadata_yaml.FileInfo(s.path.name, s.start_ns or 0, (s.end_ns or 0) - (s.start_ns or 0), s.messages)
                  for s in self.finished]
-        counts: dict[str, int] = collections.defaultdict(int)
+        counts: collections.Counter[str] = collections.Counter()
         for stats in self.finished:
-            for name, n in stats.per_topic.items():
-                counts[name] += n
+            counts.update(stats.per_topic)
         seen: dict[str, Topic] = {}
         for topic in self.topics.values():
             seen.setdefault(topic.name, topic)
