@@ -23,7 +23,7 @@ import numpy as np
 from tyre_node.contract import WHEELS, WRENCH_CHANNELS
 from tyre_node.physics.state import CHANNEL_FIELDS, FIELD_CHANNELS
 from tyre_node.sim.maneuvers import Maneuver, Observation, make_maneuver
-from tyre_node.sim.plant import ROADS, FrictionMap, PlantConfig, TyrePlant, road
+from tyre_node.sim.plant import ROADS, PlantConfig, TyrePlant, road
 from tyre_node.sim.vehicle import (
     BodyState,
     VehicleParams,
@@ -87,8 +87,7 @@ class Simulator:
     """The vehicle + plant + driver, stepped at a fixed internal rate."""
 
     def __init__(self, maneuver: Maneuver | str = "random", *, seed: int = 0, rate: float = 100.0,
-                 road_name: str | None = None, friction_map: FrictionMap | None = None,
-                 plant: PlantConfig | None = None, vehicle: VehicleParams | None = None,
+                 road_name: str | None = None, plant: PlantConfig | None = None, vehicle: VehicleParams | None = None,
                  internal_rate: float = 1000.0, start_time: float = 0.0) -> None:
         if not (rate > 0 and math.isfinite(rate)) or not (internal_rate > 0 and math.isfinite(internal_rate)):
             raise ValueError("rate and internal_rate must be positive")
@@ -98,7 +97,7 @@ class Simulator:
         self.substeps = max(1, math.ceil(internal_rate / rate - 1e-9))
         self.dt = 1.0 / (self.rate * self.substeps)
         self.road_name = road_name or self.maneuver.default_road
-        self.friction = friction_map or road(self.road_name)
+        self.friction = road(self.road_name)
         self.plant_config = plant or PlantConfig()
         self.plant = TyrePlant(self.plant_config, len(WHEELS))
         self.channels = tuple(c for c in ALL_CHANNELS
@@ -241,7 +240,7 @@ class Simulator:
         tir = self.plant.tir_path
         return {"maneuver": self.maneuver.name, "params": self.maneuver.params(), "seed": self.seed,
                 "rate": self.rate, "internal_rate": self.rate * self.substeps, "road": self.road_name,
-                "road_description": ROADS[self.road_name][1] if self.road_name in ROADS else "custom",
+                "road_description": ROADS[self.road_name][1],
                 "plant": self.plant_config.describe(),
                 "plant_tir_sha256": hashlib.sha256(tir.read_bytes()).hexdigest(),
                 "vehicle": asdict(self.p), "wheels": list(WHEELS), "channels": list(self.channels)}
@@ -250,8 +249,7 @@ class Simulator:
 def simulate(maneuver: Maneuver | str = "random", duration: float | None = None, rate: float = 100.0,
              seed: int = 0, road_name: str | None = None, plant: PlantConfig | None = None,
              vehicle: VehicleParams | None = None, internal_rate: float = 1000.0,
-             params: dict | None = None, friction_map: FrictionMap | None = None,
-             progress: bool = False) -> SimResult:
+             params: dict | None = None) -> SimResult:
     """Run a manoeuvre offline and return every sample as arrays (no ROS needed).
 
     `maneuver` is a name (with `params` overriding its defaults) or a Maneuver instance;
@@ -264,19 +262,15 @@ def simulate(maneuver: Maneuver | str = "random", duration: float | None = None,
     duration = maneuver.default_duration if duration is None else float(duration)
     if not (duration > 0 and math.isfinite(duration)):
         raise ValueError("duration must be positive")
-    sim = Simulator(maneuver, seed=seed, rate=rate, road_name=road_name, friction_map=friction_map,
-                    plant=plant, vehicle=vehicle, internal_rate=internal_rate)
+    sim = Simulator(maneuver, seed=seed, rate=rate, road_name=road_name, plant=plant, vehicle=vehicle,
+                    internal_rate=internal_rate)
     n = max(1, int(round(duration * rate)))
     t = np.empty(n)
     states = np.empty((n, len(WHEELS), len(sim.channels)))
     ref = np.empty((n, len(WHEELS), 6))
     clean = np.empty((n, len(WHEELS), 6))
     veh = np.empty((n, len(VEHICLE_SIGNALS)))
-    steps = range(n)
-    if progress:
-        from tqdm import tqdm
-        steps = tqdm(steps, desc=f"simulating {maneuver.name}", unit="sample", leave=False)
-    for k in steps:
+    for k in range(n):
         smp = sim.next_sample()
         t[k], states[k], ref[k], clean[k], veh[k] = smp.t, smp.states, smp.reference, smp.reference_clean, smp.vehicle
     return SimResult(t=t, wheels=WHEELS, channels=sim.channels, states=states, reference=ref,

@@ -113,8 +113,7 @@ class VehicleParams:
         return -self.side * auto
 
     def roll_camber_gain(self) -> np.ndarray:
-        g = np.array([self.roll_camber_gain_front] * 2 + [self.roll_camber_gain_rear] * 2)
-        return g
+        return np.array([self.roll_camber_gain_front] * 2 + [self.roll_camber_gain_rear] * 2)
 
 
 @dataclass
