@@ -533,11 +533,7 @@ class TyreNode(Node):
             "checkpoint_sha256": bundle.checkpoint_sha256,
         }
 
-    # ------------------------------------------------------------------ teardown / queries
-    @property
-    def bundle(self) -> ModelBundle:
-        return self._bundle
-
+    # ------------------------------------------------------------------ teardown
     def close(self) -> None:
         """Stop recording (drains the queue, finishes the file)."""
         with self._serve_lock:
