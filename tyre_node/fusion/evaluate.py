@@ -50,6 +50,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from tyre_node.contract import FORCE_UNITS as UNITS
+from tyre_node.contract import WRENCH_CHANNELS
 from tyre_node.fusion.channels import blank_unmeasured, plan_channels
 from tyre_node.fusion.dataset import SampleSet, fxfymz, load_bag
 from tyre_node.fusion.features import OUTPUTS
@@ -60,7 +61,6 @@ MODELS: tuple[str, ...] = ("pacejka", "brush", "linear", "sigmoid", "refit", "fu
 # the goal's "best single" candidates; "refit" (the fold's refit MF alone, what the fused force sits on) is
 # compared, not a candidate: it says whether the network helps or hurts on top of the physics
 SINGLE: tuple[str, ...] = ("pacejka", "brush")
-WRENCH_INDEX = {"Fx": 0, "Fy": 1, "Mz": 5}   # of the plant's noise_std (Fx, Fy, Fz, Mx, My, Mz)
 FLOOR_FACTOR = 2.0        # a fold counts for the Fx/Fy goal when the best single excess > 2 x sigma
 GOAL_VS_BEST = 0.5
 
@@ -323,7 +323,7 @@ def simulate_bags(root: Path, plant: PlantCase, size: SuiteSize, seed: int,
 
 def _noise(plant: PlantCase) -> dict[str, float]:
     std = plant.config().noise_std
-    return {ch: float(std[WRENCH_INDEX[ch]]) for ch in OUTPUTS}
+    return {ch: float(std[WRENCH_CHANNELS.index(ch)]) for ch in OUTPUTS}  # std: (Fx, Fy, Fz, Mx, My, Mz)
 
 
 def train_fold(samples: Sequence[SampleSet], train: np.ndarray, model: Any, constants: Any,

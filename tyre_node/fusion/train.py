@@ -413,7 +413,8 @@ def held_out_coverage(samples: SampleSet, fusion: Any) -> dict[str, Any]:
     """The fused standard deviation checked on `samples`: per wrench component the share of samples
     whose reference lies within +-2 sigma (95.4 % for a calibrated Gaussian; NaN references are left
     out), the RMS sigma and the RMS residual, and the calibration (a, b) it came from."""
-    from tyre_node.fusion.uncertainty import COVERAGE_SIGMAS, WRENCH, coverage
+    from tyre_node.contract import WRENCH_CHANNELS as WRENCH
+    from tyre_node.fusion.uncertainty import COVERAGE_SIGMAS, coverage
 
     fused, std = fusion.predict_batch(samples.op, samples.pacejka, samples.brush, samples.relaxed)
     served = np.column_stack([fused[:, :2], np.asarray(samples.pacejka, float)[:, 2:5], fused[:, 2]])

@@ -40,8 +40,7 @@ import numpy as np
 if TYPE_CHECKING:
     import torch
 
-# Wrench components in message order; the learned fusion estimates Fx, Fy and Mz (indices 0, 1, 5).
-WRENCH: tuple[str, ...] = ("Fx", "Fy", "Fz", "Mx", "My", "Mz")
+# The wrench components the learned fusion estimates, Fx, Fy and Mz, in contract.WRENCH_CHANNELS' order.
 LEARNED_COMPONENTS: tuple[int, ...] = (0, 1, 5)
 # The floor never goes below this (N or N*m): a noise-free reference must not give sigma = 0.
 FLOOR_MIN = 1e-3
