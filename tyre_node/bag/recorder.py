@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import base64
 import collections
+import contextlib
 import dataclasses
 import datetime as _dt
 import fcntl
@@ -275,10 +276,8 @@ class Recorder:
     def _spawn_writer(self) -> None:
         frames_r, frames_w = os.pipe()
         status_r, status_w = os.pipe()
-        try:
+        with contextlib.suppress(OSError):  # a smaller pipe only means an earlier backpressure
             fcntl.fcntl(frames_w, fcntl.F_SETPIPE_SZ, _PIPE_BYTES)
-        except OSError:
-            pass  # a smaller pipe only means an earlier backpressure
         env = dict(os.environ)
         env["PYTHONPATH"] = str(_PACKAGE_ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         # The writer ignores the stop signals (writer_process.STOP_SIGNALS), but only once its main()

@@ -409,10 +409,8 @@ class Session:
         stats.messages = kept
         self.finished.append(stats)
         self.cut.append(stats.path)
-        try:
+        with contextlib.suppress(OSError):
             self.bytes_done += stats.path.stat().st_size
-        except OSError:
-            pass
 
     def _repair_cut(self) -> None:
         """Make the files cut by a write error whole (`tyre bag repair`, in place), so that the

@@ -17,6 +17,7 @@ started with no params file serves the shipped learned checkpoint and records in
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 from dataclasses import dataclass, field
@@ -312,11 +313,9 @@ def model_folders(profile_dirs: Sequence[Path], model_dirs: Sequence[str] = ()) 
     from tyre_node.resources import ResourceNotFound, package_share
 
     folders = [Path(p) for p in reversed(list(profile_dirs))] + [Path(d) for d in model_dirs]
-    try:
+    with contextlib.suppress(ResourceNotFound):
         share = package_share()
         folders += [share / "config", share]
-    except ResourceNotFound:
-        pass
     return [Path(os.path.abspath(f)) for f in folders]
 
 
@@ -334,26 +333,14 @@ def resolve_model_path(value: str, profile_dirs: Sequence[Path], model_dirs: Seq
     candidates = [path] if path.is_absolute() else [folder / path for folder in folders]
     for candidate in candidates:
         normal = Path(os.path.normpath(candidate))
-        if not any(_inside(normal, folder) for folder in folders):
+        if not any(normal.is_relative_to(folder) for folder in folders):
             continue
-        if _exists(normal):
+        if os.path.exists(normal):  # a stat, which never blocks, even on a FIFO
             return normal  # what kind of file it is, the reader checks on the open descriptor
     where = "; ".join(str(f) for f in folders)
-    if path.is_absolute() and not any(_inside(Path(os.path.normpath(path)), f) for f in folders):
+    if path.is_absolute() and not any(Path(os.path.normpath(path)).is_relative_to(f) for f in folders):
         raise ConfigError(f"{value}: outside the folders model files may come from ({where}); "
                           "add its folder to the read-only parameter model_dirs at start")
     if not path.is_absolute() and ".." in path.parts:
         raise ConfigError(f"{value}: a relative model path may not climb out of its folder (looked in: {where})")
     raise ConfigError(f"{value}: not found (looked in: {where})")
-
-
-def _inside(path: Path, folder: Path) -> bool:
-    return path == folder or folder in path.parents
-
-
-def _exists(path: Path) -> bool:
-    try:
-        os.stat(path)  # a stat never blocks, even on a FIFO
-    except (OSError, ValueError):  # e.g. ENOENT, ENAMETOOLONG: not a file this node can open
-        return False
-    return True

@@ -7,6 +7,7 @@ KeyboardInterrupt, so that its `finally` runs.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -90,19 +91,15 @@ class ChildProcess:
         """SIGKILL to the whole group (a grandchild the child left goes too); closes the log."""
         if self.proc is not None:
             self._signal_group(signal.SIGKILL)
-            try:
+            with contextlib.suppress(subprocess.TimeoutExpired):
                 self.proc.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                pass
         if self._log is not None:
             self._log.close()
             self._log = None
 
     def _signal_group(self, sig: int) -> None:
-        try:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
             os.killpg(self.proc.pid, sig)
-        except (ProcessLookupError, PermissionError):
-            pass
 
     def log_text(self) -> str:
         if self.log_path is None or not self.log_path.exists():
@@ -142,10 +139,8 @@ class Children:
 
     def __enter__(self) -> "Children":
         for sig in (signal.SIGTERM, signal.SIGHUP):
-            try:
+            with contextlib.suppress(ValueError):  # not the main thread (e.g. under a test runner thread)
                 self._old_handlers[sig] = signal.signal(sig, _raise_interrupt)
-            except ValueError:  # not the main thread (e.g. under a test runner thread)
-                pass
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -4,6 +4,7 @@ through rclpy's `AsyncParameterClient` (`RemoteParameters`, the one parameter cl
 and its tools)."""
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from typing import Any, Sequence
@@ -37,10 +38,8 @@ class ClientNode:
         self._thread = thread
 
     def _spin(self) -> None:
-        try:
+        with contextlib.suppress(Exception):  # the context was shut down while spinning
             self.executor.spin()
-        except Exception:  # noqa: BLE001, S110 — the context was shut down while spinning
-            pass
 
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import threading
 import traceback
-from contextlib import ExitStack
+from contextlib import ExitStack, suppress
 from typing import Any, Callable, Sequence
 
 import rclpy.exceptions
@@ -76,15 +76,13 @@ def take_queued(subscriptions: Tagged) -> Batch:
     """Up to DRAIN_MAX raw messages queued on each subscription, tagged, in arrival order per
     subscription."""
     batch: Batch = []
-    try:
+    with suppress(rclpy.exceptions.InvalidHandle, RuntimeError):  # shutting down mid-drain
         for sub, tag in subscriptions:
             for _ in range(DRAIN_MAX):
                 data = take_one(sub)
                 if data is None:
                     break
                 batch.append((tag, data))
-    except (rclpy.exceptions.InvalidHandle, RuntimeError):  # shutting down mid-drain
-        pass
     return batch
 
 
