@@ -87,7 +87,7 @@ def test_normalisation_centres_even_features_only_and_commutes_with_mirrors():
     pac, bru = random_model_outputs(rng, op)
     x = build_features(op, pac, bru, random_relaxed(rng, op), CONSTANTS)
     norm = Normalisation.fit(x)
-    z = norm.apply(x)
+    z = (x - norm.center) / norm.scale  # the class's definition, as network.py applies it
     for i, f in enumerate(FEATURES):
         if FEATURE_PARITY[f]:
             assert norm.center[i] == 0.0
@@ -95,11 +95,11 @@ def test_normalisation_centres_even_features_only_and_commutes_with_mirrors():
         else:
             assert abs(z[:, i].mean()) < 1e-9 and math.isclose(z[:, i].std(), 1.0, rel_tol=1e-9)
     for signs in FEATURE_SIGNS:
-        np.testing.assert_allclose(norm.apply(x * signs), z * signs, atol=1e-12)
+        np.testing.assert_allclose((x * signs - norm.center) / norm.scale, z * signs, atol=1e-12)
 
 
 def test_constant_feature_is_not_divided_by_zero():
     x = np.ones((50, len(FEATURES)))
     norm = Normalisation.fit(x)
     assert np.all(norm.scale == 1.0)
-    assert np.all(np.isfinite(norm.apply(x)))
+    assert np.all(np.isfinite((x - norm.center) / norm.scale))

@@ -88,21 +88,6 @@ class LegResult:
     late: int
 
 
-class _Pacer:
-    """Maps simulation time to wall time by the real-time factor."""
-
-    def __init__(self, factor: float) -> None:
-        self.factor, self.wall0 = factor, time.monotonic()
-
-    def wait(self, t: float, period: float) -> bool:
-        """Sleep until `t` is due; True if it was already late by more than half a period."""
-        delay = self.wall0 + t / self.factor - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
-            return False
-        return delay < -0.5 * period / self.factor
-
-
 class DriveRun:
     """The plan driven on a thread of this process (`start()`), on a client node in an rclpy context
     of its own, so it shares nothing with the demo's monitor. `stop()` ends the /clock tail (or an
@@ -175,7 +160,7 @@ class DriveRun:
 
         from tyre_node.sim.integrator import Simulator
         from tyre_node.sim.maneuvers import make_maneuver
-        from tyre_node.sim.publisher import SimPublisher, wait_for_subscribers
+        from tyre_node.sim.publisher import Pacer, SimPublisher, wait_for_subscribers
 
         node, rate = self._client.node, self.rate
         node.create_subscription(WrenchStamped, contract.force_topic("fl", contract.FUSED), self._on_output,
@@ -188,7 +173,7 @@ class DriveRun:
             if time.monotonic() > deadline or not self.running():
                 raise RuntimeError(f"the node did not subscribe to every wheel's state topic within {WAIT_S:.0f} s")
         time.sleep(0.2)  # the reverse direction (the node's readers seeing us) settles too
-        pacer, results = _Pacer(self.realtime_factor), []
+        pacer, results = Pacer(self.realtime_factor), []
         for i, (item, sim) in enumerate(zip(self.plan, sims, strict=True)):
             result = LegResult(item.leg.label, item.start_s, item.samples, 0, 0)
             results.append(result)
@@ -229,7 +214,7 @@ class DriveRun:
             time.sleep(0.0005)
         self.waited_s += time.monotonic() - start
 
-    def _tick(self, pub, pacer: _Pacer, t_from: float, t_to: float) -> None:
+    def _tick(self, pub, pacer: Any, t_from: float, t_to: float) -> None:
         """/clock at TICK_HZ from t_from (exclusive) while before t_to and running."""
         from rosgraph_msgs.msg import Clock
 

@@ -157,6 +157,3 @@ class Normalisation:
         center = np.where(odd, 0.0, x.mean(axis=0))
         spread = np.where(odd, np.sqrt(np.mean(x ** 2, axis=0)), x.std(axis=0))
         return cls(center, np.where(spread > SCALE_FLOOR, spread, 1.0))
-
-    def apply(self, features: np.ndarray) -> np.ndarray:
-        return (features - self.center) / self.scale

@@ -100,6 +100,21 @@ class RunSummary:
                 f"(x{self.achieved_factor:.2f} real time), {self.late_samples} samples late")
 
 
+class Pacer:
+    """Maps simulation time to wall time by the real-time factor (> 0), from simulation time `t0` now."""
+
+    def __init__(self, factor: float, t0: float = 0.0) -> None:
+        self.factor, self.t0, self.wall0 = factor, t0, time.monotonic()
+
+    def wait(self, t: float, period: float) -> bool:
+        """Sleep until `t` is due; True if it was already late by more than half a period."""
+        delay = self.wall0 + (t - self.t0) / self.factor - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+            return False
+        return delay < -0.5 * period / self.factor
+
+
 def wait_for_subscribers(node: Node, pub: SimPublisher, timeout: float, grace: float = 1.0) -> bool:
     """Block until every wheel's state topic has a subscriber, or the timeout passes.
 
@@ -128,21 +143,16 @@ def run(sim: Simulator, n_samples: int, realtime_factor: float = 1.0, node: Node
         node.get_logger().warning(f"no subscriber on every state topic after {wait_subscribers:.1f} s; "
                                   "publishing anyway")
     late, published, interrupted = 0, 0, False
-    t_first = None
     wall0 = time.monotonic()
+    pacer = Pacer(realtime_factor, sim.time) if realtime_factor > 0 else None
     try:
         for k in range(n_samples):
             if not rclpy.ok():
                 interrupted = True
                 break
             sample = sim.next_sample()
-            t_first = sample.t if t_first is None else t_first
-            if realtime_factor > 0:
-                delay = wall0 + (sample.t - t_first) / realtime_factor - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-                elif delay < -0.5 / sim.rate / realtime_factor:
-                    late += 1
+            if pacer is not None:
+                late += pacer.wait(sample.t, 1.0 / sim.rate)
             pub.publish(sample)
             published += 1
             if on_sample is not None:
