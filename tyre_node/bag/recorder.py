@@ -122,11 +122,11 @@ def writable_folder(text: str) -> Path:
     return folder
 
 
-def _recording_folder(directory: Path) -> Path:
-    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    candidate, n = directory / stamp, 1
+def unused_path(path: Path) -> Path:
+    """`path`, else `path-1`, `path-2`, ...: the first that does not exist (a recording's folder)."""
+    candidate, n = path, 1
     while candidate.exists():
-        candidate, n = directory / f"{stamp}-{n}", n + 1
+        candidate, n = path.with_name(f"{path.name}-{n}"), n + 1
     return candidate
 
 
@@ -192,7 +192,7 @@ class Recorder:
             raise RuntimeError("recorder already started")
         self._state = "recording"
         try:
-            self._folder = _recording_folder(self.cfg.directory)
+            self._folder = unused_path(self.cfg.directory / _dt.datetime.now().strftime("%Y%m%d-%H%M%S"))
             self._folder.mkdir(parents=True)
         except OSError as exc:  # e.g. ENAMETOOLONG from the name check itself
             if self._folder is None:

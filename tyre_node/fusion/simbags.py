@@ -57,7 +57,7 @@ def write_sim_bag(directory: Path | str, maneuver: str, duration: float | None =
     from geometry_msgs.msg import WrenchStamped
     from sensor_msgs.msg import JointState
 
-    from tyre_node.bag.recorder import Recorder, RecorderConfig
+    from tyre_node.bag.recorder import Recorder, RecorderConfig, unused_path
     from tyre_node.sim.integrator import simulate
 
     result = simulate(maneuver, duration=duration, rate=rate, seed=seed, road_name=road, plant=plant,
@@ -99,16 +99,8 @@ def write_sim_bag(directory: Path | str, maneuver: str, duration: float | None =
     if status.state == "error" or status.dropped:
         raise RuntimeError(f"recording the simulator bag failed: state {status.state}, "
                            f"dropped {status.dropped}, error {status.error}")
-    return _rename(Path(status.path), f"{maneuver}_{road or 'default'}_s{seed}")
-
-
-def _rename(folder: Path, name: str) -> Path:
-    """Give the recording folder a descriptive name (its files are named relative to it)."""
-    target, n = folder.with_name(name), 1
-    while target.exists():
-        target, n = folder.with_name(f"{name}-{n}"), n + 1
-    folder.rename(target)
-    return target
+    folder = Path(status.path)  # named descriptively (its files are named relative to it)
+    return folder.rename(unused_path(folder.with_name(f"{maneuver}_{road or 'default'}_s{seed}")))
 
 
 def write_sim_bags(directory: Path | str, specs: Iterable[SimBagSpec], **kwargs: Any) -> list[Path]:
