@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import base64
 import collections
+import contextlib
 import dataclasses
 import datetime as _dt
 import fcntl
@@ -121,11 +122,11 @@ def writable_folder(text: str) -> Path:
     return folder
 
 
-def _recording_folder(directory: Path) -> Path:
-    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    candidate, n = directory / stamp, 1
+def unused_path(path: Path) -> Path:
+    """`path`, else `path-1`, `path-2`, ...: the first that does not exist (a recording's folder)."""
+    candidate, n = path, 1
     while candidate.exists():
-        candidate, n = directory / f"{stamp}-{n}", n + 1
+        candidate, n = path.with_name(f"{path.name}-{n}"), n + 1
     return candidate
 
 
@@ -191,7 +192,7 @@ class Recorder:
             raise RuntimeError("recorder already started")
         self._state = "recording"
         try:
-            self._folder = _recording_folder(self.cfg.directory)
+            self._folder = unused_path(self.cfg.directory / _dt.datetime.now().strftime("%Y%m%d-%H%M%S"))
             self._folder.mkdir(parents=True)
         except OSError as exc:  # e.g. ENAMETOOLONG from the name check itself
             if self._folder is None:
@@ -209,21 +210,21 @@ class Recorder:
         self._feeder.start()
         self._status_reader.start()
 
-    def write(self, topic: str, msg: Any, log_time_ns: int, publish_time_ns: int | None = None) -> bool:
-        """Enqueue one message (rclpy object or CDR bytes). Never blocks, never raises:
-        returns False when the message is dropped (queue full, not recording)."""
+    def write(self, topic: str, msg: Any, log_time_ns: int) -> bool:
+        """Enqueue one message (rclpy object or CDR bytes), published at `log_time_ns` too. Never
+        blocks, never raises: returns False when the message is dropped (queue full, not recording)."""
         try:
             queue = self._queue
             if self._state != "recording" or len(queue) >= self._queue_size:
                 self._count_drop()
                 return False
             entry = self._topics.get(topic) if msg.__class__ is bytes else None
-            if entry is not None and publish_time_ns is None and log_time_ns.__class__ is int:
+            if entry is not None and log_time_ns.__class__ is int:
                 # the common case, CDR bytes on a declared topic: framed here at once, so that the
                 # feeder thread (which competes with the caller for the GIL) only joins and writes
                 queue.append(frames.message_header(entry.topic_id, log_time_ns, log_time_ns, len(msg)) + msg)
             else:
-                queue.append((topic, msg, log_time_ns, publish_time_ns))
+                queue.append((topic, msg, log_time_ns))
             return True
         except Exception:  # noqa: BLE001 - the caller's force path must never see an exception
             self._count_drop()
@@ -275,10 +276,8 @@ class Recorder:
     def _spawn_writer(self) -> None:
         frames_r, frames_w = os.pipe()
         status_r, status_w = os.pipe()
-        try:
+        with contextlib.suppress(OSError):  # a smaller pipe only means an earlier backpressure
             fcntl.fcntl(frames_w, fcntl.F_SETPIPE_SZ, _PIPE_BYTES)
-        except OSError:
-            pass  # a smaller pipe only means an earlier backpressure
         env = dict(os.environ)
         env["PYTHONPATH"] = str(_PACKAGE_ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         # The writer ignores the stop signals (writer_process.STOP_SIGNALS), but only once its main()
@@ -379,7 +378,7 @@ class Recorder:
                 out.extend(self._take_control())
             out.append(item)
             return len(item)
-        topic_name, msg, log_time_ns, publish_time_ns = item
+        topic_name, msg, log_time_ns = item
         topic = self._topics.get(topic_name) or self._topic_for(topic_name, msg)
         if topic is None:
             return 0
@@ -396,9 +395,7 @@ class Recorder:
             out.extend(self._take_control())
         try:
             log_time_ns = int(log_time_ns)
-            header = frames.message_header(topic.topic_id, log_time_ns,
-                                           log_time_ns if publish_time_ns is None else int(publish_time_ns),
-                                           len(data))
+            header = frames.message_header(topic.topic_id, log_time_ns, log_time_ns, len(data))
         except (TypeError, ValueError, OverflowError) as exc:
             self._count_drop()
             self._warnings.append(f"dropped message on {topic_name}: bad time: {exc}")

@@ -50,6 +50,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from tyre_node.contract import FORCE_UNITS as UNITS
+from tyre_node.contract import WRENCH_CHANNELS
 from tyre_node.fusion.channels import blank_unmeasured, plan_channels
 from tyre_node.fusion.dataset import SampleSet, fxfymz, load_bag
 from tyre_node.fusion.features import OUTPUTS
@@ -60,7 +61,6 @@ MODELS: tuple[str, ...] = ("pacejka", "brush", "linear", "sigmoid", "refit", "fu
 # the goal's "best single" candidates; "refit" (the fold's refit MF alone, what the fused force sits on) is
 # compared, not a candidate: it says whether the network helps or hurts on top of the physics
 SINGLE: tuple[str, ...] = ("pacejka", "brush")
-WRENCH_INDEX = {"Fx": 0, "Fy": 1, "Mz": 5}   # of the plant's noise_std (Fx, Fy, Fz, Mx, My, Mz)
 FLOOR_FACTOR = 2.0        # a fold counts for the Fx/Fy goal when the best single excess > 2 x sigma
 GOAL_VS_BEST = 0.5
 
@@ -325,7 +325,7 @@ def simulate_bags(root: Path, plant: PlantCase, size: SuiteSize, seed: int,
 
 def _noise(plant: PlantCase) -> dict[str, float]:
     std = plant.config().noise_std
-    return {ch: float(std[WRENCH_INDEX[ch]]) for ch in OUTPUTS}
+    return {ch: float(std[WRENCH_CHANNELS.index(ch)]) for ch in OUTPUTS}  # std: (Fx, Fy, Fz, Mx, My, Mz)
 
 
 def train_fold(samples: Sequence[SampleSet], train: np.ndarray, model: Any, constants: Any,
@@ -514,7 +514,7 @@ def verdicts(result: SuiteResult) -> dict[str, list[str]]:
     return {"wins": wins, "losses": losses, "failures": failures, "unknown_mu_failures": unknown_mu}
 
 
-def _metrics_rows(f: FoldResult, noise: Mapping[str, float]) -> list[str]:
+def _metrics_rows(f: FoldResult) -> list[str]:
     rows = []
     for ch in OUTPUTS:
         for m in MODELS:
@@ -528,7 +528,7 @@ def _metrics_rows(f: FoldResult, noise: Mapping[str, float]) -> list[str]:
     return rows
 
 
-def _ratio_rows(f: FoldResult, noise: Mapping[str, float]) -> list[str]:
+def _ratio_rows(f: FoldResult) -> list[str]:
     rows = []
     for ch in OUTPUTS:
         r = f.ratios[ch]
@@ -600,7 +600,7 @@ def write_report(result: SuiteResult, out_dir: Path) -> Path:
         "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---|",
     ]
     for f in result.folds + result.overall:
-        lines += _ratio_rows(f, result.noise[f.plant])
+        lines += _ratio_rows(f)
     lines += ["", "## Uncertainty: held-out ±2σ coverage of the fused force (goal 90–98 %)", "",
               "| plant | fold (left out) | Fx | Fy | Mz |", "|---|---|---:|---:|---:|"]
     for f in result.folds + result.overall:
@@ -618,11 +618,11 @@ def write_report(result: SuiteResult, out_dir: Path) -> Path:
               "| accuracy pooled (%) |",
               "|---|---|---|---|---:|---:|---:|---:|"]
     for f in result.folds + result.overall:
-        lines += _metrics_rows(f, result.noise[f.plant])
+        lines += _metrics_rows(f)
     if result.hidden:
         lines += ["", "## Unknown road friction (the test bags carry no road_friction)", "",
                   "Each fold's network (trained on its training cells with road_friction observed"
-                  + (", plus the copies without it of half of them" if size_train_on_hidden(result) else "")
+                  + (", plus the copies without it of half of them" if result.extra.get("train_on_hidden") else "")
                   + ") is scored here on the held-out cells' copies without "
                   "road_friction (the node then uses `defaults.road_friction`, 1). *network* is the learned "
                   "correction itself; *fused* is what the node serves: the Magic Formula for such a state "
@@ -651,10 +651,6 @@ def write_report(result: SuiteResult, out_dir: Path) -> Path:
     report = out_dir / "eval.md"
     report.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return report
-
-
-def size_train_on_hidden(result: SuiteResult) -> bool:
-    return bool(result.extra.get("train_on_hidden", False))
 
 
 def _as_json(result: SuiteResult) -> dict[str, Any]:

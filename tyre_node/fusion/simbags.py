@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 import numpy as np
 
@@ -57,7 +57,7 @@ def write_sim_bag(directory: Path | str, maneuver: str, duration: float | None =
     from geometry_msgs.msg import WrenchStamped
     from sensor_msgs.msg import JointState
 
-    from tyre_node.bag.recorder import Recorder, RecorderConfig
+    from tyre_node.bag.recorder import Recorder, RecorderConfig, unused_path
     from tyre_node.sim.integrator import simulate
 
     result = simulate(maneuver, duration=duration, rate=rate, seed=seed, road_name=road, plant=plant,
@@ -99,19 +99,11 @@ def write_sim_bag(directory: Path | str, maneuver: str, duration: float | None =
     if status.state == "error" or status.dropped:
         raise RuntimeError(f"recording the simulator bag failed: state {status.state}, "
                            f"dropped {status.dropped}, error {status.error}")
-    return _rename(Path(status.path), f"{maneuver}_{road or 'default'}_s{seed}")
+    folder = Path(status.path)  # named descriptively (its files are named relative to it)
+    return folder.rename(unused_path(folder.with_name(f"{maneuver}_{road or 'default'}_s{seed}")))
 
 
-def _rename(folder: Path, name: str) -> Path:
-    """Give the recording folder a descriptive name (its files are named relative to it)."""
-    target, n = folder.with_name(name), 1
-    while target.exists():
-        target, n = folder.with_name(f"{name}-{n}"), n + 1
-    folder.rename(target)
-    return target
-
-
-def write_sim_bags(directory: Path | str, specs: list[SimBagSpec], **kwargs: Any) -> list[Path]:
+def write_sim_bags(directory: Path | str, specs: Iterable[SimBagSpec], **kwargs: Any) -> list[Path]:
     """`write_sim_bag` for each spec, in order."""
     return [write_sim_bag(directory, s.maneuver, s.duration, s.seed, s.road, s.rate, params=dict(s.params), **kwargs)
             for s in specs]
@@ -151,12 +143,8 @@ def write_default_bags(directory: Path | str, progress: bool = True,
     """Write DEFAULT_TRAINING and DEFAULT_EVALUATION into directory/train and directory/eval."""
     from tqdm import tqdm
 
-    directory = Path(directory)
-    out: list[list[Path]] = []
-    for sub, specs in (("train", DEFAULT_TRAINING), ("eval", DEFAULT_EVALUATION)):
-        paths = []
-        for spec in tqdm(specs, desc=f"simulating {sub} bags", unit="bag", disable=not progress):
-            paths.append(write_sim_bag(directory / sub, spec.maneuver, spec.duration, spec.seed, spec.road,
-                                       spec.rate, internal_rate=internal_rate, params=dict(spec.params)))
-        out.append(paths)
-    return out[0], out[1]
+    def write(sub: str, specs: tuple[SimBagSpec, ...]) -> list[Path]:
+        bar = tqdm(specs, desc=f"simulating {sub} bags", unit="bag", disable=not progress)
+        return write_sim_bags(Path(directory) / sub, bar, internal_rate=internal_rate)
+
+    return write("train", DEFAULT_TRAINING), write("eval", DEFAULT_EVALUATION)
