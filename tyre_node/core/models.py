@@ -7,6 +7,7 @@ this module only wires parameters to it and applies the selected fusion method.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 from dataclasses import dataclass
@@ -216,13 +217,10 @@ def _smoke_test(physics: Physics, fuse: FuseFunction | None = None, defaults: Ch
 
 
 def resolved_defaults(cfg: NodeConfig, tp: TyreProperties) -> ChannelDefaults:
+    """The `defaults.*` with 0 speed and 0 pressure meaning the .tir's LONGVL and INFLPRES."""
     raw = cfg.defaults_raw
-    return ChannelDefaults(
-        inclination_angle=raw.inclination_angle,
-        longitudinal_speed=raw.longitudinal_speed if raw.longitudinal_speed != 0.0
-        else float(tp["LONGVL"]),
-        pressure=raw.pressure if raw.pressure > 0.0 else tp.inflation_pressure,
-        turn_slip=raw.turn_slip, road_friction=raw.road_friction)
+    return dataclasses.replace(raw, longitudinal_speed=raw.longitudinal_speed or float(tp["LONGVL"]),
+                               pressure=raw.pressure if raw.pressure > 0.0 else tp.inflation_pressure)
 
 
 def checkpoint_sha256(cfg: NodeConfig, profile_dirs: Sequence[Path]) -> str:
