@@ -87,7 +87,7 @@ def scalar_latency(model: WheelModel, calls: int = 20_000) -> dict[str, float]:
 
     run_step(2000)  # warm-up
     run_step_nonlinear(2000)
-    return {"step (MF + relaxation + brush)": _per_call_us(run_step, calls),
+    return {"step, relaxation linear": _per_call_us(run_step, calls),
             "step, relaxation nonlinear": _per_call_us(run_step_nonlinear, calls),
             "MF evaluate_point alone": _per_call_us(run_mf, calls),
             "brush_point alone": _per_call_us(run_brush, calls),
@@ -104,7 +104,7 @@ def sequence_throughput(model: WheelModel, n: int) -> dict[str, float]:
     floor_s = _median_s(lambda: np.sin(inputs["kappa"]))
     replay_s = _median_s(lambda: replay(model, inputs, stamps), repeats=3)
     relax_s = _median_s(lambda: relax_sequence(inputs["kappa"], inputs["alpha"], 16.7, dt, 0.3, 0.4))
-    return {"replay (MF + relaxation + brush)": n / replay_s, "relax_sequence alone": n / relax_s,
+    return {f"replay (MF + {model.relaxation} relaxation + brush)": n / replay_s, "relax_sequence alone": n / relax_s,
             "floor (np.sin pass)": n / floor_s}
 
 
@@ -117,17 +117,18 @@ def main() -> None:
     lat = scalar_latency(model)
     floor = lat["floor (python 9-arg call)"]
     for name, us in lat.items():
-        print(f"  {name:34s} {us:8.2f} us   ({us / floor:5.1f} x floor)")
-    goal = lat["step (MF + relaxation + brush)"]
-    print(f"  goal MF + brush <= 20 us per call: {'met' if goal <= 20.0 else 'NOT met'} ({goal:.1f} us; "
-          f"{lat['step, relaxation nonlinear']:.1f} us with transient.relaxation nonlinear)")
+        print(f"  {name:44s} {us:8.2f} us   ({us / floor:5.1f} x floor)")
+    goal = max(lat["step, relaxation linear"], lat["step, relaxation nonlinear"])  # either transient.relaxation
+    print(f"  goal MF + brush <= 20 us per call: {'met' if goal <= 20.0 else 'NOT met'} "
+          f"({lat['step, relaxation linear']:.1f} us linear, {lat['step, relaxation nonlinear']:.1f} us nonlinear)")
     for n in (100_000, 1_000_000):
         print(f"sequence path, {n:,} states (states/s, median):")
         thr = sequence_throughput(model, n)
+        thr.update(sequence_throughput(replace(model, relaxation="nonlinear"), n))
         sin_floor = thr["floor (np.sin pass)"]
         for name, rate in thr.items():
-            print(f"  {name:34s} {rate / 1e6:8.2f} M/s   ({sin_floor / rate:5.1f} x floor time)")
-        ok = thr["replay (MF + relaxation + brush)"] >= 500_000
+            print(f"  {name:44s} {rate / 1e6:8.2f} M/s   ({sin_floor / rate:5.1f} x floor time)")
+        ok = min(thr[f"replay (MF + {r} relaxation + brush)"] for r in ("linear", "nonlinear")) >= 500_000
         print(f"  goal replay >= 500 k states/s: {'met' if ok else 'NOT met'}")
 
 

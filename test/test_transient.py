@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tyre_node.physics.transient import decay, linear_scan, relax_point, relax_sequence
+from tyre_node.physics.transient import decay, decay_point, linear_scan, ramp_share_point, relax_point, relax_sequence
 
 
 class Wheel:
@@ -151,3 +151,34 @@ def test_sequence_has_no_nan_at_standstill_and_extremes() -> None:
     k, a = relax_sequence(np.full(n, -1.0), np.full(n, 1.5), np.zeros(n), np.full(n, 1e9), 0.0, 0.3)
     assert np.all(np.isfinite(k)) and np.all(np.isfinite(a))
     np.testing.assert_array_equal(k, -1.0)
+
+
+def test_first_order_hold_is_exact_for_a_ramp_and_equals_the_step_form() -> None:
+    """A ramp input u = r t is piecewise linear, so the first-order hold is exact at any step size:
+    x(t) = r t - r (sigma/|Vx|) (1 - exp(-|Vx| t / sigma)) from x(0) = u(0) = 0 (the zero-order hold lags
+    the ramp by about half a step more). The sequence form equals stepping relax_point with
+    previous_target; sigma 0 is no lag, Vx 0 freezes, and the state stays between its inputs."""
+    rng = np.random.default_rng(3)
+    vx, sigma, rate = 12.0, 0.3, 0.8
+    dt = rng.uniform(0.001, 0.05, 200)
+    dt[0] = 0.0
+    t = np.cumsum(dt)
+    u = rate * t
+    exact = rate * t - rate * sigma / vx * -np.expm1(-vx * t / sigma)
+    foh, _ = relax_sequence(u, np.zeros_like(u), vx, dt, sigma, 0.4, first_order_hold=True)
+    zoh, _ = relax_sequence(u, np.zeros_like(u), vx, dt, sigma, 0.4)
+    np.testing.assert_allclose(foh, exact, rtol=1e-12, atol=1e-15)
+    assert np.abs(zoh - exact).max() > 1e-3
+    stepped = [u[0]]
+    for i in range(1, len(u)):
+        stepped.append(relax_point(stepped[-1], u[i], vx, dt[i], sigma, previous_target=u[i - 1]))
+    np.testing.assert_allclose(foh, stepped, rtol=1e-12, atol=1e-15)
+    assert relax_point(0.3, 1.0, vx, 0.01, 0.0, previous_target=0.0) == 1.0
+    assert relax_point(0.3, 1.0, 0.0, 0.01, sigma, previous_target=0.0) == 0.3
+    for h in (1e-9, 1e-5, 1e-3, 0.1, 1.0, 30.0):  # c in [0, 1 - E]: a convex combination, no overshoot
+        e, r = decay_point(1.0, h, 1.0)
+        c = ramp_share_point(1.0, h, 1.0, e, r)
+        assert 0.0 <= c <= r
+        # reference: the closed form where it does not cancel, its Taylor series h/2 - h^2/3 + h^3/8 - h^4/30 below
+        reference = r / h - e if h >= 0.01 else h / 2 - h**2 / 3 + h**3 / 8 - h**4 / 30
+        assert c == pytest.approx(reference, rel=1e-9)

@@ -105,9 +105,19 @@ def _relaxed_series(model: WheelModel, kappa: np.ndarray, alpha: np.ndarray, vx:
     return run["kappa"], run["alpha"]
 
 
+def _ramp_then_hold(u: float, h: float, n: int) -> np.ndarray:
+    """Closed form of sigma x' = |Vx| (u(t) - x) at t = k dt, x(0) = 0, for an input rising linearly from 0
+    to u over the first step and held after (h = |Vx| dt / sigma): x(dt) = u (1 - (1 - e^-h) / h)."""
+    first = u * (1.0 - -math.expm1(-h) / h)
+    k = np.arange(n)
+    return np.where(k == 0, 0.0, u + (first - u) * np.exp(-h * (k - 1)))
+
+
 def test_nonlinear_relaxation_is_the_linear_one_in_the_linear_range(mf: MagicFormula) -> None:
-    """Chord share 1 (|F| = |K slip| to O(slip^2)): a 1e-4 slip step above the fade speed relaxes as the
-    linear model, and both follow the closed form x_n = u (1 - exp(-Vx t_n / sigma0)) of a step."""
+    """Chord share 1 (|F| = |K slip| to O(slip^2)): a 1e-4 slip step above the fade speed relaxes with
+    sigma0, the linear model's length: the linear model as the closed form x_n = u (1 - exp(-Vx t_n / sigma0))
+    of a held step, the non-linear one (first-order hold: the input ramps over the first step) as the
+    closed form of a ramp, then a hold."""
     n, vx = 60, 20.0
     kappa = np.r_[0.0, np.full(n - 1, 1e-4)]
     alpha = np.r_[0.0, np.full(n - 1, -1e-4)]
@@ -117,8 +127,10 @@ def test_nonlinear_relaxation_is_the_linear_one_in_the_linear_range(mf: MagicFor
     t = 0.01 * np.arange(n)
     closed_kappa = 1e-4 * -np.expm1(-vx * t / abs(r.sigmax))
     np.testing.assert_allclose(lin[0][1:], closed_kappa[1:], rtol=1e-9)
-    np.testing.assert_allclose(nonlin[0][1:], closed_kappa[1:], rtol=1e-5)     # share 1 - O(1e-6)
-    np.testing.assert_allclose(nonlin[1][1:], lin[1][1:], rtol=1e-5)
+    ramp_kappa = _ramp_then_hold(1e-4, vx * 0.01 / abs(r.sigmax), n)
+    np.testing.assert_allclose(nonlin[0][1:], ramp_kappa[1:], rtol=1e-5)        # share 1 - O(1e-6)
+    ramp_tan = _ramp_then_hold(math.tan(-1e-4), vx * 0.01 / abs(r.sigmay), n)
+    np.testing.assert_allclose(np.tan(nonlin[1][1:]), ramp_tan[1:], rtol=1e-5)
 
 
 def test_nonlinear_relaxation_is_faster_in_sliding_and_has_no_lag_at_low_speed(mf: MagicFormula) -> None:
@@ -134,11 +146,11 @@ def test_nonlinear_relaxation_is_faster_in_sliding_and_has_no_lag_at_low_speed(m
     # the first step: the linear pass's slip kappa_l, the share there from the MF, the exact exponential step
     r = mf.evaluate_point(4000.0, -1.0, 0.0, 0.0, 0.0, 15.0, mf.tp["INFLPRES"])
     sigma0 = abs(r.sigmax)
-    kappa_l = math.expm1(-15.0 * 0.01 / sigma0)        # -1 * (1 - E): the step towards -1
+    kappa_l = _ramp_then_hold(-1.0, 15.0 * 0.01 / sigma0, 2)[1]          # the linear pass: a ramp to -1
     c = mf.evaluate_point(4000.0, kappa_l, 0.0, 0.0, 0.0, 15.0, mf.tp["INFLPRES"])
     share = abs(c.Fx) / abs(c.Kxk * kappa_l)
     assert 0.05 < share < 0.9
-    assert nonlin[1] == pytest.approx(math.expm1(-15.0 * 0.01 / (sigma0 * share)), rel=1e-12)
+    assert nonlin[1] == pytest.approx(_ramp_then_hold(-1.0, 15.0 * 0.01 / (sigma0 * share), 2)[1], rel=1e-12)
     slow_kappa, slow_alpha = _relaxed_series(WheelModel(mf, relaxation="nonlinear"), lock,
                                              np.r_[0.0, np.full(n - 1, 0.05)], 2.4)
     np.testing.assert_array_equal(slow_kappa, lock)

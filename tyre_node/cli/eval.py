@@ -55,10 +55,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--refit-kappa", choices=REFIT_KAPPA_CHOICES, default=DEFAULT_REFIT_KAPPA,
                         help="the slip ratio the refit MF is evaluated at: the state's kinematic kappa or the "
                              "relaxed kappa' the wheel evaluator carries (fusion/refit.py; default %(default)s)")
-    parser.add_argument("--relaxation", choices=RELAXATIONS, default="linear",
+    parser.add_argument("--relaxation", choices=RELAXATIONS, default=None,
                         help="the wheel evaluator's slip relaxation the bags are replayed with: linear (sigma0 = "
-                             "K/C) or nonlinear (chord relaxation length and low-speed fade, physics/wheel.py; "
-                             "it changes force/brush too; default %(default)s)")
+                             "K/C) or nonlinear (chord relaxation length, low-speed fade, inputs ramped between "
+                             "samples; physics/wheel.py; it changes force/brush too; default: the profile's "
+                             "transient.relaxation)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no per-fold lines")
 
 
@@ -77,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
     plants = f" --plants {' '.join(args.plants)}" if args.plants else ""
     hidden = " --train-on-hidden" if args.train_on_hidden else ""
     result.command = (f"tyre eval --size {args.size} -o {shlex.quote(str(out))} --seed {args.seed}{plants}{hidden}"
-                      f" --refit {args.refit} --refit-kappa {args.refit_kappa} --relaxation {args.relaxation}")
+                      f" --refit {args.refit} --refit-kappa {args.refit_kappa}"
+                      + (f" --relaxation {args.relaxation}" if args.relaxation else ""))
     report = write_report(result, out)
     v = verdicts(result)
     print(f"{len(result.folds)} folds in {result.seconds:.0f} s; fusion loses in {len(v['losses'])} "

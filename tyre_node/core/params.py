@@ -78,9 +78,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "seconds: a larger stamp gap (or a jump back) restarts the transient slip state",
               1e-6, 3600.0),
     ParamSpec("transient.relaxation", "linear",
-              "slip relaxation lengths: linear (sigma = K/C of the .tir) or nonlinear (chord relaxation length, "
-              "sigma_kappa faded out below 5 m/s; physics/wheel.py). A learned checkpoint needs the one it was "
-              "trained with", choices=RELAXATIONS),
+              "slip relaxation: linear (sigma = K/C of the .tir, the newest sample held) or nonlinear (chord "
+              "relaxation length, sigma_kappa faded out below 5 m/s, inputs ramped between samples; "
+              "physics/wheel.py). A learned checkpoint needs the one it was trained with", choices=RELAXATIONS),
     ParamSpec("brush.mode", "derived",
               "derived: brush twin of the Magic Formula at each load; explicit: brush.cpx..mu_y "
               "(magnitudes; stiffness signs follow the .tir)",

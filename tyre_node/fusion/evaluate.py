@@ -118,7 +118,7 @@ class SuiteSize:
     train_on_hidden: bool = False   # and train on the copies of half the training cells (module docstring)
     refit: str = "scaling"          # the MF refit under each fold's network (`refit.py`; "none": the base MF)
     refit_kappa: str = "kinematic"  # the slip ratio that refit MF is evaluated at (`refit.REFIT_KAPPA_CHOICES`)
-    relaxation: str = "linear"      # the node's slip relaxation in the replay (`physics.wheel.RELAXATIONS`)
+    relaxation: str | None = None   # the slip relaxation of the replay (`wheel.RELAXATIONS`); None: the profile's
 
 
 _FAMILIES_FULL: dict[str, tuple[Cell, ...]] = {
@@ -418,7 +418,7 @@ def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[st
 
     start = time.perf_counter()
     model, rules, tyre, _ = node_physics(None)
-    if size.relaxation != model.relaxation:  # the wheel evaluator the bags are replayed (and the node serves) with
+    if size.relaxation is not None and size.relaxation != model.relaxation:  # replayed (and served) with it
         model = replace(model, relaxation=size.relaxation)
     constants = TyreConstants.from_tir(tyre)
     train_config = TrainConfig(seed=seed, max_epochs=size.epochs, patience=size.patience, hidden=size.hidden,

@@ -10,15 +10,20 @@ fit's identifiability rules, which hold unexcited or unidentified names at the b
 network then learns the residual on top of the refit MF (`docs/FUSION.md`, "Physics first").
 
 The refit MF is evaluated at the relaxed slip angle alpha' the node's wheel evaluator carries, and at
-the kinematic slip ratio kappa (the relaxed kappa' too with `pacejka.transient: true`,
-`WheelModel.pacejka_transient`); the relaxation itself stays the base tyre's. Why this pair, measured
-on the suite's bags (2026-12-18): on the scaling plant the MF at the relaxed slips was 3x worse in
-braking Fx than at the kinematic ones (RMSE 289 N against 92 N: a wheel-spin model's slip ratio already
-carries the longitudinal transient), and 2x better in Fy with the dry road left out (191 N against
-424 N: the lateral relaxation is the tyre's own). On the medium suite (all three plants, seed 0) the
-pair (kappa, alpha') against (kappa, alpha) took the pooled fused / best single Fy from 1.26, 1.40,
-1.14, 0.72, 0.70, 0.41 to 0.44, 0.47, 0.40, 0.37, 0.39, 0.40 and the pooled Mz / MF from 0.66-0.88 to
-0.37-0.44 on the scaling plants, Fx within +-0.1 (docs/FUSION.md). `tyre fit` fits only near-steady
+the slip ratio the checkpoint names (`refit_kappa`, REFIT_KAPPA_CHOICES; `tyre train --refit-kappa`):
+the kinematic kappa (the default, and every checkpoint before the entry existed; with
+`pacejka.transient: true` the relaxed one) or the relaxed kappa'. The relaxation is the node's
+(`physics.wheel`, `transient.relaxation`), with the base tyre's relaxation lengths. The kinematic kappa
+was chosen when, on the plant of then, the MF at the relaxed slips was 3x worse in braking Fx (289 N
+against 92 N), and the relaxed alpha' took the pooled fused / best single Fy from 0.41-1.40 to 0.37-0.47
+(docs/FUSION.md, "Physics first"). Measured again on the medium suite (2026-12-18, docs/FUSION.md, "The
+node's slip relaxation against the plant's"): with `transient.relaxation: nonlinear` (chord length,
+low-speed fade, inputs ramped between samples) and the refit MF at kappa', the fold-channels missing the
+goal went 26 -> 14 (seed 0) and 12 -> 7 (seed 1), pooled fused / best single Fx 1.007 -> 0.377 and
+0.567 -> 0.387 on the scaling plant at seed 0; with the linear relaxation the refit at kappa' helped at
+seed 0 only (26 -> 18, 12 -> 14). Not the default yet: the non-linear relaxation as the node's default
+also changes `tyre fit`'s replay, and there the `pure` preset on a different tyre no longer halves the
+held-out Fy (test_fit_tyre: 110 N linear, 238 N non-linear, base 298 N). `tyre fit` fits only near-steady
 rows, where all agree. The node's `force/pacejka` output stays the
 base .tir: it is the "best single" baseline, and the value the fusion falls back to (unknown road
 friction, unmeasured channels).

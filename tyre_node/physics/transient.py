@@ -19,6 +19,18 @@ Vx = 0 (E = 1: no rolling, no relaxation). sigma = 0 means no lag (E = 0: x_n = 
 The slip-angle state is the relaxed tangent theta' (the equation relaxes towards tan alpha);
 it is returned as an angle, atan(theta'), so that the steady state equals the input angle.
 
+First-order hold (optional, ``previous_target`` / ``first_order_hold``): the input moves linearly from
+the previous sample's u_{n-1} to u_n over the step, and the ODE is again solved exactly:
+
+    x_n = E_n x_{n-1} + (1 - E_n) u_n - c_n (u_n - u_{n-1}),   c_n = (1 - E_n) / h_n - E_n,  h_n = |Vx_n| dt_n / sigma_n
+
+(x_n is a convex combination of x_{n-1}, u_{n-1} and u_n: 0 <= c_n <= 1 - E_n; c = 0 at h = 0 and for
+sigma = 0). Why: the simulator's plant integrates between the published samples (500-1000 Hz against
+100 Hz), so its inputs move between them; holding the newest sample over the step makes the relaxed slip
+lead the plant's by about half a sample, and at a lock or a release (tens of ms) that is most of the
+lag. Measured on the medium suite's test bags (docs/FUSION.md, 2026-12-18, with the non-linear lengths):
+the Fx excess of the plant's own tyre at the node's kappa' fell on 15 of 16 fold groups.
+
 A fresh or reset wheel starts in the steady state of its first input (x = u): a node started
 mid-run does not invent a transient from zero slip.
 
@@ -79,10 +91,40 @@ def _relax(state: ArrayLike, target: ArrayLike, e: ArrayLike, one_minus_e: Array
     return e * state + one_minus_e * target
 
 
-def relax_point(state: float, target: float, Vx: float, dt: float, sigma: float) -> float:
-    """One relaxation step for one scalar state (python floats)."""
+_RAMP_SERIES_H = 1e-4   # below this h, c = h/2 - h^2/3 + h^3/8 (the closed form cancels to rounding there)
+
+
+def ramp_share_point(Vx: float, dt: float, sigma: float, e: float, one_minus_e: float) -> float:
+    """c = (1 - E)/h - E of the first-order hold (module docstring); 0 for sigma <= 0 or h = 0."""
+    if sigma <= 0.0:
+        return 0.0
+    h = abs(Vx) * dt / sigma
+    if h < _RAMP_SERIES_H:
+        return h * (0.5 - h * (1.0 / 3.0 - h / 8.0))
+    return one_minus_e / h - e
+
+
+def ramp_share(Vx: ArrayLike, dt: ArrayLike, sigma: ArrayLike, e: np.ndarray, one_minus_e: np.ndarray) -> np.ndarray:
+    """:func:`ramp_share_point` on arrays."""
+    Vx, dt, sigma = (np.asarray(v, dtype=float) for v in (Vx, dt, sigma))
+    lagged = sigma > 0.0
+    h = np.where(lagged, np.abs(Vx) * dt / np.where(lagged, sigma, 1.0), 0.0)
+    small = h < _RAMP_SERIES_H
+    series = h * (0.5 - h * (1.0 / 3.0 - h / 8.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        closed = one_minus_e / np.where(small, 1.0, h) - e
+    return np.where(lagged, np.where(small, series, closed), 0.0)
+
+
+def relax_point(state: float, target: float, Vx: float, dt: float, sigma: float,
+                previous_target: float | None = None) -> float:
+    """One relaxation step for one scalar state (python floats); with `previous_target` the input
+    moves linearly from it to `target` over the step (first-order hold, module docstring)."""
     e, one_minus_e = decay_point(Vx, dt, sigma)
-    return _relax(state, target, e, one_minus_e)
+    x = _relax(state, target, e, one_minus_e)
+    if previous_target is not None:
+        x -= ramp_share_point(Vx, dt, sigma, e, one_minus_e) * (target - previous_target)
+    return x
 
 
 def _check_dt(dt: ArrayLike) -> None:
@@ -126,8 +168,9 @@ def linear_scan(a: np.ndarray, b: np.ndarray, x0: ArrayLike = 0.0) -> np.ndarray
 
 def relax_sequence(kappa: ArrayLike, alpha: ArrayLike, Vx: ArrayLike, dt: ArrayLike,
                    sigma_kappa: ArrayLike, sigma_alpha: ArrayLike,
-                   restart: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Relax one wheel's whole time series; equals :func:`relax_point` stepped sample by sample.
+                   restart: ArrayLike | None = None, first_order_hold: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Relax one wheel's whole time series; equals :func:`relax_point` stepped sample by sample (with
+    `first_order_hold`, stepped with previous_target = the previous sample's input).
 
     kappa, alpha, Vx, sigma_*: per sample (or scalars); dt[i]: time from sample i-1 to sample i
     (dt[0] is ignored: the first sample starts steady). restart: optional boolean per sample,
@@ -151,11 +194,16 @@ def relax_sequence(kappa: ArrayLike, alpha: ArrayLike, Vx: ArrayLike, dt: ArrayL
     e_a, r_a = decay(Vx, dt, sigma_alpha)
     e = np.stack([np.broadcast_to(e_k, n), np.broadcast_to(e_a, n)])
     r = np.stack([np.broadcast_to(r_k, n), np.broadcast_to(r_a, n)])
-    e[:, restart_mask] = 0.0
-    r[:, restart_mask] = 1.0
     targets = np.stack([kappa, tan_alpha])
     # b_n = (1 - E_n) u_n: the same product the step form computes
-    relaxed = linear_scan(e, r * targets)
+    b = r * targets
+    if first_order_hold:
+        c = np.stack([np.broadcast_to(ramp_share(Vx, dt, sigma_kappa, e_k, r_k), n),
+                      np.broadcast_to(ramp_share(Vx, dt, sigma_alpha, e_a, r_a), n)])
+        b = b - c * (targets - np.concatenate([targets[:, :1], targets[:, :-1]], axis=1))
+    e[:, restart_mask] = 0.0
+    b[:, restart_mask] = targets[:, restart_mask]
+    relaxed = linear_scan(e, b)
     return relaxed[0], np.arctan(relaxed[1])
 
 

@@ -21,19 +21,17 @@ Relaxation lengths are magnitudes: |r.sigmax|, |r.sigmay| (or the explicit pair)
 ``relaxation="linear"`` (the default) they are used as they are. With ``relaxation="nonlinear"`` they are
 the simulator plant's class of model (`physics.transient`, module docstring): Pacejka's non-linear
 (chord) relaxation length sigma = sigma0 * chord_share(F, K, slip), and sigma_kappa faded out below
-``relaxation_fade_speed``. The chord share belongs to the relaxed state; to keep the trainer's replay
+``relaxation_fade_speed``, each step solved with the input moving linearly from the previous sample to
+this one (first-order hold, `physics.transient`: the plant's inputs move between the published
+samples). The chord share belongs to the relaxed state; to keep the trainer's replay
 one vectorised scan it is taken at the slips of the *linear* relaxation (carried alongside, its own
 state), through one more MF point (Fx, Fy, Kxk, Kya) there: two passes of the same exact step. Measured
 against the plant's sequential form (share at the previous relaxed state, a python loop) on the medium
-suite's test bags (docs/FUSION.md, 2026-12-18): within 0.03 of its Fx excess ratio on 13 of 14 folds
-(0.045 on one); the share at the input slip instead (free, no MF point) lost up to 0.06 on the dry
-folds, and its lateral form made Fy 1.5-1.75x worse there. The plant's low-speed damping (k_Vlow) is
-not modelled: at the publish rate it made Fx worse or equal on every fold measured.
-
-Two paths, same equations: :func:`step` (one sample, python floats, the node's hot path) and
-:func:`replay` (one wheel's whole series as arrays, the trainer). They agree to rounding
-(~1e-12 relative; the sequence relaxation is a reordered scan, the MF and brush use numpy's
-instead of math's elementary functions), not bit for bit.
+suite's test bags (docs/FUSION.md, 2026-12-18, "The node's slip relaxation against the plant's"): within
+0.03 of its Fx excess ratio on 15 of 16 fold groups (0.045 on one); the share at the input slip instead
+(free, no MF point) lost up to 0.06 on the dry folds, and its lateral form made Fy 1.5-1.75x worse
+there. The plant's low-speed damping (k_Vlow) is not modelled: at the publish rate it made Fx worse on
+12 of those 16 groups, equal on 3.
 """
 from __future__ import annotations
 
@@ -163,6 +161,8 @@ class WheelState:
     last_stamp_ns: int | None = None
     kappa_linear: float = 0.0
     tan_alpha_linear: float = 0.0
+    kappa_input: float = 0.0        # the previous sample's inputs (the first-order hold of the non-linear form)
+    tan_alpha_input: float = 0.0
 
     def reset(self) -> None:
         """The next sample restarts steady at its own input."""
@@ -199,6 +199,7 @@ def step(model: WheelModel, state: WheelState, inp: WheelInput, stamp_ns: int) -
     if restarted or last is None:  # (restarted covers it; said again so the else knows `last` is set)
         kappa_t, tan_t = inp.kappa, tan_alpha
         state.kappa_linear, state.tan_alpha_linear = kappa_t, tan_t
+        state.kappa_input, state.tan_alpha_input = kappa_t, tan_t
     else:
         dt = (stamp_ns - last) * 1e-9
         if model.relaxation_lengths is None:
@@ -206,16 +207,21 @@ def step(model: WheelModel, state: WheelState, inp: WheelInput, stamp_ns: int) -
         else:
             sigma_kappa, sigma_alpha = model.relaxation_lengths
         if model.relaxation == "nonlinear":  # the linear pass, then sigma0 scaled at its slips (module docstring)
-            kappa_l = relax_point(state.kappa_linear, inp.kappa, vx, dt, sigma_kappa)
-            tan_l = relax_point(state.tan_alpha_linear, tan_alpha, vx, dt, sigma_alpha)
+            k_in, t_in = state.kappa_input, state.tan_alpha_input
+            kappa_l = relax_point(state.kappa_linear, inp.kappa, vx, dt, sigma_kappa, k_in)
+            tan_l = relax_point(state.tan_alpha_linear, tan_alpha, vx, dt, sigma_alpha, t_in)
             state.kappa_linear, state.tan_alpha_linear = kappa_l, tan_l
+            state.kappa_input, state.tan_alpha_input = inp.kappa, tan_alpha
             c = mf.evaluate_point(inp.Fz, kappa_l, math.atan(tan_l), inp.gamma, inp.phit, vx, pressure,
                                   inp.omega, inp.road_friction, outputs=CHORD_OUTPUTS)
             sigma_kappa *= chord_share_point(c.Fx, c.Kxk, kappa_l) * low_speed_share_point(
                 vx, model.relaxation_fade_speed)
             sigma_alpha *= chord_share_point(c.Fy, c.Kya, tan_l)
-        kappa_t = relax_point(state.kappa, inp.kappa, vx, dt, sigma_kappa)
-        tan_t = relax_point(state.tan_alpha, tan_alpha, vx, dt, sigma_alpha)
+            kappa_t = relax_point(state.kappa, inp.kappa, vx, dt, sigma_kappa, k_in)
+            tan_t = relax_point(state.tan_alpha, tan_alpha, vx, dt, sigma_alpha, t_in)
+        else:
+            kappa_t = relax_point(state.kappa, inp.kappa, vx, dt, sigma_kappa)
+            tan_t = relax_point(state.tan_alpha, tan_alpha, vx, dt, sigma_alpha)
     state.kappa, state.tan_alpha, state.last_stamp_ns = kappa_t, tan_t, stamp_ns
     alpha_t = math.atan(tan_t)
 
@@ -299,11 +305,13 @@ def replay(model: WheelModel, inputs: Mapping[str, Any], stamps_ns: Any) -> Repl
     else:
         sigma_kappa, sigma_alpha = model.relaxation_lengths
     if model.relaxation == "nonlinear":  # the linear pass, then sigma0 scaled at its slips (module docstring)
-        kappa_l, alpha_l = relax_sequence(kappa, alpha, vx, dt, sigma_kappa, sigma_alpha, restart=restarted)
+        kappa_l, alpha_l = relax_sequence(kappa, alpha, vx, dt, sigma_kappa, sigma_alpha, restart=restarted,
+                                          first_order_hold=True)
         c = mf.evaluate(Fz, kappa_l, alpha_l, gamma, phit, vx, pressure, omega, mu_road, outputs=CHORD_OUTPUTS)
         sigma_kappa = sigma_kappa * chord_share(c.Fx, c.Kxk, kappa_l) * low_speed_share(vx, model.relaxation_fade_speed)
         sigma_alpha = sigma_alpha * chord_share(c.Fy, c.Kya, np.tan(alpha_l))
-    kappa_t, alpha_t = relax_sequence(kappa, alpha, vx, dt, sigma_kappa, sigma_alpha, restart=restarted)
+    kappa_t, alpha_t = relax_sequence(kappa, alpha, vx, dt, sigma_kappa, sigma_alpha, restart=restarted,
+                                      first_order_hold=model.relaxation == "nonlinear")
 
     params = model.brush if isinstance(model.brush, BrushParams) else brush_params_from_mf(r, model.static_ratio)
     load = np.maximum(Fz, 0.0)
