@@ -23,7 +23,8 @@ goal went 26 -> 14 (seed 0) and 12 -> 7 (seed 1), pooled fused / best single Fx 
 0.567 -> 0.387 on the scaling plant at seed 0; with the linear relaxation the refit at kappa' helped at
 seed 0 only (26 -> 18, 12 -> 14). Not the default yet: the non-linear relaxation as the node's default
 also changes `tyre fit`'s replay, and there the `pure` preset on a different tyre no longer halves the
-held-out Fy (test_fit_tyre: 110 N linear, 238 N non-linear, base 298 N). `tyre fit` fits only near-steady
+held-out Fy (test_fit_tyre: 110 N linear, 238 N non-linear, base 298 N: its identifiability rule
+then holds PEY1 as correlated and fits PEY2 instead). `tyre fit` fits only near-steady
 rows, where all agree. The node's `force/pacejka` output stays the
 base .tir: it is the "best single" baseline, and the value the fusion falls back to (unknown road
 friction, unmeasured channels).
