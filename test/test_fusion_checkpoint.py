@@ -163,3 +163,26 @@ def _fix_sidecar_hash(path):
     info = json.loads(side.read_text())
     info["weights_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
     side.write_text(json.dumps(info))
+
+
+def test_the_same_checkpoint_is_the_same_file_in_two_processes(tmp_path):
+    """safetensors writes its metadata in a random order per process (safetensors#584); the saved file,
+    whose sha256 is the checkpoint's identity, must not depend on it."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
+              "from pathlib import Path\n"
+              "from _fusion_helpers import random_tensors\n"
+              "from tyre_node.fusion.checkpoint import save_checkpoint\n"
+              f"save_checkpoint(Path(sys.argv[1]), random_tensors(0, {HIDDEN!r}), {HIDDEN!r}, "
+              "{'metrics': {}}, refit={'LMUX': 0.9, 'LKX': 1.1}, shrinkage=(None, 1.0, None))\n")
+    blobs = []
+    for k in range(3):
+        path = tmp_path / f"c{k}.safetensors"
+        subprocess.run([sys.executable, "-c", script, str(path)], check=True)
+        blobs.append(path.read_bytes())
+        load_checkpoint(path)
+    assert blobs[0] == blobs[1] == blobs[2]
+

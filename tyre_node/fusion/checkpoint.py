@@ -181,7 +181,7 @@ def encode_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidde
         raise CheckpointError(f"{path}: the refit MF or the shrinkage holds a non-finite value") from None
     for key, value in (("refit_kappa", refit_kappa), ("relaxation", relaxation)):
         metadata[key] = _parse_choice(path, key, value)
-    blob = save(arrays, metadata=metadata)
+    blob = canonical_header(save(arrays, metadata=metadata))
     digest = hashlib.sha256(blob).hexdigest()
     sidecar = {"format": FORMAT, "weights_file": path.name, "weights_sha256": digest,
                "features": list(FEATURES), "outputs": list(OUTPUTS), "hidden": list(hidden),
@@ -193,6 +193,23 @@ def encode_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidde
         raise CheckpointError(f"{sidecar_path(path)}: metadata holds a non-finite number ({err})") from None
     checkpoint = _decode(path, blob, lambda d: _parse_sidecar(sidecar_path(path), text, d, path))
     return checkpoint, blob, text
+
+
+def canonical_header(blob: bytes) -> bytes:
+    """The safetensors bytes with the header's keys sorted (the same JSON, the same length).
+
+    Why: safetensors (0.x, through at least the pinned version) writes `__metadata__` in the random
+    iteration order of a Rust HashMap (upstream issue safetensors#584), so the same tensors and metadata
+    gave files whose sha256 differed between two processes, and the sha256 is the checkpoint's identity
+    in bags and /diagnostics. Sorting the keys of the parsed header and writing it back compactly gives
+    the same bytes for the same content; the length cannot grow (the same characters, reordered; the
+    library's space padding fills the rest), and the loader's checks run on the result."""
+    size = int.from_bytes(blob[:8], "little")
+    header = json.loads(blob[8:8 + size])
+    text = json.dumps(header, sort_keys=True, separators=(",", ":"), ensure_ascii=False).encode()
+    if len(text) > size:  # not the same content: keep the library's bytes
+        return blob
+    return blob[:8] + text.ljust(size) + blob[8 + size:]
 
 
 def load_checkpoint(path: Path | str) -> Checkpoint:
