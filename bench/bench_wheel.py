@@ -123,8 +123,9 @@ def main() -> None:
           f"({lat['step, relaxation linear']:.1f} us linear, {lat['step, relaxation nonlinear']:.1f} us nonlinear)")
     for n in (100_000, 1_000_000):
         print(f"sequence path, {n:,} states (states/s, median):")
-        thr = sequence_throughput(model, n)
-        thr.update(sequence_throughput(replace(model, relaxation="nonlinear"), n))
+        linear, nonlinear = (sequence_throughput(replace(model, relaxation=r), n) for r in ("linear", "nonlinear"))
+        floor_key = "floor (np.sin pass)"
+        thr = {**{k: v for k, v in linear.items() if k != floor_key}, **nonlinear, floor_key: linear[floor_key]}
         sin_floor = thr["floor (np.sin pass)"]
         for name, rate in thr.items():
             print(f"  {name:44s} {rate / 1e6:8.2f} M/s   ({sin_floor / rate:5.1f} x floor time)")
