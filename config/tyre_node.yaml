@@ -20,9 +20,9 @@
     pacejka.use_mode: 111             # MFeval useMode digits (limit checks / combined slip / turn slip)
     pacejka.transient: false          # true: Magic Formula on the relaxed (transient) slips
     transient.max_gap: 0.1            # s: a longer stamp gap, or a jump back, restarts the slip state
-    transient.relaxation: "linear"    # nonlinear: chord relaxation length, sigma_kappa faded below 5 m/s,
-                                      # inputs ramped between samples (physics/wheel.py, docs/FUSION.md)
-    transient.relaxation: "linear"    # nonlinear: chord relaxation length, sigma_kappa faded below 5 m/s
+    transient.relaxation: "nonlinear" # chord relaxation length, sigma_kappa faded below 5 m/s, inputs
+                                      # ramped between samples; linear: sigma = K/C, the newest sample held
+                                      # (physics/wheel.py, docs/FUSION.md)
 
     brush.mode: "derived"             # derived: brush twin of the MF at each load (same slip stiffness,
                                       # friction and contact length); explicit: the values below

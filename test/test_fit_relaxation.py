@@ -7,8 +7,10 @@ The fit must move LATERAL_STIFFNESS the right way, to within 15 % of the plant's
 the plant's relaxation length also shrinks in sliding, chord form, `sim/plant.py`; the node's does
 not, so the best single stiffness is a little stiffer than the plant's linear one), and cut the
 held-out transient (sine with dwell) Fy RMSE to <= 0.6x the base file's. Longitudinal slip changes
-slowly in these manoeuvres (sigma_kappa / Vx ~ 10 ms), so LONGITUDINAL_STIFFNESS must be reported as
-not fitted, not moved.
+slowly in these manoeuvres (sigma_kappa / Vx ~ 10 ms): with the linear relaxation LONGITUDINAL_STIFFNESS
+is reported as not fitted and not moved; with the default non-linear one (chord length, inputs ramped
+between samples) the softer plant's is identified (2026-12-18: 230 kN against the plant's 200 kN, base
+400 kN, held-out Fx unchanged). So it is either held at base, or moved towards the plant's and not past it.
 
 The stiffer plant has relaxation times of 1.5-3 samples at 100 Hz: its bags are recorded at 500 Hz
 (at 100 and 200 Hz the fit still moves LATERAL_STIFFNESS the right way, but 22-26 % past the plant's
@@ -66,8 +68,13 @@ def test_relaxation_preset_moves_the_carcass_stiffness_and_lowers_the_transient_
     assert read_tir(out)["LATERAL_STIFFNESS"] == lateral["value"]
 
     longitudinal = rows["LONGITUDINAL_STIFFNESS"]
-    assert longitudinal["status"] in ("not excited", "not identified"), longitudinal
-    assert read_tir(out)["LONGITUDINAL_STIFFNESS"] == base["LONGITUDINAL_STIFFNESS"]
+    if longitudinal["status"] == "fitted":
+        moved, room = (longitudinal["value"] - longitudinal["base"],
+                       true["LONGITUDINAL_STIFFNESS"] - longitudinal["base"])
+        assert 0.0 < moved / room <= 1.0, longitudinal
+    else:
+        assert longitudinal["status"] in ("not excited", "not identified"), longitudinal
+        assert read_tir(out)["LONGITUDINAL_STIFFNESS"] == base["LONGITUDINAL_STIFFNESS"]
 
     held = summary["held_out"]
     assert held["refit MF"]["Fy"]["rmse"] <= 0.6 * held["base MF"]["Fy"]["rmse"], held

@@ -67,7 +67,7 @@ def _states(rng: np.random.Generator, n: int) -> list[dict[str, float]]:
 def _expected(states, stamps):
     """What the node must publish, from the physics layer and the inference module directly."""
     model = wheel.WheelModel(MagicFormula(read_tir(TIR), use_mode=111), brush="derived",
-                             pacejka_transient=False, max_gap_s=0.1)
+                             pacejka_transient=False, max_gap_s=0.1, relaxation="nonlinear")  # the default profile's
     fusion = load_fusion(CHECKPOINT, model)
     state, out = wheel.WheelState(), []
     for ch, stamp in zip(states, stamps, strict=True):

@@ -73,7 +73,7 @@ def steady(model, ch):
 
 def model_of(tir, use_mode=111):
     return wheel.WheelModel(MagicFormula(read_tir(tir), use_mode=use_mode), brush="derived",
-                            max_gap_s=0.1)
+                            max_gap_s=0.1, relaxation="nonlinear")  # the default profile's
 
 
 def learned_fused(model, fusion, ch, out):

@@ -28,9 +28,9 @@ true), in stages as tyre engineers do:
 each by scipy.optimize.least_squares (trust-region reflective, physical bounds, soft_l1 loss),
 residuals in N and N m weighted by each channel's RMS, on a seeded subsample of at most
 --max-samples rows (the RMSE figures use all rows). Only the names the base file's FITTYP uses
-are fitted. Values the data do not excite, cannot pin down (95 % CI wider than a 10 % change)
-or that correlate above 0.95 with another stay at the base value (unless --force) and are listed
-as such, with the manoeuvres that would identify them.
+are fitted. Values the data do not excite or cannot pin down (95 % CI wider than a 10 % change)
+stay at the base value (unless --force) and are listed as such, with the manoeuvres that would
+identify them; pairs that correlate above 0.95 are listed too.
 
 Writes FITTED.tir (the base file with the fitted values replaced in place, a header comment with
 version, date, bag hashes, parameters and RMSE before/after), FITTED.json and FITTED_report.md +

@@ -77,7 +77,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("transient.max_gap", 0.1,
               "seconds: a larger stamp gap (or a jump back) restarts the transient slip state",
               1e-6, 3600.0),
-    ParamSpec("transient.relaxation", "linear",
+    ParamSpec("transient.relaxation", "nonlinear",
               "slip relaxation: linear (sigma = K/C of the .tir, the newest sample held) or nonlinear (chord "
               "relaxation length, sigma_kappa faded out below 5 m/s, inputs ramped between samples; "
               "physics/wheel.py). A learned checkpoint needs the one it was trained with", choices=RELAXATIONS),

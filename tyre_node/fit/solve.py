@@ -8,11 +8,11 @@ at most `FitConfig.max_samples` rows (`data.subsample`): the Jacobian by finite 
 one MF pass per parameter, and the MF runs at about 1 M points/s, so 1 M rows x 20 parameters per
 iteration would not fit in the time budget (bench/bench_fit.py); the Fx and Fy stages ask the MF for
 those forces only (`solve(moments=False)`, half the cost of a pass with Mz). The reported RMSE always
-uses all rows. A stage's values the data do not excite, cannot pin down, or that correlate above 0.95 with
-another are held at base one at a time and the stage refitted (`uncertainty.to_freeze`), unless
-`force`. The whole sequence runs `passes` times; before each pass after the first the samples are
-replayed with the fitted tyre, so the relaxed slips follow its relaxation lengths. Deterministic
-for a seed (subsample, bootstrap draws; least_squares itself is deterministic).
+uses all rows. A stage's values the data do not excite or cannot pin down are held at base, one at a
+time after the hopeless ones, and the stage refitted (`uncertainty.to_freeze`), unless `force`. The
+whole sequence runs `passes` times; before each pass after the first the samples are replayed with
+the fitted tyre, so the relaxed slips follow its relaxation lengths. Deterministic for a seed
+(subsample, bootstrap draws; least_squares itself is deterministic).
 """
 from __future__ import annotations
 
@@ -46,7 +46,7 @@ class FitConfig:
     loss: str = "soft_l1"
     seed: int = 0
     passes: int = 2
-    force: bool = False            # keep unexcited / unidentified / correlated values fitted
+    force: bool = False            # keep unexcited / unidentified values fitted
     max_nfev: int = 200            # per least_squares call
     bootstrap: int = 0             # block-bootstrap resamples (0: Jacobian CI only)
     progress: bool = True
@@ -54,8 +54,8 @@ class FitConfig:
 
 @dataclass
 class ParameterFit:
-    """One name's outcome. status: fitted | not excited | not identified | correlated (the last three
-    hold the base value unless forced); method: where the CI came from."""
+    """One name's outcome. status: fitted | not excited | not identified (the last two hold the base
+    value unless forced); method: where the CI came from."""
 
     name: str
     stage: str
@@ -192,18 +192,18 @@ class _StageJob:
                 report.nfev += nfev
                 report.success, report.message = ok, message
                 r = fun(x)
-                typical, base = np.array([p.typical for p in free]), np.array([p.base for p in free])
+                typical = np.array([p.typical for p in free])
                 J = jacobian(fun, x, typical, r0=r)
                 analysis = analyse(J, r, typical, self.clusters, x)
                 report.inflation = analysis.inflation
                 report.correlations = strong_pairs(analysis.correlation, names)
-                held_now = to_freeze(analysis, x, base, typical)
+                held_now = to_freeze(analysis, typical)
                 fits = [_parameter_fit(p, x[i], analysis.std[i], analysis.sensitivity[i], "fitted")
                         for i, p in enumerate(free)]
                 if not held_now:
                     break
                 if self.config.force:
-                    for f, status in zip(fits, classify(analysis, x, base, typical), strict=True):
+                    for f, status in zip(fits, classify(analysis, typical), strict=True):
                         f.status = "fitted" if status == "fitted" else f"forced ({status})"
                     break
                 start = {**start, **dict(zip(names, x, strict=True))}

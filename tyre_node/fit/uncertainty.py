@@ -13,8 +13,14 @@
   true values: LMUY +0.09 %, LTR -0.04 %, up to 0.25 % with sensor noise on; see test_fit_recovery).
 - **Excitation**: a value the data do not excite is one whose typical change (10 %) moves the
   stage's channels by less than `EXCITATION_FLOOR` of their RMS.
-- **Identified**: excited, a 95 % half-width under `IDENTIFIED_SHARE` of that typical change,
-  and no correlation above `CORRELATION_LIMIT` with another fitted value.
+- **Identified**: excited, and a 95 % half-width under `IDENTIFIED_SHARE` of that typical change.
+  A correlation with another value is not a reason of its own to hold one: the half-width comes from
+  the whole covariance, so a strong correlation already widens it, and a pair that is still pinned
+  down is fitted. Pairs above `CORRELATION_LIMIT` are reported. Why, measured (test_fit_tyre's
+  different tyre, `pure` preset, subsample seeds 0-3, 2026-12-18): holding the weaker of each pair
+  above 0.95 gave held-out Fy 108-113 N with the linear relaxation and 103-238 N with the non-linear one
+  (PEY1 held at base on 1 of 4 seeds, with another rule on 3 of 4); without that rule 67-112 N and
+  107-110 N (base MF 298 N).
 - **Bootstrap** over 1 s blocks (Kuensch 1989, the moving-block idea with fixed blocks): the
   percentile CI of refits on resampled blocks; `solve.fit` runs it behind `--bootstrap N`.
 """
@@ -85,30 +91,25 @@ def analyse(J: np.ndarray, residual: np.ndarray, typical: np.ndarray, clusters: 
     return Analysis(std, correlation, sensitivity, float(np.median(finite)) if finite.size else 1.0)
 
 
-def classify(analysis: Analysis, x: np.ndarray, base: np.ndarray, typical: np.ndarray) -> list[str]:
-    """Per value: "fitted", "not excited", "not identified" or "correlated" (the weaker of a pair
-    above CORRELATION_LIMIT: the one that moved least from base relative to its uncertainty)."""
-    status = ["fitted"] * len(x)
+def classify(analysis: Analysis, typical: np.ndarray) -> list[str]:
+    """Per value: "fitted", "not excited" or "not identified" (module docstring)."""
+    status = ["fitted"] * len(typical)
     share = Z95 * analysis.std / typical
-    for j in range(len(x)):
+    for j in range(len(typical)):
         if analysis.sensitivity[j] < EXCITATION_FLOOR:
             status[j] = "not excited"
         elif share[j] > IDENTIFIED_SHARE:
             status[j] = "not identified"
-    moved = np.abs(x - base) / np.maximum(analysis.std, 1e-300)
-    for i, k in _strong(analysis.correlation):
-        if status[i] == status[k] == "fitted":
-            status[i if moved[i] <= moved[k] else k] = "correlated"
     return status
 
 
-def to_freeze(analysis: Analysis, x: np.ndarray, base: np.ndarray, typical: np.ndarray) -> list[tuple[int, str]]:
+def to_freeze(analysis: Analysis, typical: np.ndarray) -> list[tuple[int, str]]:
     """The values to hold at base next, with why; [] when all are identified. Every value the data
     do not excite, or whose CI is wider than `HOPELESS_SHARE` typical changes, goes at once (refitting
     after each would cost one least-squares run per name, and with 20+ coefficients per stage that is
-    the whole time budget); then the loosest of the rest, then the weaker of the most correlated pair,
-    one at a time (holding one often pins down the other)."""
-    status = classify(analysis, x, base, typical)
+    the whole time budget); then the loosest of the rest, one at a time (holding one often pins down
+    another)."""
+    status = classify(analysis, typical)
     share = Z95 * analysis.std / typical
     hopeless = [(j, s) for j, s in enumerate(status)
                 if s == "not excited" or (s == "not identified" and share[j] > HOPELESS_SHARE)]
@@ -117,10 +118,6 @@ def to_freeze(analysis: Analysis, x: np.ndarray, base: np.ndarray, typical: np.n
     loose = [j for j, s in enumerate(status) if s == "not identified"]
     if loose:
         return [(max(loose, key=lambda j: share[j]), "not identified")]
-    correlated = [j for j, s in enumerate(status) if s == "correlated"]
-    if correlated:
-        moved = np.abs(x - base) / np.maximum(analysis.std, 1e-300)
-        return [(min(correlated, key=lambda j: moved[j]), "correlated")]
     return []
 
 

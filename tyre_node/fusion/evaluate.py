@@ -56,6 +56,7 @@ from tyre_node.fusion.dataset import SampleSet, fxfymz, load_bag
 from tyre_node.fusion.features import OUTPUTS
 from tyre_node.fusion.inference import friction_fallback
 from tyre_node.fusion.metrics import DISSERTATION_LABEL, channel_metrics
+from tyre_node.fusion.refit import DEFAULT_REFIT_KAPPA
 
 MODELS: tuple[str, ...] = ("pacejka", "brush", "linear", "sigmoid", "refit", "fused")
 # the goal's "best single" candidates; "refit" (the fold's refit MF alone, what the fused force sits on) is
@@ -117,7 +118,7 @@ class SuiteSize:
     hidden_friction: bool = True    # also score every fold on copies of its test bags without road_friction
     train_on_hidden: bool = False   # and train on the copies of half the training cells (module docstring)
     refit: str = "scaling"          # the MF refit under each fold's network (`refit.py`; "none": the base MF)
-    refit_kappa: str = "kinematic"  # the slip ratio that refit MF is evaluated at (`refit.REFIT_KAPPA_CHOICES`)
+    refit_kappa: str = DEFAULT_REFIT_KAPPA  # the slip ratio that refit MF is evaluated at (`refit.REFIT_KAPPA_CHOICES`)
     relaxation: str | None = None   # the slip relaxation of the replay (`wheel.RELAXATIONS`); None: the profile's
 
 

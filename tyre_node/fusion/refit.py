@@ -11,8 +11,8 @@ network then learns the residual on top of the refit MF (`docs/FUSION.md`, "Phys
 
 The refit MF is evaluated at the relaxed slip angle alpha' the node's wheel evaluator carries, and at
 the slip ratio the checkpoint names (`refit_kappa`, REFIT_KAPPA_CHOICES; `tyre train --refit-kappa`):
-the kinematic kappa (the default, and every checkpoint before the entry existed; with
-`pacejka.transient: true` the relaxed one) or the relaxed kappa'. The relaxation is the node's
+the relaxed kappa' (the default since 2026-12-18) or the kinematic kappa (every checkpoint before the
+entry existed; with `pacejka.transient: true` the relaxed one). The relaxation is the node's
 (`physics.wheel`, `transient.relaxation`), with the base tyre's relaxation lengths. The kinematic kappa
 was chosen when, on the plant of then, the MF at the relaxed slips was 3x worse in braking Fx (289 N
 against 92 N), and the relaxed alpha' took the pooled fused / best single Fy from 0.41-1.40 to 0.37-0.47
@@ -21,11 +21,10 @@ node's slip relaxation against the plant's"): with `transient.relaxation: nonlin
 low-speed fade, inputs ramped between samples) and the refit MF at kappa', the fold-channels missing the
 goal went 26 -> 14 (seed 0) and 12 -> 7 (seed 1), pooled fused / best single Fx 1.007 -> 0.377 and
 0.567 -> 0.387 on the scaling plant at seed 0; with the linear relaxation the refit at kappa' helped at
-seed 0 only (26 -> 18, 12 -> 14). Not the default yet: the non-linear relaxation as the node's default
-also changes `tyre fit`'s replay, and there the `pure` preset on a different tyre no longer halves the
-held-out Fy (test_fit_tyre: 110 N linear, 238 N non-linear, base 298 N: its identifiability rule
-then holds PEY1 as correlated and fits PEY2 instead). `tyre fit` fits only near-steady
-rows, where all agree. The node's `force/pacejka` output stays the
+seed 0 only (26 -> 18, 12 -> 14). Both are the defaults since the fit stopped holding a value for a
+correlation alone (`fit/uncertainty.py`: that rule had held PEY1 on a different tyre under the non-linear
+relaxation, held-out Fy 238 N against the base's 298 N). `tyre fit` fits only near-steady rows, where
+all agree. The node's `force/pacejka` output stays the
 base .tir: it is the "best single" baseline, and the value the fusion falls back to (unknown road
 friction, unmeasured channels).
 
@@ -55,7 +54,7 @@ REFIT_OUTPUTS: tuple[str, ...] = FORCE_CHANNELS
 # The slip ratio the refit MF is evaluated at (the checkpoint's `refit_kappa`): the state's kinematic kappa,
 # or the relaxed kappa' the node's wheel evaluator carries (module docstring).
 REFIT_KAPPA_CHOICES = CHECKPOINT_CHOICES["refit_kappa"]
-DEFAULT_REFIT_KAPPA = "kinematic"
+DEFAULT_REFIT_KAPPA = "relaxed"
 
 
 def relaxed_kappa(refit_kappa: str, model: Any) -> bool:
