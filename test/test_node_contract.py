@@ -40,7 +40,7 @@ def node():
 
 def physics_model() -> wheel.WheelModel:
     return wheel.WheelModel(MagicFormula(read_tir(TIR), use_mode=111), brush="derived",
-                            pacejka_transient=False, max_gap_s=0.1)
+                            pacejka_transient=False, max_gap_s=0.1, relaxation="nonlinear")  # the default profile's
 
 
 def random_states(rng: np.random.Generator, n: int) -> list[dict[str, float]]:

@@ -90,7 +90,8 @@ def evaluator(cfg: dict):
                             cfg["brush.mu_x"], cfg["brush.mu_y"])
     else:
         brush = "derived"
-    model = wheel.WheelModel(mf, brush=brush, pacejka_transient=False, max_gap_s=0.1)
+    model = wheel.WheelModel(mf, brush=brush, pacejka_transient=False, max_gap_s=0.1,
+                             relaxation=cfg.get("transient.relaxation", "nonlinear"))  # the default profile's
     method = cfg["fusion.method"]
 
     def evaluate(ch: dict) -> tuple:
