@@ -4,8 +4,9 @@ from the node's tyre: the plant runs the default .tir with other carcass stiffne
 relaxation lengths are 2x (softer carcass) or 0.5x (stiffer) the node's, and nothing else differs.
 
 The fit must move LATERAL_STIFFNESS the right way, to within 15 % of the plant's value (not exactly:
-the plant's relaxation length also shrinks in sliding, chord form, `sim/plant.py`; the node's does
-not, so the best single stiffness is a little stiffer than the plant's linear one), and cut the
+the plant's relaxation length shrinks in sliding, chord form, `sim/plant.py`; the node's default
+non-linear relaxation has the same class but not the same steps, and its linear one does not shrink:
+-5 % and +8 % measured with the first, +5 % and +13 % with the second), and cut the
 held-out transient (sine with dwell) Fy RMSE to <= 0.6x the base file's. Longitudinal slip changes
 slowly in these manoeuvres (sigma_kappa / Vx ~ 10 ms): with the linear relaxation LONGITUDINAL_STIFFNESS
 is reported as not fitted and not moved; with the default non-linear one (chord length, inputs ramped
