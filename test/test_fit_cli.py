@@ -84,6 +84,24 @@ def test_a_fit_that_does_not_converge_writes_nothing_unless_forced(bags, capsys)
     assert read_tir(out).fittyp == 61
 
 
+def test_force_overwrites_and_fit_all_fits_what_the_data_do_not_pin_down(bags, capsys):
+    """--force only overwrites (it once also fitted every value, so overwriting changed the fit);
+    --fit-all keeps a value the step steer does not excite (LMUX: no braking) fitted, marked forced."""
+    import json
+
+    root, small, _ = bags
+    out = root / "f.tir"
+    out.write_text("mine")
+    statuses = {}
+    for extra in (("--force",), ("--force", "--fit-all")):
+        code, _ = _fit(capsys, small, "--params", "LMUX,LKY", "--passes", "1", "--no-report", *extra, "-o", out)
+        assert code == 0
+        rows = {p["name"]: p for p in json.loads(out.with_suffix(".json").read_text())["parameters"]}
+        statuses[extra] = rows["LMUX"]["status"]
+    assert statuses[("--force",)] in ("not excited", "not identified")
+    assert statuses[("--force", "--fit-all")].startswith("forced")
+
+
 def test_names_the_bags_do_not_excite_keep_the_first_pass_report(bags, capsys):
     """A step steer does not pin down LMUX (no braking to the peak): pass 2 has nothing to refit, and the
     JSON must still carry pass 1's stage report (it once came out empty, and `converged` true by default)."""

@@ -29,7 +29,7 @@ each by scipy.optimize.least_squares (trust-region reflective, physical bounds, 
 residuals in N and N m weighted by each channel's RMS, on a seeded subsample of at most
 --max-samples rows (the RMSE figures use all rows). Only the names the base file's FITTYP uses
 are fitted. Values the data do not excite or cannot pin down (95 % CI wider than a 10 % change)
-stay at the base value (unless --force) and are listed as such, with the manoeuvres that would
+stay at the base value (unless --fit-all) and are listed as such, with the manoeuvres that would
 identify them; pairs that correlate above 0.95 are listed too.
 
 Writes FITTED.tir (the base file with the fitted values replaced in place, a header comment with
@@ -43,7 +43,7 @@ unless --force, whose header then says so).
 examples:
   tyre fit bags/train/* --val bags/eval/* --tir config/tyres/PacejkaBook_Defaults.tir -o out/fitted.tir
   tyre fit bags/run1 --params pure -o out/pure.tir --bootstrap 50
-  tyre fit bags/run1 --params LMUX,LMUY,LKY -o out/three.tir --force
+  tyre fit bags/run1 --params LMUX,LMUY,LKY -o out/three.tir --fit-all --force
 """
 
 
@@ -83,7 +83,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also a block bootstrap over 1 s blocks with N resamples (CIs then from it)")
     parser.add_argument("--jobs", type=int, default=2, metavar="N", help="processes replaying bags (default 2)")
     parser.add_argument("--force", action="store_true",
-                        help="overwrite the output; fit unidentified values too; write even if not converged")
+                        help="overwrite the output; write it even if the fit did not converge")
+    parser.add_argument("--fit-all", action="store_true",
+                        help="fit the values the data do not excite or pin down too (by default they stay at "
+                             "base); the report marks them 'forced'")
     parser.add_argument("--no-report", action="store_true", help="skip the report (markdown and PNGs)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
@@ -150,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
     except FitDataError as err:
         raise UserError(str(err)) from None
     config = FitConfig(max_samples=args.max_samples, loss=args.loss, seed=args.seed, passes=args.passes,
-                       force=args.force, bootstrap=args.bootstrap, progress=not args.quiet,
+                       force=args.fit_all, bootstrap=args.bootstrap, progress=not args.quiet,
                        max_nfev=args.max_nfev)
     outcome = fit(data, model.mf, model, chosen, config)
     clock.lap("fit")
