@@ -35,8 +35,9 @@ examples:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from tyre_node.cli.train import add_refit_kappa_argument
     from tyre_node.fusion.evaluate import PLANTS, SIZES
-    from tyre_node.fusion.refit import DEFAULT_REFIT, DEFAULT_REFIT_KAPPA, REFIT_CHOICES, REFIT_KAPPA_CHOICES
+    from tyre_node.fusion.refit import DEFAULT_REFIT, REFIT_CHOICES
     from tyre_node.physics.wheel import RELAXATIONS
 
     parser.add_argument("--size", choices=tuple(SIZES), default="full", help="suite size (default full)")
@@ -52,9 +53,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--refit", choices=REFIT_CHOICES, default=DEFAULT_REFIT,
                         help="the Magic Formula refit each fold's network sits on, fitted on the fold's training "
                              "bags (`tyre fit` presets; none: the base MF; default %(default)s)")
-    parser.add_argument("--refit-kappa", choices=REFIT_KAPPA_CHOICES, default=DEFAULT_REFIT_KAPPA,
-                        help="the slip ratio the refit MF is evaluated at: the state's kinematic kappa or the "
-                             "relaxed kappa' the wheel evaluator carries (fusion/refit.py; default %(default)s)")
+    add_refit_kappa_argument(parser)
     parser.add_argument("--relaxation", choices=RELAXATIONS, default=None,
                         help="the wheel evaluator's slip relaxation the bags are replayed with: linear (sigma0 = "
                              "K/C) or nonlinear (chord relaxation length, low-speed fade, inputs ramped between "

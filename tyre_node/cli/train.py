@@ -25,9 +25,18 @@ examples:
 """ % (contract.state_topic("<w>", "<ns>"), contract.reference_topic("<w>", "<ns>"))
 
 
+def add_refit_kappa_argument(parser: argparse.ArgumentParser) -> None:
+    """`--refit-kappa`, for `tyre train` and `tyre eval` alike."""
+    from tyre_node.fusion.refit import DEFAULT_REFIT_KAPPA, REFIT_KAPPA_CHOICES
+
+    parser.add_argument("--refit-kappa", choices=REFIT_KAPPA_CHOICES, default=DEFAULT_REFIT_KAPPA,
+                        help="the slip ratio the refit MF is evaluated at: the state's kinematic kappa or the "
+                             "relaxed kappa' the wheel evaluator carries (fusion/refit.py; default %(default)s)")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from tyre_node.fusion.features import DEFAULT_ASYMMETRY_PRIOR, DEFAULT_MEMBERS
-    from tyre_node.fusion.refit import DEFAULT_REFIT, DEFAULT_REFIT_KAPPA, REFIT_CHOICES, REFIT_KAPPA_CHOICES
+    from tyre_node.fusion.refit import DEFAULT_REFIT, REFIT_CHOICES
 
     parser.add_argument("bags", nargs="*", type=Path, metavar="BAG", help="training bags (folders or .mcap files)")
     parser.add_argument("--val", nargs="+", type=Path, default=[], metavar="BAG",
@@ -61,9 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(identifiability rules: names the data do not pin down stay at base), then train the "
                              "network on top of the refit MF; the checkpoint carries the fitted values "
                              "(none: the network sits on the base MF; default %(default)s)")
-    parser.add_argument("--refit-kappa", choices=REFIT_KAPPA_CHOICES, default=DEFAULT_REFIT_KAPPA,
-                        help="the slip ratio the refit MF is evaluated at: the state's kinematic kappa or the "
-                             "relaxed kappa' the wheel evaluator carries (fusion/refit.py; default %(default)s)")
+    add_refit_kappa_argument(parser)
     parser.add_argument("--sim-default", action="store_true",
                         help="first write the default checkpoint's simulator bags (see tyre_node/fusion/"
                              "simbags.py DEFAULT_TRAINING/DEFAULT_EVALUATION) into --sim-dir and train on them")
