@@ -47,6 +47,9 @@ from tyre_node.fusion.dataset import SampleSet
 # What `tyre train --refit` fits by default: the scaling factors (recover a plant's factors within 2 %,
 # test_fit_recovery) on at most REFIT_SAMPLES rows per stage, one pass (the relaxed slips are the base
 # tyre's, as the node carries them, so a second replay would change nothing the node serves).
+# `scaling+pure` was measured on the medium suite (docs/FUSION.md, "The refit preset on the suite"): it
+# helps the other tyre on every fold but costs the scaling plants' Fy where a family is left out (pooled
+# up to 0.06 -> 0.30 of the best single) and takes 1-4 min a fold, so it is not the default.
 DEFAULT_REFIT = "scaling"
 REFIT_CHOICES = ("none", "scaling", "pure", "scaling+pure")
 REFIT_SAMPLES = 20_000
