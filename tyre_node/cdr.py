@@ -1,7 +1,7 @@
 """The hot-path messages as CDR bytes, without rclpy's per-message conversion: WrenchStamped and
 JointState packed directly (`wrench_stamped_packer`, `joint_state_packer`: the node's outputs, the
 simulator's and the load generator's states), JointState states read directly
-(`decode_joint_state`, `read_stamp`, `screen_joint_state`, `joint_state_names`: the node's inputs;
+(`decode_joint_state`, `screen_joint_state`, `joint_state_names`: the node's inputs;
 anything not plain goes to rclpy), and WrenchStamped read directly (`decode_wrench_stamped`: the
 references a bag replay pairs with the states; anything not plain goes to the bag reader's decoder).
 
@@ -102,11 +102,6 @@ _U32 = struct.Struct("<I")
 _U32_BE = struct.Struct(">I")
 _STAMP = struct.Struct("<iI")  # header.stamp: sec, nanosec
 _DOUBLES: dict[int, struct.Struct] = {}    # count -> its struct, made once per count seen
-
-
-def read_stamp(data: bytes) -> tuple[int, int]:
-    """header.stamp (sec, nanosec) of any stamped message's CDR bytes (it follows the encapsulation)."""
-    return _STAMP.unpack_from(data, 4)
 
 
 def _doubles(count: int) -> struct.Struct:

@@ -72,6 +72,7 @@ DIAGNOSTICS_TOPIC = "/diagnostics"
 PARAMETER_EVENTS_TOPIC = "/parameter_events"
 CLOCK_TOPIC = "/clock"
 DEFAULT_FRAME_PREFIX = "wheel_"  # the default of the node's `frame_prefix` parameter
+PROVENANCE_RECORD = "tyre_node"  # the MCAP metadata record that holds a recording's provenance
 
 
 def wheel_stream(wheel: str, namespace: str | None = None) -> str:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import signal
+import struct
 import sys
 import tempfile
 import threading
@@ -28,7 +29,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from tyre_node import contract
-from tyre_node.cdr import joint_state_packer, read_stamp
+from tyre_node.cdr import joint_state_packer
 from tyre_node.contract import FUSED, MODELS, NODE_NAME, WHEELS
 from tyre_node.demo.procs import ChildProcess
 from tyre_node.ros.diagnostics import status_values as diagnostics_values
@@ -140,6 +141,7 @@ def run_paced(tick: Callable[[int], None], seconds: float, rate_hz: float,
 LOAD_CHANNELS: tuple[str, ...] = ("slip_ratio", "slip_angle", "vertical_load", "longitudinal_speed")
 LOAD_POSITIONS: tuple[float, ...] = (0.03, 0.02, 4000.0, 16.7)
 POLL_S = 0.0005  # LoadDriver: how often arrived outputs are taken (adds at most this to latencies)
+_STAMP = struct.Struct("<iI")  # header.stamp (sec, nanosec) of a stamped message's CDR bytes
 
 
 class LoadDriver:
@@ -199,7 +201,7 @@ class LoadDriver:
 
     def _on_out(self, wheel: str, data: bytes) -> None:
         now = time.time_ns()
-        sec, nanosec = read_stamp(data)
+        sec, nanosec = _STAMP.unpack_from(data, 4)  # header.stamp follows the 4-byte encapsulation
         stamp = sec * 1_000_000_000 + nanosec
         with self.lock:
             self.received[wheel] += 1

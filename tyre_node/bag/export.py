@@ -12,10 +12,10 @@ import csv
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Callable, Iterator
 
 from tyre_node import contract
-from tyre_node.bag.reader import BagReader
+from tyre_node.bag.reader import BagReader, stamp_ns
 from tyre_node.physics.state import FIELD_CHANNELS
 
 MODELS = (*contract.MODELS, contract.REFERENCE)  # the force columns' models, in column order
@@ -57,10 +57,6 @@ def _fmt(value: float | None) -> str:
     return "" if value is None or not math.isfinite(value) else repr(float(value))
 
 
-def _stamp_ns(msg: Any) -> int:
-    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-
-
 def wheel_topics(reader: BagReader) -> dict[str, tuple[str, str, str | None]]:
     """topic -> (namespace, wheel, model or None for the state topic) of the contract topics."""
     out = {}
@@ -85,7 +81,7 @@ def iter_wheel_samples(reader: BagReader) -> Iterator[WheelSample]:
         if message.msg is None:
             continue
         ns, wheel, model = topics[message.topic]
-        key = (label(ns, wheel), _stamp_ns(message.msg))
+        key = (label(ns, wheel), stamp_ns(message.msg))
         if model is None:
             names, values = list(message.msg.name), list(message.msg.position)
             sample = WheelSample(key[0], key[1], message.log_time_ns,

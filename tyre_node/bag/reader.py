@@ -26,10 +26,15 @@ from mcap_ros2.decoder import DecoderFactory
 
 from tyre_node.bag import metadata_yaml
 from tyre_node.bag.metadata_yaml import TopicSummary
+from tyre_node.contract import PROVENANCE_RECORD
 
-PROVENANCE_RECORD = "tyre_node"
 RECORD_SIZE_LIMIT = 1 << 30  # no single record of ours comes near 1 GiB; refuse absurd lengths
 _MAGIC = b"\x89MCAP0\r\n"
+
+
+def stamp_ns(msg: Any) -> int:
+    """header.stamp of a decoded stamped message, in ns."""
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
 class BagError(Exception):

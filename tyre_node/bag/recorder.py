@@ -47,13 +47,7 @@ from typing import Any
 
 from tyre_node.bag import cdr_size, frames, schema
 from tyre_node.bag.qos import qos_yaml as default_qos_yaml
-from tyre_node.bag.writer_process import (  # noqa: F401 - re-exported
-    COMPRESSION,
-    PROFILE,
-    PROVENANCE_RECORD,
-    STOP_SIGNALS,
-    RecorderConfig,
-)
+from tyre_node.bag.writer_process import STOP_SIGNALS, RecorderConfig
 
 _IDLE_SLEEP_S = 0.02  # feeder poll period when the queue is empty: the latency to the pipe. Not
 # shorter: each wake-up takes the GIL from the serving loop (a 2 ms period cost it ~25 % of its time)

@@ -19,7 +19,8 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from tyre_node.bag import metadata_yaml
-from tyre_node.bag.reader import PROVENANCE_RECORD, RECORD_SIZE_LIMIT, BagReader, resolve_files
+from tyre_node.bag.reader import RECORD_SIZE_LIMIT, BagReader, resolve_files
+from tyre_node.contract import PROVENANCE_RECORD
 
 BACKUP_SUFFIX = ".truncated"
 
@@ -36,8 +37,8 @@ def repair_file(source: Path, output: Path | None = None, keep_backup: bool = Tr
     """Rewrite `source` completely. Without `output` the file is replaced in place (the original
     kept as `<file>.truncated` unless keep_backup is False). A complete file is left alone."""
     source = Path(source)
-    if output is None and BagReader(source).reports[0].closed_cleanly:
-        return RepairResult(source, None, BagReader(source).message_count, None)
+    if output is None and (reader := BagReader(source)).reports[0].closed_cleanly:
+        return RepairResult(source, None, reader.message_count, None)
     target = Path(output) if output is not None else source
     tmp = target.with_name(target.name + ".repair-tmp")
     try:

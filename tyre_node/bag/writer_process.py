@@ -37,8 +37,8 @@ from mcap.writer import CompressionType, Writer
 from tyre_node import __version__
 from tyre_node.bag import frames, metadata_yaml
 from tyre_node.bag.frames import Topic
+from tyre_node.contract import PROVENANCE_RECORD
 
-PROVENANCE_RECORD = "tyre_node"
 PROFILE = "ros2"
 COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 # Ignored by the writer process, and blocked from its start until then (Recorder._spawn_writer): a

@@ -154,7 +154,7 @@ def run(args) -> int:
         node.get_logger().info(
             f"{sim.maneuver.name} on {sim.road_name}: {n_samples} samples at {sim.rate:g} Hz "
             f"(internal {sim.rate * sim.substeps:g} Hz), seed {sim.seed}, namespace {node.get_namespace()}")
-        summary = publisher.run(sim, n_samples, args.realtime_factor, node=node,
+        summary = publisher.run(sim, node, n_samples, args.realtime_factor,
                                 wait_subscribers=args.wait_for_subscribers, on_sample=update)
     finally:
         if bar is not None:

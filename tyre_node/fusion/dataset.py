@@ -38,6 +38,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 import numpy as np
 
 from tyre_node import contract
+from tyre_node.bag.reader import BagReader, stamp_ns
 from tyre_node.cdr import decode_joint_state, decode_wrench_stamped
 from tyre_node.fusion.features import OPERATING_POINT
 from tyre_node.fusion.inference import ROAD_FRICTION_CHANNEL
@@ -152,7 +153,7 @@ def _state_fields(reader: Any, m: Any) -> tuple[int, Any, Any] | None:
     msg = reader.decode(m)
     if msg is None:
         return None
-    return _stamp_ns(msg.header), msg.name, msg.position
+    return stamp_ns(msg), msg.name, msg.position
 
 
 def _reference_fields(reader: Any, m: Any) -> tuple[int, tuple[float, ...]] | None:
@@ -166,19 +167,13 @@ def _reference_fields(reader: Any, m: Any) -> tuple[int, tuple[float, ...]] | No
     if msg is None:
         return None
     w = msg.wrench
-    return _stamp_ns(msg.header), (w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z)
-
-
-def _stamp_ns(header: Any) -> int:
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+    return stamp_ns(msg), (w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z)
 
 
 def _read_streams(path: Path, rules: StateRules, stats: ReplayStats) -> dict[str, _Stream]:
     """Every wheel's states and references, read in file order (`BagReader.messages(ordered=False)`,
     half the time of the time-ordered read) and then sorted by log time, stably: the same sequence as the
     time-ordered read, so the order of equal stamps and which duplicated reference wins are too."""
-    from tyre_node.bag.reader import BagReader
-
     reader = BagReader(path)
     streams: dict[str, _Stream] = {}
     parsed_topics = {t: contract.parse_topic(t) for t in reader.topics}

@@ -133,7 +133,7 @@ def wait_for_subscribers(node: Node, pub: SimPublisher, timeout: float, grace: f
     return True
 
 
-def run(sim: Simulator, n_samples: int, realtime_factor: float = 1.0, node: Node | None = None,
+def run(sim: Simulator, node: Node, n_samples: int, realtime_factor: float = 1.0,
         wait_subscribers: float = 0.0, on_sample: Callable[[int, Sample], None] | None = None) -> RunSummary:
     """Publish n_samples of `sim` on `node` (rclpy must be initialised), paced by the factor."""
     if not (realtime_factor >= 0 and math.isfinite(realtime_factor)):
