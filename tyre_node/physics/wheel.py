@@ -178,7 +178,6 @@ class WheelOutput(NamedTuple):
     kappa_relaxed: float
     alpha_relaxed: float
     restarted: bool
-    mf_result: Any = None     # the MFResult behind `pacejka` (auxiliary outputs: mux, Kya, 2a, ...)
 
 
 def _wrench(r: Any) -> Wrench:
@@ -239,7 +238,7 @@ def step(model: WheelModel, state: WheelState, inp: WheelInput, stamp_ns: int) -
                               inp.omega, inp.road_friction, outputs=WHEEL_OUTPUTS)
         limited = limited or bool(r.limited)
     return WheelOutput(pacejka=_wrench(r), brush=(bfx, bfy, load, 0.0, 0.0, bmz), limited=limited,
-                       kappa_relaxed=kappa_t, alpha_relaxed=alpha_t, restarted=restarted, mf_result=r)
+                       kappa_relaxed=kappa_t, alpha_relaxed=alpha_t, restarted=restarted)
 
 
 @dataclass(frozen=True)
@@ -252,7 +251,6 @@ class ReplayOutput:
     kappa_relaxed: np.ndarray
     alpha_relaxed: np.ndarray
     restarted: np.ndarray
-    mf_result: Any = None     # the MFResult (arrays) behind `pacejka`
 
 
 _OPTIONAL_DEFAULTS = {"gamma": 0.0, "phit": 0.0, "road_friction": 1.0}
@@ -326,4 +324,4 @@ def replay(model: WheelModel, inputs: Mapping[str, Any], stamps_ns: Any) -> Repl
                         for k in ("Fx", "Fy", "Fz", "Mx", "My", "Mz")], axis=1)
     brush = np.stack([b.Fx, b.Fy, load, zeros, zeros, b.Mz], axis=1)
     return ReplayOutput(pacejka=pacejka, brush=brush, limited=np.broadcast_to(limited, (n,)).copy(),
-                        kappa_relaxed=kappa_t, alpha_relaxed=alpha_t, restarted=restarted, mf_result=r)
+                        kappa_relaxed=kappa_t, alpha_relaxed=alpha_t, restarted=restarted)

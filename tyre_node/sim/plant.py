@@ -144,12 +144,8 @@ class TyreOutput:
     """One plant evaluation for all wheels (python lists, one entry per wheel: the step loop is scalar)."""
 
     rows: list[tuple[float, ...]]   # per wheel (Fx, Fy, Fz, Mx, My, Mz) in ISO-W
-    kappa_eff: list[float]          # the (relaxed) slips the MF was evaluated at
-    alpha_eff: list[float]
     re: list[float]                 # effective rolling radius, m
     rl: list[float]                 # loaded radius, m (lever arm of Fx about the axle)
-    mux: list[float]
-    muy: list[float]
     dfx_domega: list[float]         # N s/rad: how Fx of the next step moves with the wheel spin
 
     @property
@@ -171,7 +167,6 @@ class TyrePlant:
         props = read_tir(path)
         if config.scaling:
             props = props.with_overrides(**dict(config.scaling))
-        self.properties = props
         self.tir_path = path
         self.mf = MagicFormula(props, use_mode=config.use_mode)
         self.n = n_wheels
@@ -203,7 +198,7 @@ class TyrePlant:
         docstring, item 2).
         """
         n, rows, cfg = self.n, [], self.config
-        k_eff, a_eff, re_out, rl, mux, muy, gain = ([0.0] * n for _ in range(7))
+        re_out, rl, gain = ([0.0] * n for _ in range(3))
         relax = self.transient and advance
         for i in range(n):
             k_i, a_i, vx_i, om_i = float(kappa[i]), float(alpha[i]), float(vx[i]), float(omega[i])
@@ -224,7 +219,7 @@ class TyrePlant:
             r = self.mf.evaluate_point(float(fz[i]), k_i, a_i, float(gamma[i]), 0.0, vx_i, self.pressure,
                                        om_i, float(mu[i]))
             rows.append((r.Fx, r.Fy, r.Fz, r.Mx, r.My, r.Mz))
-            k_eff[i], a_eff[i], re_out[i], rl[i], mux[i], muy[i] = k_i, a_i, r.Re, r.Rl, r.mux, r.muy
+            re_out[i], rl[i] = r.Re, r.Rl
             self._kxk[i] = abs(r.Kxk)
             # non-linear relaxation length (`physics.transient.chord_share_point`), at this step's relaxed slips
             self._sigma_kappa[i] = abs(r.sigmax) * chord_share_point(r.Fx, r.Kxk, k_i)
@@ -233,8 +228,7 @@ class TyrePlant:
                 gain[i] = self._kxk[i] * lag_share * float(dkappa_domega[i]) + damping * float(re[i])
         if relax:
             self._started = True
-        return TyreOutput(rows=rows, kappa_eff=k_eff, alpha_eff=a_eff, re=re_out, rl=rl, mux=mux, muy=muy,
-                          dfx_domega=gain)
+        return TyreOutput(rows=rows, re=re_out, rl=rl, dfx_domega=gain)
 
     def prime(self, fz: np.ndarray, vx: np.ndarray, omega: np.ndarray, gamma: np.ndarray,
               mu: np.ndarray) -> TyreOutput:
