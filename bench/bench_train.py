@@ -88,7 +88,8 @@ def bench_fuse() -> None:
     inp = WheelInput(Fz=4000.0, kappa=-0.03, alpha=0.04, gamma=0.0, Vx=20.0, P=2.2e5, phit=0.0, road_friction=0.8)
     out = step(model, WheelState(), inp, 0)
     calls = 5000
-    per_call = _median_time(lambda: [fusion.fuse_output(inp, out) for _ in range(calls)], repeats=5) / calls
+    per_call = _median_time(lambda: [fusion.fuse(inp, out.pacejka, out.brush, out.kappa_relaxed, out.alpha_relaxed)
+                                       for _ in range(calls)], repeats=5) / calls
     floor = _median_time(lambda: [np.tanh(np.zeros(4)) for _ in range(calls)], repeats=5) / calls
     print(f"learned fuse (one wheel, numpy): {per_call * 1e6:.1f} us per call (median of 5 x {calls}); "
           f"floor one tiny numpy call {floor * 1e6:.2f} us ({per_call / floor:.0f}x)")

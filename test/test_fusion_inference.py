@@ -101,14 +101,6 @@ def test_fuse_many_equals_fuse_per_sample(saved, data, n):
     np.testing.assert_allclose(fusion.fuse_many(samples[::-1])[::-1], many, rtol=0, atol=1e-13 * 1e4)
 
 
-def test_fuse_output_takes_a_wheel_output(saved, data):
-    fusion = load_fusion(saved[0])
-    op, pac, bru, rel = data
-    out = Inp(pacejka=(pac[0, 0], pac[0, 1], 0.0, 0.0, 0.0, pac[0, 2]),
-              brush=(bru[0, 0], bru[0, 1], 0.0, 0.0, 0.0, bru[0, 2]), kappa_relaxed=rel[0, 0], alpha_relaxed=rel[0, 1])
-    inp = Inp(**{k: float(v[0]) for k, v in op.items()})
-    assert fusion.fuse_output(inp, out) == fusion.fuse(inp, out.pacejka, out.brush, rel[0, 0], rel[0, 1])
-
 
 def test_serving_imports_no_torch(saved):
     code = ("import sys; from tyre_node.fusion.inference import load_fusion; "

@@ -90,14 +90,6 @@ class Checkpoint:
     refit_kappa: str = "kinematic"  # the slip ratio the refit MF is evaluated at (`refit.REFIT_KAPPA_CHOICES`)
     relaxation: str = "linear"      # the slip relaxation the features were replayed with (`physics.wheel.RELAXATIONS`)
 
-    @property
-    def members(self) -> int:
-        return int(self.tensors["mlp.0.weight"].shape[0])
-
-    @property
-    def features(self) -> tuple[str, ...]:
-        return FEATURES
-
 
 def sidecar_path(path: Path | str) -> Path:
     return Path(path).with_suffix(".json")
@@ -267,10 +259,7 @@ def _parse_shrinkage(path: Path, text: Any) -> tuple[float | None, ...]:
     """The header's `shrinkage`: per output a prior std >= 0 (N, N, N m), or null (not shrunk); absent = none."""
     if text is None:
         return (None,) * len(OUTPUTS)
-    try:
-        values = json.loads(text)
-    except (TypeError, json.JSONDecodeError):
-        values = None
+    values = _json(text)
     if (not isinstance(values, list) or len(values) != len(OUTPUTS)
             or not all(v is None or (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
                                      and 0.0 <= v <= MAX_REFIT_MAGNITUDE) for v in values)):
@@ -283,10 +272,7 @@ def _parse_refit(path: Path, text: Any) -> dict[str, float]:
     numbers; absent = none. Whether the tyre has those names is checked when the refit MF is built."""
     if text is None:
         return {}
-    try:
-        values = json.loads(text)
-    except (TypeError, json.JSONDecodeError):
-        values = None
+    values = _json(text)
     if (not isinstance(values, dict) or len(values) > MAX_REFIT_NAMES
             or not all(isinstance(k, str) and _REFIT_NAME.fullmatch(k) for k in values)
             or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
@@ -300,10 +286,7 @@ def _parse_unmeasured(path: Path, text: Any) -> tuple[str, ...]:
     """The header's `unmeasured` list: distinct names of OUTPUTS, at least one output left; absent = none."""
     if text is None:
         return ()
-    try:
-        names = json.loads(text)
-    except (TypeError, json.JSONDecodeError):
-        names = None
+    names = _json(text)
     if (not isinstance(names, list) or not all(isinstance(n, str) and n in OUTPUTS for n in names)
             or len(set(names)) != len(names) or len(names) >= len(OUTPUTS)):
         raise CheckpointError(f"{path}: invalid unmeasured channels (a list of at most "
@@ -315,15 +298,15 @@ def read_checkpoint_bytes(path: Path) -> bytes:
     """The bytes of a .safetensors file, read without blocking and within the size limit."""
     if path.suffix != ".safetensors":
         raise CheckpointError(f"{path}: not a .safetensors file (only safetensors checkpoints are loaded)")
-    return _read_regular_file(path, path)
+    return _read_regular_file(path)
 
 
-def _read_regular_file(path: Path, what: Path) -> bytes:
+def _read_regular_file(path: Path) -> bytes:
     """At most MAX_CHECKPOINT_BYTES of a regular file, read without blocking (`tyre_node.files`)."""
     try:
         return read_regular_file(path, MAX_CHECKPOINT_BYTES)
     except FileRefused as err:
-        raise CheckpointError(f"{what}: {err}") from None
+        raise CheckpointError(f"{path}: {err}") from None
 
 
 def _parse_header(path: Path, blob: bytes) -> dict[str, Any]:
@@ -368,20 +351,21 @@ def _check_metadata(path: Path, metadata: dict[str, Any]) -> None:
     if metadata.get("architecture") != ARCHITECTURE:
         raise CheckpointError(f"{path}: the architecture is not {ARCHITECTURE!r}")
     for key, ours in (("features", FEATURES), ("outputs", OUTPUTS)):
-        try:
-            theirs = json.loads(metadata.get(key, "null"))
-        except (TypeError, json.JSONDecodeError):
-            theirs = None
-        if theirs != list(ours):
+        if _json(metadata.get(key)) != list(ours):
             raise CheckpointError(f"{path}: incompatible {key}: the checkpoint's differ from the ones "
                                   f"this tyre_node builds, {list(ours)}")
 
 
-def _parse_hidden(path: Path, text: Any) -> tuple[int, ...]:
+def _json(text: Any) -> Any:
+    """A header entry parsed as JSON; None when it is absent, not text or not JSON."""
     try:
-        hidden = json.loads(text)
+        return json.loads(text)
     except (TypeError, json.JSONDecodeError):
-        hidden = None
+        return None
+
+
+def _parse_hidden(path: Path, text: Any) -> tuple[int, ...]:
+    hidden = _json(text)
     if (not isinstance(hidden, list) or not 1 <= len(hidden) <= MAX_HIDDEN_LAYERS
             or not all(isinstance(h, int) and 1 <= h <= MAX_HIDDEN_WIDTH for h in hidden)):
         raise CheckpointError(f"{path}: invalid hidden layer sizes (1..{MAX_HIDDEN_LAYERS} widths of "
@@ -390,10 +374,7 @@ def _parse_hidden(path: Path, text: Any) -> tuple[int, ...]:
 
 
 def _parse_members(path: Path, text: Any) -> int:
-    try:
-        members = json.loads(text)
-    except (TypeError, json.JSONDecodeError):
-        members = None
+    members = _json(text)
     if not isinstance(members, int) or isinstance(members, bool) or not 1 <= members <= MAX_MEMBERS:
         raise CheckpointError(f"{path}: invalid ensemble size {text!r} (1..{MAX_MEMBERS} members)")
     return members
@@ -432,7 +413,7 @@ def _check_tensors(path: Path, tensors: dict[str, np.ndarray], hidden: tuple[int
 def _read_sidecar(path: Path, digest: str) -> dict[str, Any]:
     side = sidecar_path(path)
     try:
-        blob = _read_regular_file(side, side)
+        blob = _read_regular_file(side)
     except CheckpointError as err:
         raise CheckpointError(f"{path}: its metadata {side.name} cannot be read: {err}") from None
     return _parse_sidecar(side, blob, digest, path)

@@ -275,14 +275,12 @@ def fold_ratios(metrics: Mapping[str, Mapping[str, Mapping[str, Any]]],
             r["refit_vs_best_single"] = _ratio(refit["excess_rmse"], best_excess)
             r["refit_vs_pacejka"] = _ratio(refit["rmse"], metrics["pacejka"][ch]["rmse"])
             r["vs_refit"] = _ratio(fused["excess_rmse"], refit["excess_rmse"])
-        # unknown road friction (item 3): fused no worse than the MF, unless both sit at the noise floor
-        mf_floor = max(metrics["pacejka"][ch]["excess_rmse"], fused["excess_rmse"]) <= FLOOR_FACTOR * noise[ch]
-        r["passes_unknown_mu"] = bool(fused["rmse"] <= metrics["pacejka"][ch]["rmse"] or mf_floor)
-        if ch == "Mz":  # no worse than the MF, unless both sit at the noise floor (then the fold says nothing)
-            mf_excess = metrics["pacejka"][ch]["excess_rmse"]
-            at_floor = max(mf_excess, fused["excess_rmse"]) <= FLOOR_FACTOR * noise[ch]
-            r["counts"] = not at_floor
-            r["passes"] = bool(fused["rmse"] <= metrics["pacejka"][ch]["rmse"] or at_floor)
+        # fused no worse than the MF, unless both sit at the noise floor (then the fold says nothing): the goal
+        # for Mz, and for every channel under unknown road friction (item 3)
+        at_floor = max(metrics["pacejka"][ch]["excess_rmse"], fused["excess_rmse"]) <= FLOOR_FACTOR * noise[ch]
+        r["passes_unknown_mu"] = bool(fused["rmse"] <= metrics["pacejka"][ch]["rmse"] or at_floor)
+        if ch == "Mz":
+            r["counts"], r["passes"] = not at_floor, r["passes_unknown_mu"]
         else:
             r["passes"] = bool((not r["counts"] or r["vs_best_single"] <= GOAL_VS_BEST)
                                and r["vs_linear"] < 1.0 and r["vs_sigmoid"] < 1.0)
@@ -330,13 +328,13 @@ def _noise(plant: PlantCase) -> dict[str, float]:
 
 
 def train_fold(samples: Sequence[SampleSet], train: np.ndarray, model: Any, constants: Any,
-               train_config: Any, unmeasured: Sequence[str] = ()) -> Any:
+               train_config: Any) -> Any:
     """A LearnedFusion (in memory, as `tyre train` would save it: MF refit, then the network,
     `train.train_samples`) trained on the bags in `train` (bool per bag)."""
     from tyre_node.fusion.train import train_samples
 
     data = SampleSet.concat([s for s, t in zip(samples, train, strict=True) if t])
-    plan = plan_channels(fxfymz(data.reference), unmeasured)
+    plan = plan_channels(fxfymz(data.reference))
     config = replace(train_config, unmeasured=plan.unmeasured)
     return train_samples(data, model, constants, config).fusion
 
@@ -347,8 +345,8 @@ class Scored:
     predictions: dict[str, np.ndarray]
     reference: np.ndarray
     bag: np.ndarray
+    transient: np.ndarray           # (N, 3) `transient_states` of the rows
     std: np.ndarray | None = None   # (N, 3) the fused sigma of Fx, Fy, Mz (observed friction only)
-    transient: np.ndarray | None = None   # (N, 3) `transient_states` of the rows
 
 
 def score_fold(fusion: Any, samples: Sequence[SampleSet], bags: Sequence[Bag], train: np.ndarray, test: np.ndarray,
@@ -375,7 +373,7 @@ def score_fold(fusion: Any, samples: Sequence[SampleSet], bags: Sequence[Bag], t
                       [n for n, t in zip(names, train, strict=True) if t], len(held), metrics,
                       fold_ratios(metrics, noise), friction=friction, coverage=inside,
                       regimes=error_by_regime(predictions, reference, transient))
-    return Scored(fold, predictions, reference, held.bag, std if friction == "observed" else None, transient)
+    return Scored(fold, predictions, reference, held.bag, transient, std if friction == "observed" else None)
 
 
 def coverage_of(fused: np.ndarray, std: np.ndarray, reference: np.ndarray) -> dict[str, float]:
@@ -396,9 +394,7 @@ def _pooled(scored: Sequence[Scored], bags: Sequence[Bag], noise: Mapping[str, f
     ref, bag = np.concatenate([x.reference for x in scored]), np.concatenate([x.bag for x in scored])
     predictions = {m: np.concatenate([x.predictions[m] for x in scored]) for m in scored[0].predictions}
     metrics = fold_metrics(predictions, ref, bag, noise)
-    regimes = {}
-    if all(x.transient is not None for x in scored):
-        regimes = error_by_regime(predictions, ref, np.concatenate([x.transient for x in scored]))
+    regimes = error_by_regime(predictions, ref, np.concatenate([x.transient for x in scored]))
     tested = [n for x in scored for n in x.fold.test_bags]
     inside = {}
     if all(x.std is not None for x in scored):

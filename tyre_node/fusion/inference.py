@@ -2,8 +2,7 @@
 
     fusion = load_fusion("config/fusion/default.safetensors")   # CheckpointError if unusable
     out = tyre_node.physics.wheel.step(model, state, inp, stamp_ns)
-    Fx, Fy, Mz = fusion.fuse_output(inp, out)                    # one wheel sample
-    Fx, Fy, Mz = fusion.fuse(inp, out.pacejka, out.brush, out.kappa_relaxed, out.alpha_relaxed)
+    Fx, Fy, Mz = fusion.fuse(inp, out.pacejka, out.brush, out.kappa_relaxed, out.alpha_relaxed)  # one sample
     fused, std = fusion.predict_many([(inp, out.pacejka, out.brush, kr, ar), ...])  # one pass (the node)
     fused = fusion.fuse_batch(op, pacejka, brush, relaxed)       # (N, 3), the trainer / tests
     fused, std = fusion.predict_batch(op, pacejka, brush, relaxed)  # and the (N, 6) standard deviation
@@ -42,7 +41,6 @@ import numpy as np
 from tyre_node.fusion.checkpoint import Checkpoint, CheckpointError, load_checkpoint
 from tyre_node.fusion.features import (
     FEATURE_SIGNS,
-    FEATURES,
     FORCE_SCALE_FLOOR,
     MU_FLOOR,
     NET_OUTPUT_SIGNS,
@@ -83,7 +81,6 @@ class LearnedFusion:
         t = checkpoint.tensors
         self.path: Path = checkpoint.path
         self.sha256: str = checkpoint.sha256
-        self.features: tuple[str, ...] = FEATURES
         self.info: dict[str, Any] = checkpoint.info
         self.hidden = checkpoint.hidden
         self.members = int(t["mlp.0.weight"].shape[0])
@@ -138,11 +135,6 @@ class LearnedFusion:
             except ValueError as err:
                 raise CheckpointError(f"{checkpoint.path}: {err}") from None
             self._refit_point = self._refit_mf.point_kernel(REFIT_OUTPUTS)
-
-    @property
-    def version(self) -> str:
-        """Short id for diagnostics: the file name and the sha256 prefix."""
-        return f"{self.path.name}@{self.sha256[:12]}"
 
     def correction(self, features: np.ndarray) -> np.ndarray:
         """(d, raw gain)(x) of every member for raw features (N, F): (N, K, 6), the mirror average
@@ -219,10 +211,6 @@ class LearnedFusion:
                    relaxed: np.ndarray) -> np.ndarray:
         """Fused (Fx, Fy, Mz) for N samples (`predict_batch` without the standard deviation)."""
         return self.predict_batch(op, pacejka, brush, relaxed)[0]
-
-    def fuse_output(self, inp: Any, out: Any) -> tuple[float, float, float]:
-        """`fuse` from a `physics.wheel.WheelOutput` (pacejka, brush and the relaxed slips)."""
-        return self.fuse(inp, out.pacejka, out.brush, out.kappa_relaxed, out.alpha_relaxed)
 
     def fuse(self, inp: Any, pacejka: Sequence[float], brush: Sequence[float], kappa_relaxed: float,
              alpha_relaxed: float) -> tuple[float, float, float]:
