@@ -125,11 +125,8 @@ def bag_sha256(path: Path | str) -> dict[str, Any]:
     files = sorted(path.glob("*.mcap")) if path.is_dir() else [path]
     per_file = {}
     for f in files:
-        h = hashlib.sha256()
         with open(f, "rb") as stream:
-            for block in iter(lambda: stream.read(1 << 20), b""):
-                h.update(block)
-        per_file[f.name] = h.hexdigest()
+            per_file[f.name] = hashlib.file_digest(stream, "sha256").hexdigest()
     combined = hashlib.sha256("".join(f"{n}:{d}\n" for n, d in per_file.items()).encode()).hexdigest()
     return {"path": str(path), "sha256": combined, "files": per_file}
 

@@ -43,14 +43,10 @@ def acceptance_ratios(metrics: dict[str, dict[str, dict[str, float]]]) -> dict[s
 def _transient_stream(samples: Any) -> np.ndarray:
     """Row indices of the held-out stream with the most lateral force variation (time-ordered)."""
     fy = samples.pacejka[:, 1]  # the MF's: the reference's Fy may be unmeasured
-    best, best_var = None, -1.0
-    for s in np.unique(samples.stream):
-        rows = np.flatnonzero(samples.stream == s)
-        var = float(np.var(fy[rows]))
-        if var > best_var:
-            best, best_var = rows, var
-    if best is None:
+    streams = [np.flatnonzero(samples.stream == s) for s in np.unique(samples.stream)]
+    if not streams:
         raise ValueError("no held-out samples to plot")
+    best = max(streams, key=lambda rows: float(np.var(fy[rows])))   # the first of equal variances
     return best[np.argsort(samples.stamp_ns[best], kind="stable")]
 
 
@@ -80,14 +76,13 @@ def _plot_transient(path: Path, samples: Any, reference: np.ndarray, predictions
 def _plot_histograms(path: Path, reference: np.ndarray, predictions: dict[str, np.ndarray]) -> None:
     import matplotlib.pyplot as plt
 
-    ref = reference
-    measured = ~np.isnan(ref)
+    measured = ~np.isnan(reference)
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
     for i, (ax, ch) in enumerate(zip(axes, CHANNELS, strict=True)):
         if not measured[:, i].any():
             ax.text(0.5, 0.5, f"{ch}: unmeasured in the reference", ha="center", transform=ax.transAxes)
             continue
-        errors = {n: p[measured[:, i], i] - ref[measured[:, i], i] for n, p in predictions.items()}
+        errors = {n: p[measured[:, i], i] - reference[measured[:, i], i] for n, p in predictions.items()}
         lim = max(max(np.quantile(np.abs(e), 0.995) for e in errors.values()), 1e-9)
         bins = np.linspace(-lim, lim, 81)
         for name, e in errors.items():
@@ -107,14 +102,13 @@ def _plot_histograms(path: Path, reference: np.ndarray, predictions: dict[str, n
 def _plot_scatter(path: Path, samples: Any, reference: np.ndarray, predictions: dict[str, np.ndarray]) -> None:
     import matplotlib.pyplot as plt
 
-    ref = reference
     rng = np.random.default_rng(0)
     pick = rng.choice(len(samples), size=min(SCATTER_POINTS, len(samples)), replace=False)
     slips = (("kappa", "slip ratio κ (-)", 1.0, 0), ("alpha", "slip angle α (deg)", 180 / np.pi, 1))
     fig, axes = plt.subplots(1, 2, figsize=(13, 5))
     for ax, (key, label, factor, col) in zip(axes, slips, strict=True):
         x = samples.op[key][pick] * factor
-        ax.scatter(x, ref[pick, col], s=4, color="0.5", label="reference", alpha=0.5)
+        ax.scatter(x, reference[pick, col], s=4, color="0.5", label="reference", alpha=0.5)
         for name in contract.MODELS:
             ax.scatter(x, predictions[name][pick, col], s=2, color=MODEL_STYLE[name][0], label=name, alpha=0.5)
         ax.set_xlabel(label)

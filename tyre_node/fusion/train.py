@@ -99,7 +99,6 @@ class TrainResult:
     world_size: int
     device: str
     samples: int
-    extra: dict[str, Any] = field(default_factory=dict)
     shrinkage: tuple[float | None, ...] = (None, None, None)  # `uncertainty.fit_shrinkage`, on the validation split
 
 
