@@ -23,6 +23,7 @@ import pytest
 from tyre_node.physics.mf import MagicFormula
 from tyre_node.physics.tir import read_tir
 from tyre_node.sim import MANEUVERS, PlantConfig, VehicleParams, describe_maneuvers, simulate
+from tyre_node.sim.maneuvers import RandomExcitation
 from tyre_node.sim.plant import DEFAULT_NOISE_STD, TyrePlant, default_tir_path
 from tyre_node.sim.vehicle import aero_drag, inclination_angles, wheel_loads
 
@@ -217,6 +218,17 @@ def test_sample_times_channels_and_finiteness_of_every_maneuver():
         assert np.all(np.isfinite(run.states)) and np.all(np.isfinite(run.reference)), name
     lines = describe_maneuvers()
     assert len(lines) == len(MANEUVERS) and all(line.split()[0] in MANEUVERS for line in lines)
+
+
+def test_random_driver_steers_at_a_hands_rate_and_still_catches_the_slide():
+    # seed 19 on dry reaches the spin guard; its on/off catch used to toggle the steering by up to
+    # 7.5 rad between integration steps (and a new segment jumped it by 2 rad)
+    run = simulate("random", duration=8.0, rate=100.0, seed=19, road_name="dry", internal_rate=500.0)
+    sideslip = np.abs(run.vehicle["sideslip"])
+    steer_rate = np.abs(np.diff(run.vehicle["steer_sw"])) * 100.0   # rad/s between samples
+    assert steer_rate.max() <= RandomExcitation.max_steer_rate + 1e-9
+    assert (sideslip > RandomExcitation.spin_guard).any()           # the catch is exercised ...
+    assert sideslip.max() < 0.3                                      # ... and still holds the slide
 
 
 def test_sine_with_dwell_follows_the_standard_profile():

@@ -286,12 +286,19 @@ class RandomExcitation(Maneuver):
     brake_share: float = 0.25       # probability a segment starts with a brake pulse
     throttle_share: float = 0.2     # probability a segment starts with a full-throttle burst
     spin_guard: float = 0.2         # rad body sideslip beyond which the driver catches the slide
+    # rad/s at the steering wheel, about 860 deg/s: a fast driver's hands (and a typical steering robot's
+    # limit). Why: the catch below is an on/off rule, and at the guard's edge it toggled the command
+    # between the random steer and the catch at every integration step (jumps of up to 7.5 rad, 129 of
+    # them in 8 s at seed 19 on dry): no driver does that, and the plant's force then follows slips that
+    # no 100 Hz sample can describe (the suite's dry-road Fy miss, docs/FUSION.md).
+    max_steer_rate: float = 15.0
 
     def reset(self, vehicle: VehicleParams, rng: np.random.Generator) -> None:
         super().reset(vehicle, rng)
         self.segment_end = 0.0
         self.noise = 0.0
         self.noise_rate = 0.0
+        self.steer_sw: float | None = None
 
     def _new_segment(self, t: float) -> None:
         g = self.rng
@@ -329,7 +336,14 @@ class RandomExcitation(Maneuver):
             drive, brake = self.pulse_torque * self.vehicle.max_drive_torque, 0.0
         elif obs.speed < self.min_speed:
             brake = 0.0
-        return DriverCommand(self.sw(delta), drive, brake)
+        return DriverCommand(self._rate_limited(self.sw(delta), dt), drive, brake)
+
+    def _rate_limited(self, target_sw: float, dt: float) -> float:
+        if self.steer_sw is None:
+            self.steer_sw = target_sw
+        step = self.max_steer_rate * dt
+        self.steer_sw += min(max(target_sw - self.steer_sw, -step), step)
+        return self.steer_sw
 
 
 MANEUVERS: dict[str, type[Maneuver]] = {
