@@ -14,7 +14,8 @@ pytest.importorskip("sensor_msgs.msg")
 from tyre_node.cli.main import main
 from tyre_node.cli.train import node_physics
 from tyre_node.fit.data import node_forces
-from tyre_node.fusion.dataset import fxfymz, load_bags
+from tyre_node.fusion.dataset import load_bags
+from tyre_node.fusion.features import fxfymz
 from tyre_node.fusion.simbags import write_sim_bag
 from tyre_node.physics.tir import read_tir
 from tyre_node.sim.plant import PlantConfig

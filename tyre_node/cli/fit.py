@@ -212,7 +212,7 @@ def _held_out(args: argparse.Namespace, model: Any, rules: Any, tyre: Any, writt
     import numpy as np
 
     from tyre_node.fit.data import FitDataError, fit_data, node_outputs
-    from tyre_node.fusion.dataset import fxfymz
+    from tyre_node.fusion.features import fxfymz
     from tyre_node.fusion.metrics import compare_models
 
     samples, _, _ = _load(list(args.val), "held-out", args, model, rules)
@@ -245,7 +245,7 @@ def _held_out(args: argparse.Namespace, model: Any, rules: Any, tyre: Any, writt
 
 def _rmse(base: Any, refit: Any, samples: Any, steady: Any) -> dict[str, dict[str, float]]:
     """Training RMSE per channel of base and refit, on the fitted rows and on all rows."""
-    from tyre_node.fusion.dataset import fxfymz
+    from tyre_node.fusion.features import fxfymz
     from tyre_node.fusion.metrics import model_metrics
 
     reference = fxfymz(samples.reference)

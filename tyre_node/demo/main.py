@@ -510,7 +510,7 @@ def stage_fit(d: Demo) -> None:
     made at), the held-out legs again, and the table: base MF of stage 6, base MF at the relaxed
     slips (the like-for-like baseline), the refit, and stage 6's fused."""
     from tyre_node.demo.report import Row, replay, rmse, rows_table, table
-    from tyre_node.fusion.dataset import fxfymz
+    from tyre_node.fusion.features import fxfymz
     s, stage6 = d.s, d.held_out
     fitted, max_samples = s.out / "fit" / "fitted.tir", QUICK_FIT_MAX_SAMPLES if s.quick else FIT_MAX_SAMPLES
     d.run_tool("fitter", [sys.executable, "-m", "tyre_node", "fit", *map(str, d.train_bags), "--val",

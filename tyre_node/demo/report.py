@@ -58,7 +58,7 @@ class OfflineResult:
 
 def offline_evaluation(bags: Sequence[Path], checkpoint: Path, profile: Path) -> OfflineResult:
     """Evaluate every model on `bags` with the trainer's replay and metrics (see the module docstring)."""
-    from tyre_node.fusion.dataset import fxfymz
+    from tyre_node.fusion.features import fxfymz
     from tyre_node.fusion.inference import load_fusion
     from tyre_node.fusion.metrics import as_json, compare_models, metrics_table
     from tyre_node.fusion.train import baseline_predictions

@@ -27,7 +27,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from tyre_node.contract import FORCE_CHANNELS
-from tyre_node.fusion.dataset import SampleSet, fxfymz
+from tyre_node.fusion.dataset import SampleSet
+from tyre_node.fusion.features import fxfymz
 from tyre_node.physics.mf import WHEEL_OUTPUTS, MagicFormula
 from tyre_node.physics.tir import TyreProperties
 from tyre_node.physics.wheel import WheelModel, replay

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from tyre_node.contract import FORCE_UNITS as UNITS
-from tyre_node.fusion.dataset import fxfymz
+from tyre_node.fusion.features import fxfymz
 from tyre_node.fusion.metrics import CHANNELS, compare_models
 from tyre_node.physics.mf import MagicFormula
 from tyre_node.tables import table

@@ -114,19 +114,17 @@ class SampleSet:
                          np.concatenate(stream_parts), streams, np.concatenate([s.bag for s in sets]))
 
 
-def fxfymz(wrench: np.ndarray) -> np.ndarray:
-    """(N, 6) wrench -> (N, 3) (Fx, Fy, Mz)."""
-    return np.asarray(wrench)[:, [0, 1, 5]]
-
-
 def bag_sha256(path: Path | str) -> dict[str, Any]:
     """sha256 of each .mcap file of a bag (file or folder) and one digest over all of them."""
     path = Path(path)
     files = sorted(path.glob("*.mcap")) if path.is_dir() else [path]
     per_file = {}
     for f in files:
+        h = hashlib.sha256()
         with open(f, "rb") as stream:
-            per_file[f.name] = hashlib.file_digest(stream, "sha256").hexdigest()
+            for block in iter(lambda: stream.read(1 << 20), b""):
+                h.update(block)
+        per_file[f.name] = h.hexdigest()
     combined = hashlib.sha256("".join(f"{n}:{d}\n" for n, d in per_file.items()).encode()).hexdigest()
     return {"path": str(path), "sha256": combined, "files": per_file}
 

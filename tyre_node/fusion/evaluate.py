@@ -52,8 +52,8 @@ import numpy as np
 from tyre_node.contract import FORCE_UNITS as UNITS
 from tyre_node.contract import WRENCH_CHANNELS
 from tyre_node.fusion.channels import blank_unmeasured, plan_channels
-from tyre_node.fusion.dataset import SampleSet, fxfymz, load_bag
-from tyre_node.fusion.features import OUTPUTS
+from tyre_node.fusion.dataset import SampleSet, load_bag
+from tyre_node.fusion.features import OUTPUTS, fxfymz
 from tyre_node.fusion.inference import friction_fallback
 from tyre_node.fusion.metrics import DISSERTATION_LABEL, channel_metrics
 from tyre_node.fusion.refit import DEFAULT_REFIT_KAPPA

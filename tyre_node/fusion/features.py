@@ -104,6 +104,16 @@ DEFAULT_MEMBERS = 4
 DEFAULT_ASYMMETRY_PRIOR = 0.1
 
 
+def fxfymz(forces: Any) -> np.ndarray:
+    """(…, 6) wrench or (…, 3) (Fx, Fy, Mz) -> (…, 3) (Fx, Fy, Mz), float."""
+    arr = np.asarray(forces, float)
+    if arr.shape[-1] == 6:
+        return arr[..., [0, 1, 5]]
+    if arr.shape[-1] == 3:
+        return arr
+    raise ValueError(f"model output must have 6 (wrench) or 3 (Fx, Fy, Mz) entries, got {arr.shape[-1]}")
+
+
 def force_scale(Fz: np.ndarray, road_friction: np.ndarray) -> np.ndarray:
     """S = max(mu_road * Fz, FORCE_SCALE_FLOOR) in N: the unit of every force feature and correction."""
     return np.maximum(np.asarray(road_friction, float) * np.asarray(Fz, float), FORCE_SCALE_FLOOR)

@@ -50,6 +50,7 @@ from tyre_node.fusion.features import (
     TyreConstants,
     build_features,
     force_scale,
+    fxfymz,
 )
 from tyre_node.fusion.uncertainty import LEARNED_COMPONENTS
 
@@ -62,16 +63,6 @@ GAIN_LIMIT = 0.5      # as network.GAIN_LIMIT
 BIAS_UNIT_PREACTIVATION = 40.0
 
 Sample = tuple[Any, Sequence[float], Sequence[float], float, float]
-
-
-def _fxfymz(forces: Sequence[float] | np.ndarray) -> np.ndarray:
-    """(…, 6) wrench or (…, 3) (Fx, Fy, Mz) -> (…, 3) (Fx, Fy, Mz)."""
-    arr = np.asarray(forces, float)
-    if arr.shape[-1] == 6:
-        return arr[..., [0, 1, 5]]
-    if arr.shape[-1] == 3:
-        return arr
-    raise ValueError(f"model output must have 6 (wrench) or 3 (Fx, Fy, Mz) entries, got {arr.shape[-1]}")
 
 
 class LearnedFusion:
@@ -177,10 +168,10 @@ class LearnedFusion:
         """(N, 3) the MF the residual sits on: the refit MF (`refit.refit_forces`), or the base MF's
         (Fx, Fy, Mz) `pacejka` when the checkpoint carries no refit."""
         if self._refit_mf is None:
-            return _fxfymz(pacejka).reshape(-1, 3)
+            return fxfymz(pacejka).reshape(-1, 3)
         from tyre_node.fusion.refit import refit_forces
 
-        n = len(_fxfymz(pacejka).reshape(-1, 3))
+        n = len(fxfymz(pacejka).reshape(-1, 3))
         full = {k: np.broadcast_to(np.asarray(op[k], float), (n,)) for k in ("Fz", "kappa", "alpha", "gamma", "phit",
                                                                             "Vx", "P", "road_friction")}
         return refit_forces(self._refit_mf, full, relaxed, self._transient)
@@ -201,7 +192,7 @@ class LearnedFusion:
                       relaxed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(fused (N, 3) Fx, Fy, Mz; std (N, 6) Fx, Fy, Fz, Mx, My, Mz) for N samples: `op` maps
         OPERATING_POINT names to (N,) arrays, `relaxed` is (N, 2) kappa', alpha'."""
-        base, bru = _fxfymz(pacejka).reshape(-1, 3), _fxfymz(brush).reshape(-1, 3)
+        base, bru = fxfymz(pacejka).reshape(-1, 3), fxfymz(brush).reshape(-1, 3)
         pac = self.mf_forces(op, base, relaxed)
         x = build_features(op, pac, bru, relaxed, self.constants)
         S = force_scale(op["Fz"], op["road_friction"]) * np.ones(len(pac))

@@ -17,7 +17,7 @@ import numpy as np
 
 from tyre_node import contract
 from tyre_node.fusion.channels import blank_unmeasured
-from tyre_node.fusion.dataset import fxfymz
+from tyre_node.fusion.features import fxfymz
 from tyre_node.fusion.metrics import CHANNELS, metrics_table
 
 MODEL_STYLE = {  # colour, line width, line style

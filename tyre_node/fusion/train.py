@@ -39,7 +39,7 @@ import torch
 from tqdm import tqdm
 
 from tyre_node.fusion.channels import ChannelPlan, blank_unmeasured, measured_mask, plan_channels
-from tyre_node.fusion.dataset import SampleSet, fxfymz
+from tyre_node.fusion.dataset import SampleSet
 from tyre_node.fusion.features import (
     DEFAULT_ASYMMETRY_PRIOR,
     DEFAULT_MEMBERS,
@@ -47,6 +47,7 @@ from tyre_node.fusion.features import (
     TyreConstants,
     build_features,
     force_scale,
+    fxfymz,
 )
 from tyre_node.fusion.network import DEFAULT_HIDDEN, FusionNet, guard_bounds
 from tyre_node.fusion.refit import DEFAULT_REFIT, DEFAULT_REFIT_KAPPA
