@@ -6,15 +6,15 @@ Statically, from every import statement of `tyre_node/` (module level and inside
 - `core` imports no rclpy, no ROS message package and no ROS adapter (`ros`, `cli`, `demo`);
 - `bag` imports no `ros` and no `core`; nothing below `cli` imports `cli`;
 - rclpy and the ROS message packages are imported only by the ROS adapter (`ros/`), the ROS
-  front ends (`cli/node`, `cli/sim`, the demo, `sim/publisher`) and the two paths that really
-  serialise messages (`bag/recorder.serialize_exact`, `fusion/simbags`);
+  front ends (`cli/node`, `cli/sim`, the demo, `sim/publisher`) and the one path that really
+  serialises message objects (`bag/recorder.serialize_exact`; `fusion/simbags` packs CDR with `cdr`);
 - the module-level imports form no cycle;
 - no module but `contract.py` spells a `wheels/` topic in a string;
 - the product never imports the test tooling (`tools/testing/`), and has no hidden entry point.
 
 Dynamically, in a fresh interpreter: the core's model builder (no torch either), `tyre train`, `tyre mf`,
-`tyre bag`, `tyre sim --list`, the simulator's offline path run for real and leave no rclpy and no ROS
-message package in `sys.modules`.
+`tyre bag`, `tyre sim --list`, the simulator's offline path and its bags (`write_sim_bag`) run for real
+and leave no rclpy and no ROS message package in `sys.modules`.
 """
 from __future__ import annotations
 
@@ -39,7 +39,6 @@ ROS_IMPORTERS = {
     "tyre_node.demo": "`tyre demo` drives the running node",
     "tyre_node.sim.publisher": "the simulator's ROS publisher",
     "tyre_node.bag.recorder": "serialize_exact: rclpy message objects -> CDR",
-    "tyre_node.fusion.simbags": "writes simulator bags of real JointState/WrenchStamped messages",
 }
 
 
@@ -260,6 +259,11 @@ from tyre_node.sim import simulate
 run = simulate("step_steer", duration=0.5, rate=100.0, seed=1)
 checks["sim offline"] = {"exit": 0 if run.channel("slip_angle").shape[0] > 10 else 1, "ros": ros_modules()}
 
+from tyre_node.fusion.simbags import write_sim_bag
+written = write_sim_bag(work / "simbags", "braking", duration=0.3, rate=100.0, internal_rate=500.0)
+checks["simulator bag (write_sim_bag)"] = {"exit": 0 if (written / "metadata.yaml").is_file() else 1,
+                                           "ros": ros_modules()}
+
 import importlib, importlib.util
 if importlib.util.find_spec("tyre_node.fit") is not None:  # `tyre fit` (issue 15), once it lands
     for name in ("tyre_node.fit", "tyre_node.cli.fit"):
@@ -272,7 +276,7 @@ print("CHECKS " + json.dumps(checks))
 def test_offline_commands_import_no_ros(tmp_path):
     from tyre_node.fusion.simbags import write_sim_bag
 
-    bag = write_sim_bag(tmp_path, "step_steer", duration=1.0, rate=100.0)  # here: it serialises
+    bag = write_sim_bag(tmp_path, "step_steer", duration=1.0, rate=100.0)
     tir = ROOT / "config" / "tyres" / "PacejkaBook_Defaults.tir"
     proc = subprocess.run([sys.executable, "-c", _OFFLINE, str(tmp_path), str(bag), str(tir)],
                           capture_output=True, text=True, timeout=120, cwd=tmp_path)

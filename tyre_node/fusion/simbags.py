@@ -6,7 +6,9 @@ offline (no DDS) and records, through the project's `Recorder`, per wheel
 (geometry_msgs/WrenchStamped), both stamped with the sim time (plus `start_ns`), the same
 stamp on the state and its reference, log time = stamp. It returns the recording folder.
 
-rclpy is needed to build and serialise the messages, so it is imported only when a bag is written.
+The messages are packed by `tyre_node.cdr`'s packers (the simulator publisher's, held equal to rclpy's
+serialization by test_node_cdr), so no rclpy is needed, and the padding bytes are zeros where rclpy's
+serializer leaves them undefined.
 """
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from tyre_node import contract
+from tyre_node.cdr import joint_state_packer, wrench_stamped_packer
 from tyre_node.contract import STATE_TYPE, WRENCH_TYPE
 from tyre_node.fusion.channels import WRENCH_CHANNELS
 
@@ -40,10 +43,6 @@ class SimBagSpec:
         return f"{self.maneuver}/{self.road or 'default road'}/seed {self.seed}"
 
 
-def _stamp(msg_stamp: Any, ns: int) -> None:
-    msg_stamp.sec, msg_stamp.nanosec = divmod(int(ns), 1_000_000_000)
-
-
 def write_sim_bag(directory: Path | str, maneuver: str, duration: float | None = None, seed: int = 0,
                   road: str | None = None, rate: float = 100.0, namespace: str = DEFAULT_NAMESPACE,
                   start_ns: int = DEFAULT_START_NS, plant: Any = None, compression: str = "zstd",
@@ -54,9 +53,6 @@ def write_sim_bag(directory: Path | str, maneuver: str, duration: float | None =
     `internal_rate` is the simulator's integration rate (Hz); tests use 500 Hz for speed.
     `unmodelled` maps reference channels (Fx ... Mz) to the value published instead of the plant's,
     e.g. {"Mz": 0.0} or {"Mz": nan}: a simulator or rig that does not model or measure them."""
-    from geometry_msgs.msg import WrenchStamped
-    from sensor_msgs.msg import JointState
-
     from tyre_node.bag.recorder import Recorder, RecorderConfig, unused_path
     from tyre_node.sim.integrator import simulate
 
@@ -75,26 +71,17 @@ def write_sim_bag(directory: Path | str, maneuver: str, duration: float | None =
         recorder.add_topic(topics[w][0], STATE_TYPE)
         recorder.add_topic(topics[w][1], WRENCH_TYPE)
     recorder.start()
-    channels = list(result.channels)
+    pack_state = [joint_state_packer(result.channels, contract.frame_id(w)) for w in result.wheels]
+    pack_reference = [wrench_stamped_packer(contract.frame_id(w)) for w in result.wheels]
     reference = np.array(result.reference, float)
     for name, value in (unmodelled or {}).items():
         reference[..., WRENCH_CHANNELS.index(name)] = value
     for k in range(n_samples):
         stamp = int(stamps[k])
+        sec, nanosec = divmod(stamp, 1_000_000_000)
         for i, w in enumerate(result.wheels):
-            state = JointState()
-            _stamp(state.header.stamp, stamp)
-            state.header.frame_id = contract.frame_id(w)
-            state.name = channels
-            state.position = [float(v) for v in result.states[k, i]]
-            ref = WrenchStamped()
-            _stamp(ref.header.stamp, stamp)
-            ref.header.frame_id = contract.frame_id(w)
-            fx, fy, fz, mx, my, mz = (float(v) for v in reference[k, i])
-            ref.wrench.force.x, ref.wrench.force.y, ref.wrench.force.z = fx, fy, fz
-            ref.wrench.torque.x, ref.wrench.torque.y, ref.wrench.torque.z = mx, my, mz
-            recorder.write(topics[w][0], state, stamp)
-            recorder.write(topics[w][1], ref, stamp)
+            recorder.write(topics[w][0], pack_state[i](sec, nanosec, result.states[k, i].tolist()), stamp)
+            recorder.write(topics[w][1], pack_reference[i](sec, nanosec, reference[k, i].tolist()), stamp)
     status = recorder.close()
     if status.state == "error" or status.dropped:
         raise RuntimeError(f"recording the simulator bag failed: state {status.state}, "
