@@ -52,7 +52,8 @@ from tyre_node.fusion.features import (
     force_scale,
     fxfymz,
 )
-from tyre_node.fusion.uncertainty import LEARNED_COMPONENTS
+from tyre_node.fusion.uncertainty import LEARNED_COMPONENTS, calibrated_std
+from tyre_node.physics.state import FIELD_CHANNELS
 
 __all__ = ["CheckpointError", "LearnedFusion", "load_fusion"]
 
@@ -147,10 +148,9 @@ class LearnedFusion:
         forces = self.member_forces(pacejka, S, correction)
         variance = forces.var(axis=1)
         mean = self.shrunk(pacejka, forces.mean(axis=1), variance)
-        std = np.empty((len(S), 6))
-        a, b = self.calibration[:, 0], self.calibration[:, 1]
-        std[:] = b
-        std[:, self._learned] = np.sqrt(a[self._learned] ** 2 * variance + b[self._learned] ** 2)
+        spread = np.zeros((len(S), 6))   # Fz, Mx, My (the MF's) have no spread: their std is the floor b
+        spread[:, self._learned] = variance
+        std = calibrated_std(spread, self.calibration)
         return np.where(self._measured, self._guard(mean, S), pacejka if fallback is None else fallback), std
 
     def shrunk(self, pacejka: np.ndarray, mean: np.ndarray, variance: np.ndarray) -> np.ndarray:
@@ -369,7 +369,7 @@ def _affine(w: np.ndarray, b: np.ndarray, bias_unit: bool) -> np.ndarray:
     return np.ascontiguousarray(affine)
 
 
-ROAD_FRICTION_CHANNEL = "road_friction"
+ROAD_FRICTION_CHANNEL = FIELD_CHANNELS["road_friction"]  # the state channel; without it, friction is unknown
 
 
 def friction_fallback(fused: Sequence[Any], pacejka: Sequence[Any], observed: Sequence[bool]) -> list[Any]:
