@@ -64,13 +64,11 @@ class Physics:
 @dataclass(frozen=True, slots=True)
 class ModelBundle:
     config: NodeConfig
-    version: int
     physics: Physics
     defaults: ChannelDefaults          # resolved: 0 speed / pressure replaced by the .tir's
     fuse: FuseFunction
-    checkpoint_sha256: str
     frame_ids: tuple[str, ...]
-    info: ModelInfo
+    info: ModelInfo                    # its version and checkpoint sha256 too
 
     def new_state(self) -> "wheel.WheelState":
         return wheel.WheelState()
@@ -264,6 +262,5 @@ def build_bundle(cfg: NodeConfig, profile_dirs: Sequence[Path], version: int,
                      use_mode=cfg.use_mode, fusion_method=cfg.fusion_method,
                      brush_mode=cfg.brush_mode, pacejka_transient=cfg.pacejka_transient,
                      checkpoint_sha256=ckpt, version=version)
-    return ModelBundle(config=cfg, version=version, physics=physics, defaults=defaults,
-                       fuse=fuse, checkpoint_sha256=ckpt,
+    return ModelBundle(config=cfg, physics=physics, defaults=defaults, fuse=fuse,
                        frame_ids=tuple(contract.frame_id(w, cfg.frame_prefix) for w in cfg.wheels), info=info)

@@ -425,7 +425,7 @@ class TyreNode(Node):
         try:
             cfg = config_from_values(values)
             with _serving_first():
-                bundle = build_bundle(cfg, self._profile_dirs, old.version + 1, previous=old)
+                bundle = build_bundle(cfg, self._profile_dirs, old.info.version + 1, previous=old)
         except (ConfigError, ModelBuildError) as exc:
             self.get_logger().warning(f"refused parameter change {names}: {exc}")
             return SetParametersResult(successful=False, reason=str(exc))
@@ -453,14 +453,14 @@ class TyreNode(Node):
 
     def _switch_to(self, accepted: _Accepted) -> None:
         old, bundle, cfg = accepted.old, accepted.bundle, accepted.bundle.config
-        model_changed = bundle.info != dataclasses.replace(old.info, version=bundle.version) \
+        model_changed = bundle.info != dataclasses.replace(old.info, version=bundle.info.version) \
             or bundle.physics is not old.physics or cfg.linear_w != old.config.linear_w \
             or (cfg.sigmoid_s, cfg.sigmoid_c) != (old.config.sigmoid_s, old.config.sigmoid_c)
         self._swap_in(accepted.recorder, bundle)
         if model_changed:
             names = ", ".join(accepted.names)
             self._switches += 1
-            self._last_switch = f"{time.strftime('%Y-%m-%dT%H:%M:%S')} v{bundle.version} {names}"
+            self._last_switch = f"{time.strftime('%Y-%m-%dT%H:%M:%S')} v{bundle.info.version} {names}"
             self.get_logger().info(
                 f"model switch #{self._switches} ({names}): tir {bundle.info.tir_name} "
                 f"({bundle.info.tir_sha256[:12]}), use_mode {cfg.use_mode}, brush {cfg.brush_mode}, "
@@ -476,7 +476,7 @@ class TyreNode(Node):
         current = self._recorder
         if current is not None and old is not None and old.config.record == cfg.record \
                 and old.physics is bundle.physics \
-                and old.checkpoint_sha256 == bundle.checkpoint_sha256:
+                and old.info.checkpoint_sha256 == bundle.info.checkpoint_sha256:
             return current
         return self._make_recorder(cfg, bundle)
 
@@ -530,7 +530,7 @@ class TyreNode(Node):
             "tir_path": str(bundle.physics.tir_path),
             "use_mode": str(bundle.config.use_mode), "fusion_method": bundle.config.fusion_method,
             "checkpoint": bundle.config.fusion_checkpoint,
-            "checkpoint_sha256": bundle.checkpoint_sha256,
+            "checkpoint_sha256": bundle.info.checkpoint_sha256,
         }
 
     # ------------------------------------------------------------------ teardown
