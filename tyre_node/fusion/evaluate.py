@@ -20,7 +20,7 @@ through the node's physics exactly as `tyre train` does):
   refit (refit alone passes, fused does not) and which the refit alone does not carry.
   The report lists where the fusion loses as well as where it wins, and where each model's error
   lives: in transient states (`transient_states`, the node's relaxation lag) or steady ones;
-- **unknown road friction** (issue 16 item 3, `SuiteSize.hidden_friction`): every bag is also recorded
+- **unknown road friction** (issue 16 item 3): every bag is also recorded
   without the road_friction channel (same run, same seed), and each fold is scored on the hidden copies
   of its test bags too: the network itself, and the fused force the node serves there (the MF,
   `inference.friction_fallback`). The goal there: fused <= MF on every channel. The folds train on the
@@ -73,13 +73,12 @@ class PlantCase:
     description: str
     tir: str | None = None                      # a file under config/tyres/, None: the node's tyre
     scaling: Mapping[str, float] | None = None  # None: the plant's default scaling
-    hide_road_friction: bool = False
 
     def config(self) -> Any:
         from tyre_node.resources import package_share
         from tyre_node.sim.plant import PlantConfig
 
-        kwargs: dict[str, Any] = {"hide_road_friction": self.hide_road_friction}
+        kwargs: dict[str, Any] = {}
         if self.scaling is not None:
             kwargs["scaling"] = dict(self.scaling)
         if self.tir is not None:
@@ -115,7 +114,6 @@ class SuiteSize:
     patience: int
     hidden: tuple[int, ...]
     plants: tuple[str, ...] = tuple(PLANTS)
-    hidden_friction: bool = True    # also score every fold on copies of its test bags without road_friction
     train_on_hidden: bool = False   # and train on the copies of half the training cells (module docstring)
     refit: str = "scaling"          # the MF refit under each fold's network (`refit.py`; "none": the base MF)
     refit_kappa: str = DEFAULT_REFIT_KAPPA  # the slip ratio that refit MF is evaluated at (`refit.REFIT_KAPPA_CHOICES`)
@@ -303,9 +301,9 @@ def simulate_bags(root: Path, plant: PlantCase, size: SuiteSize, seed: int,
     from tyre_node.fusion.simbags import write_sim_bag
 
     config = plant.config()
-    variants = [(False, config, root / plant.name)]
-    if size.hidden_friction:  # the same runs (same seeds) recorded without the road_friction channel
-        variants.append((True, replace(config, hide_road_friction=True), root / plant.name / "hidden_friction"))
+    # every run twice, with the same seed: as simulated, and without the road_friction channel
+    variants = [(False, config, root / plant.name),
+                (True, replace(config, hide_road_friction=True), root / plant.name / "hidden_friction")]
     bags = []
     k = 0
     cells = [(family, cell) for family, in_family in size.families.items() for cell in in_family]
@@ -463,9 +461,8 @@ def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[st
                     f"(refit {_fmt(fold.ratios[ch].get('refit_vs_best_single'))})" for ch in ("Fx", "Fy"))
                     + f", Mz fused/MF {_fmt(fold.ratios['Mz'].get('vs_pacejka'))}"
                     + "; ±2σ " + "/".join(f"{100 * c:.1f}" for c in fold.coverage.values()) + " %"
-                    + ("; without road_friction fused/MF " + ", ".join(
-                        f"{ch} {_fmt(runs['hidden'][-1].fold.ratios[ch].get('vs_pacejka'))}" for ch in OUTPUTS)
-                       if size.hidden_friction else ""))
+                    + "; without road_friction fused/MF " + ", ".join(
+                        f"{ch} {_fmt(runs['hidden'][-1].fold.ratios[ch].get('vs_pacejka'))}" for ch in OUTPUTS))
             folds += [x.fold for x in runs["observed"]]
             overall.append(_pooled(runs["observed"], bags, noise, name, kind, "observed"))
             if runs["hidden"]:

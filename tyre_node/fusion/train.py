@@ -386,8 +386,6 @@ class TrainJob:
     rules: Any  # fusion.dataset.StateRules: the node's state defaults and bad-input limits
     eval_bags: list[Path] = field(default_factory=list)
     config: TrainConfig = field(default_factory=TrainConfig)
-    val_fraction: float = 0.15
-    block_s: float = 1.0
     report: bool = True
     profile: str = ""
     unmeasured: tuple[str, ...] = ()  # reference channels declared unmeasured (`tyre train --unmeasured`)
@@ -479,8 +477,7 @@ def run_training(job: TrainJob) -> TrainOutcome:
         for line in plan.messages():
             print(f"tyre train: note: {line}", file=sys.stderr)
     config = replace(job.config, unmeasured=plan.unmeasured)
-    trained = train_samples(samples, job.model, constants, config, job.val_fraction, job.block_s,
-                            progress=show)
+    trained = train_samples(samples, job.model, constants, config, progress=show)
     result, fit_idx, val_idx = trained.result, trained.fit_idx, trained.val_idx
     if my_rank == 0 and trained.refit.note:
         print(f"tyre train: note: MF refit: {trained.refit.note}", file=sys.stderr)
