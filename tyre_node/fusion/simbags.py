@@ -125,13 +125,12 @@ DEFAULT_EVALUATION: tuple[SimBagSpec, ...] = (
 )
 
 
-def write_default_bags(directory: Path | str, progress: bool = True,
-                       internal_rate: float = 1000.0) -> tuple[list[Path], list[Path]]:
+def write_default_bags(directory: Path | str, progress: bool = True) -> tuple[list[Path], list[Path]]:
     """Write DEFAULT_TRAINING and DEFAULT_EVALUATION into directory/train and directory/eval."""
     from tqdm import tqdm
 
     def write(sub: str, specs: tuple[SimBagSpec, ...]) -> list[Path]:
         bar = tqdm(specs, desc=f"simulating {sub} bags", unit="bag", disable=not progress)
-        return write_sim_bags(Path(directory) / sub, bar, internal_rate=internal_rate)
+        return write_sim_bags(Path(directory) / sub, bar)
 
     return write("train", DEFAULT_TRAINING), write("eval", DEFAULT_EVALUATION)
