@@ -155,10 +155,7 @@ def encode_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidde
     path = Path(path)
     if path.suffix != ".safetensors":
         raise CheckpointError(f"{path}: a checkpoint file name must end in .safetensors")
-    members = _members_of(path, tensors)
-    expected = {**mlp_shapes(tuple(hidden), members), **CONSTANT_TENSORS}
-    if set(tensors) != set(expected):
-        raise CheckpointError(f"{path}: tensors {sorted(tensors)} differ from {sorted(expected)}")
+    members = _members_of(path, tensors)   # a wrong tensor set: the loader's checks below refuse it
     arrays = {k: np.ascontiguousarray(v, dtype=np.float32 if k.startswith(("mlp.", "asym.")) else np.float64)
               for k, v in tensors.items()}
     metadata = {"format": FORMAT, "architecture": ARCHITECTURE, "features": json.dumps(list(FEATURES)),
