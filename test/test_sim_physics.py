@@ -229,6 +229,19 @@ def test_random_driver_steers_at_a_hands_rate_and_still_catches_the_slide():
     assert steer_rate.max() <= RandomExcitation.max_steer_rate + 1e-9
     assert (sideslip > RandomExcitation.spin_guard).any()           # the catch is exercised ...
     assert sideslip.max() < 0.3                                      # ... and still holds the slide
+    # the brake pedal moves at a foot's rate too (the pulses were steps of up to 4.3 kN m per sample)
+    brake_rate = np.abs(np.diff(run.vehicle["brake_torque"])) * 100.0
+    assert 0 < brake_rate.max() <= VehicleParams().max_brake_torque / RandomExcitation.pedal_time + 1e-6
+
+
+def test_rev_limiter_fades_the_drive_instead_of_switching_it():
+    # full throttle on snow spins the driven wheels up to the rev limit; a cut there switched the
+    # drive between 0 and full at every other integration step (2.4 kN m between samples)
+    run = simulate("acceleration", duration=4.0, rate=100.0, seed=9, road_name="snow", internal_rate=500.0)
+    drive = run.vehicle["drive_torque"]
+    assert drive.max() > 0.7 * VehicleParams().max_drive_torque
+    assert np.abs(np.diff(drive)).max() < 0.5 * VehicleParams().max_drive_torque
+    assert run.channel("slip_ratio")[:, :2].max() > 0.5                # the wheels do spin, at the limit
 
 
 def test_sine_with_dwell_follows_the_standard_profile():

@@ -43,6 +43,7 @@ ALL_CHANNELS: tuple[str, ...] = tuple(FIELD_CHANNELS[f] for f in ("kappa", "alph
                                                                   "road_friction", "omega", "P"))
 VEHICLE_SIGNALS: tuple[str, ...] = ("u", "v", "r", "x", "y", "psi", "speed", "sideslip", "ax", "ay",
                                     "steer", "steer_sw", "drive_torque", "brake_torque")
+REV_LIMIT_FADE = 0.2  # share of the rev limit over which the drive fades out (`Simulator._actuators`)
 V_GUARD = 1.0  # m/s: |Vx| floor in the slip-ratio denominator (the MF low-speed boundary VXLOW is 1 m/s)
 
 
@@ -209,16 +210,21 @@ class Simulator:
     def _actuators(self, drive_cmd: float, brake_cmd: float) -> tuple[float, float]:
         """Saturate the driver's torques: powertrain torque, power and rev limits; brake limit.
 
-        The rev limiter cuts the drive when the driven wheels' circumferential speed passes
-        max(rev_limit_speed, rev_limit_ratio*V): wheel spin stays in the range a real engine
-        allows (slip about 2 at a 5 m/s launch, 0.5 at speed) instead of growing without bound.
+        The rev limiter fades the drive out as the driven wheels' circumferential speed nears
+        max(rev_limit_speed, rev_limit_ratio*V), to none at that limit: wheel spin stays in the
+        range a real engine allows (slip at most 2 at a 5 m/s launch, 0.5 at speed) instead of
+        growing without bound. It fades over the top REV_LIMIT_FADE of the limit rather than cutting:
+        a cut at the limit switched the drive on and off at every other integration step while a
+        wheel spun (a 3-step limit cycle of +-0.02 in slip at 10 m/s on wet), which the published
+        100 Hz samples alias. Over the fade the wheel-speed loop's gain per step,
+        dt T_max / (I * fade * limit / R), stays well below 1, so it settles without ringing.
         """
         p, w = self.p, self.state.omega
         w_driven = p.drive_front_share * (w[0] + w[1]) / 2 + (1 - p.drive_front_share) * (w[2] + w[3]) / 2
         re = sum(self.re) / 4
         drive = min(max(drive_cmd, 0.0), p.max_drive_torque, p.max_power / max(abs(w_driven), 1.0))
-        if abs(w_driven) * re > max(p.rev_limit_speed, p.rev_limit_ratio * self.state.speed):
-            drive = 0.0
+        limit = max(p.rev_limit_speed, p.rev_limit_ratio * self.state.speed)
+        drive *= min(max((limit - abs(w_driven) * re) / (REV_LIMIT_FADE * limit), 0.0), 1.0)
         return drive, min(max(brake_cmd, 0.0), p.max_brake_torque)
 
     def _state_matrix(self, kappa, alpha, fz, gamma, vx, mu, omega) -> np.ndarray:

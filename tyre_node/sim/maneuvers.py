@@ -292,13 +292,17 @@ class RandomExcitation(Maneuver):
     # them in 8 s at seed 19 on dry): no driver does that, and the plant's force then follows slips that
     # no 100 Hz sample can describe (the suite's dry-road Fy miss, docs/FUSION.md).
     max_steer_rate: float = 15.0
+    # s for a foot to apply or release the whole brake or throttle. Why: the pulses began and ended as
+    # steps, and the brake let go at once at min_speed, into the speed controller's drive: the wheel
+    # went from locked to driven in one 10 ms sample and rang at 5 m/s.
+    pedal_time: float = 0.15
 
     def reset(self, vehicle: VehicleParams, rng: np.random.Generator) -> None:
         super().reset(vehicle, rng)
         self.segment_end = 0.0
         self.noise = 0.0
         self.noise_rate = 0.0
-        self.steer_sw: float | None = None
+        self.held: dict[str, float] = {}   # the last steering and pedal commands (`_slew`)
 
     def _new_segment(self, t: float) -> None:
         g = self.rng
@@ -336,14 +340,20 @@ class RandomExcitation(Maneuver):
             drive, brake = self.pulse_torque * self.vehicle.max_drive_torque, 0.0
         elif obs.speed < self.min_speed:
             brake = 0.0
-        return DriverCommand(self._rate_limited(self.sw(delta), dt), drive, brake)
+        return DriverCommand(self._slew("steer", self.sw(delta), self.max_steer_rate, dt),
+                             self._pedal("drive", drive, self.vehicle.max_drive_torque, dt),
+                             self._pedal("brake", brake, self.vehicle.max_brake_torque, dt))
 
-    def _rate_limited(self, target_sw: float, dt: float) -> float:
-        if self.steer_sw is None:
-            self.steer_sw = target_sw
-        step = self.max_steer_rate * dt
-        self.steer_sw += min(max(target_sw - self.steer_sw, -step), step)
-        return self.steer_sw
+    def _pedal(self, name: str, torque: float, full: float, dt: float) -> float:
+        """A pedal's torque, at most `full`, moving from none to full in `pedal_time`."""
+        return self._slew(name, min(torque, full), full / self.pedal_time, dt)
+
+    def _slew(self, name: str, target: float, rate: float, dt: float) -> float:
+        """`target`, reached at most at `rate` per second from the last command (the first is taken as is)."""
+        held = self.held.get(name, target)
+        held += min(max(target - held, -rate * dt), rate * dt)
+        self.held[name] = held
+        return held
 
 
 MANEUVERS: dict[str, type[Maneuver]] = {
