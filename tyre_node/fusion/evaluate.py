@@ -174,7 +174,7 @@ class SuiteResult:
     hidden: list[FoldResult] = field(default_factory=list)   # the same folds on bags without road_friction
     command: str = ""
     seconds: float = 0.0
-    extra: dict[str, Any] = field(default_factory=dict)
+    train_on_hidden: bool = False   # the folds also trained on copies without road_friction
 
 
 # ----------------------------------------------------------------------------------------- metrics
@@ -470,7 +470,7 @@ def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[st
                 hidden += [_pooled(runs["hidden"], bags, noise, name, kind, "hidden")]
     bar.close()
     return SuiteResult(size.name, seed, folds, overall, noise_by_plant, hidden=hidden,
-                       seconds=time.perf_counter() - start, extra={"train_on_hidden": size.train_on_hidden})
+                       seconds=time.perf_counter() - start, train_on_hidden=size.train_on_hidden)
 
 
 def _fmt(x: float | None, digits: int = 3) -> str:
@@ -616,7 +616,7 @@ def write_report(result: SuiteResult, out_dir: Path) -> Path:
     if result.hidden:
         lines += ["", "## Unknown road friction (the test bags carry no road_friction)", "",
                   "Each fold's network (trained on its training cells with road_friction observed"
-                  + (", plus the copies without it of half of them" if result.extra.get("train_on_hidden") else "")
+                  + (", plus the copies without it of half of them" if result.train_on_hidden else "")
                   + ") is scored here on the held-out cells' copies without "
                   "road_friction (the node then uses `defaults.road_friction`, 1). *network* is the learned "
                   "correction itself; *fused* is what the node serves: the Magic Formula for such a state "
@@ -656,7 +656,7 @@ def _as_json(result: SuiteResult) -> dict[str, Any]:
     return {"size": result.size, "seed": result.seed, "command": result.command, "seconds": round(result.seconds, 1),
             "noise": result.noise, "folds": [fold(f) for f in result.folds],
             "overall": [fold(f) for f in result.overall], "hidden_friction": [fold(f) for f in result.hidden],
-            "verdicts": verdicts(result), **result.extra}
+            "verdicts": verdicts(result), "train_on_hidden": result.train_on_hidden}
 
 
 def _json_safe(tree: Any) -> Any:
