@@ -129,3 +129,12 @@ def test_iso_w_signs(node):
         assert left[1] < -100.0 and right[1] > 100.0, m
         assert left[5] > 0.0 and right[5] < 0.0, m
         assert all(math.isclose(v[2], 4000.0, rel_tol=0.05) for v in (drive, brake, left, right))
+
+
+def test_help_topic_table_names_every_output():
+    # `tyre node --help` is built from contract.TOPICS; force/fused_std was missing from it
+    from tyre_node import contract
+
+    table = contract.topic_table()
+    for output in contract.OUTPUTS:
+        assert output in table, output

@@ -136,6 +136,7 @@ TOPICS: tuple[tuple[str, str, str, str], ...] = (
     (state_topic("<w>"), STATE_TYPE, "in", "the state: name[i] a channel, position[i] its value"),
     (reference_topic("<w>"), WRENCH_TYPE, "in", "optional reference force; pairs by stamp (live RMSE)"),
     (force_topic("<w>", "|".join(MODELS)), WRENCH_TYPE, "out", "the models' forces, the state's stamp"),
+    (force_topic("<w>", FUSED_STD), WRENCH_TYPE, "out", "learned fusion only: one std per component of fused"),
     (DIAGNOSTICS_TOPIC, DIAGNOSTICS_TYPE, "out", "per wheel rate, drops, live RMSE; recorder"),
 )
 
