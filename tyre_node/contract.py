@@ -72,6 +72,7 @@ DIAGNOSTICS_TOPIC = "/diagnostics"
 PARAMETER_EVENTS_TOPIC = "/parameter_events"
 CLOCK_TOPIC = "/clock"
 DEFAULT_FRAME_PREFIX = "wheel_"  # the default of the node's `frame_prefix` parameter
+PROVENANCE_RECORD = "tyre_node"  # the MCAP metadata record that holds a recording's provenance
 
 
 def wheel_stream(wheel: str, namespace: str | None = None) -> str:
@@ -135,6 +136,7 @@ TOPICS: tuple[tuple[str, str, str, str], ...] = (
     (state_topic("<w>"), STATE_TYPE, "in", "the state: name[i] a channel, position[i] its value"),
     (reference_topic("<w>"), WRENCH_TYPE, "in", "optional reference force; pairs by stamp (live RMSE)"),
     (force_topic("<w>", "|".join(MODELS)), WRENCH_TYPE, "out", "the models' forces, the state's stamp"),
+    (force_topic("<w>", FUSED_STD), WRENCH_TYPE, "out", "learned fusion only: one std per component of fused"),
     (DIAGNOSTICS_TOPIC, DIAGNOSTICS_TYPE, "out", "per wheel rate, drops, live RMSE; recorder"),
 )
 

@@ -38,6 +38,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 import numpy as np
 
 from tyre_node import contract
+from tyre_node.bag.reader import BagReader, stamp_ns
 from tyre_node.cdr import decode_joint_state, decode_wrench_stamped
 from tyre_node.fusion.features import OPERATING_POINT
 from tyre_node.fusion.inference import ROAD_FRICTION_CHANNEL
@@ -113,11 +114,6 @@ class SampleSet:
                          np.concatenate(stream_parts), streams, np.concatenate([s.bag for s in sets]))
 
 
-def fxfymz(wrench: np.ndarray) -> np.ndarray:
-    """(N, 6) wrench -> (N, 3) (Fx, Fy, Mz)."""
-    return np.asarray(wrench)[:, [0, 1, 5]]
-
-
 def bag_sha256(path: Path | str) -> dict[str, Any]:
     """sha256 of each .mcap file of a bag (file or folder) and one digest over all of them."""
     path = Path(path)
@@ -152,7 +148,7 @@ def _state_fields(reader: Any, m: Any) -> tuple[int, Any, Any] | None:
     msg = reader.decode(m)
     if msg is None:
         return None
-    return _stamp_ns(msg.header), msg.name, msg.position
+    return stamp_ns(msg), msg.name, msg.position
 
 
 def _reference_fields(reader: Any, m: Any) -> tuple[int, tuple[float, ...]] | None:
@@ -166,19 +162,13 @@ def _reference_fields(reader: Any, m: Any) -> tuple[int, tuple[float, ...]] | No
     if msg is None:
         return None
     w = msg.wrench
-    return _stamp_ns(msg.header), (w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z)
-
-
-def _stamp_ns(header: Any) -> int:
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+    return stamp_ns(msg), (w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z)
 
 
 def _read_streams(path: Path, rules: StateRules, stats: ReplayStats) -> dict[str, _Stream]:
     """Every wheel's states and references, read in file order (`BagReader.messages(ordered=False)`,
     half the time of the time-ordered read) and then sorted by log time, stably: the same sequence as the
     time-ordered read, so the order of equal stamps and which duplicated reference wins are too."""
-    from tyre_node.bag.reader import BagReader
-
     reader = BagReader(path)
     streams: dict[str, _Stream] = {}
     parsed_topics = {t: contract.parse_topic(t) for t in reader.topics}

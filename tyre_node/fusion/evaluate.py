@@ -20,7 +20,7 @@ through the node's physics exactly as `tyre train` does):
   refit (refit alone passes, fused does not) and which the refit alone does not carry.
   The report lists where the fusion loses as well as where it wins, and where each model's error
   lives: in transient states (`transient_states`, the node's relaxation lag) or steady ones;
-- **unknown road friction** (issue 16 item 3, `SuiteSize.hidden_friction`): every bag is also recorded
+- **unknown road friction** (issue 16 item 3): every bag is also recorded
   without the road_friction channel (same run, same seed), and each fold is scored on the hidden copies
   of its test bags too: the network itself, and the fused force the node serves there (the MF,
   `inference.friction_fallback`). The goal there: fused <= MF on every channel. The folds train on the
@@ -52,8 +52,8 @@ import numpy as np
 from tyre_node.contract import FORCE_UNITS as UNITS
 from tyre_node.contract import WRENCH_CHANNELS
 from tyre_node.fusion.channels import blank_unmeasured, plan_channels
-from tyre_node.fusion.dataset import SampleSet, fxfymz, load_bag
-from tyre_node.fusion.features import OUTPUTS
+from tyre_node.fusion.dataset import SampleSet, load_bag
+from tyre_node.fusion.features import OUTPUTS, fxfymz
 from tyre_node.fusion.inference import friction_fallback
 from tyre_node.fusion.metrics import DISSERTATION_LABEL, channel_metrics
 from tyre_node.fusion.refit import DEFAULT_REFIT_KAPPA
@@ -73,13 +73,12 @@ class PlantCase:
     description: str
     tir: str | None = None                      # a file under config/tyres/, None: the node's tyre
     scaling: Mapping[str, float] | None = None  # None: the plant's default scaling
-    hide_road_friction: bool = False
 
     def config(self) -> Any:
         from tyre_node.resources import package_share
         from tyre_node.sim.plant import PlantConfig
 
-        kwargs: dict[str, Any] = {"hide_road_friction": self.hide_road_friction}
+        kwargs: dict[str, Any] = {}
         if self.scaling is not None:
             kwargs["scaling"] = dict(self.scaling)
         if self.tir is not None:
@@ -115,7 +114,6 @@ class SuiteSize:
     patience: int
     hidden: tuple[int, ...]
     plants: tuple[str, ...] = tuple(PLANTS)
-    hidden_friction: bool = True    # also score every fold on copies of its test bags without road_friction
     train_on_hidden: bool = False   # and train on the copies of half the training cells (module docstring)
     refit: str = "scaling"          # the MF refit under each fold's network (`refit.py`; "none": the base MF)
     refit_kappa: str = DEFAULT_REFIT_KAPPA  # the slip ratio that refit MF is evaluated at (`refit.REFIT_KAPPA_CHOICES`)
@@ -176,7 +174,7 @@ class SuiteResult:
     hidden: list[FoldResult] = field(default_factory=list)   # the same folds on bags without road_friction
     command: str = ""
     seconds: float = 0.0
-    extra: dict[str, Any] = field(default_factory=dict)
+    train_on_hidden: bool = False   # the folds also trained on copies without road_friction
 
 
 # ----------------------------------------------------------------------------------------- metrics
@@ -275,14 +273,12 @@ def fold_ratios(metrics: Mapping[str, Mapping[str, Mapping[str, Any]]],
             r["refit_vs_best_single"] = _ratio(refit["excess_rmse"], best_excess)
             r["refit_vs_pacejka"] = _ratio(refit["rmse"], metrics["pacejka"][ch]["rmse"])
             r["vs_refit"] = _ratio(fused["excess_rmse"], refit["excess_rmse"])
-        # unknown road friction (item 3): fused no worse than the MF, unless both sit at the noise floor
-        mf_floor = max(metrics["pacejka"][ch]["excess_rmse"], fused["excess_rmse"]) <= FLOOR_FACTOR * noise[ch]
-        r["passes_unknown_mu"] = bool(fused["rmse"] <= metrics["pacejka"][ch]["rmse"] or mf_floor)
-        if ch == "Mz":  # no worse than the MF, unless both sit at the noise floor (then the fold says nothing)
-            mf_excess = metrics["pacejka"][ch]["excess_rmse"]
-            at_floor = max(mf_excess, fused["excess_rmse"]) <= FLOOR_FACTOR * noise[ch]
-            r["counts"] = not at_floor
-            r["passes"] = bool(fused["rmse"] <= metrics["pacejka"][ch]["rmse"] or at_floor)
+        # fused no worse than the MF, unless both sit at the noise floor (then the fold says nothing): the goal
+        # for Mz, and for every channel under unknown road friction (item 3)
+        at_floor = max(metrics["pacejka"][ch]["excess_rmse"], fused["excess_rmse"]) <= FLOOR_FACTOR * noise[ch]
+        r["passes_unknown_mu"] = bool(fused["rmse"] <= metrics["pacejka"][ch]["rmse"] or at_floor)
+        if ch == "Mz":
+            r["counts"], r["passes"] = not at_floor, r["passes_unknown_mu"]
         else:
             r["passes"] = bool((not r["counts"] or r["vs_best_single"] <= GOAL_VS_BEST)
                                and r["vs_linear"] < 1.0 and r["vs_sigmoid"] < 1.0)
@@ -305,9 +301,9 @@ def simulate_bags(root: Path, plant: PlantCase, size: SuiteSize, seed: int,
     from tyre_node.fusion.simbags import write_sim_bag
 
     config = plant.config()
-    variants = [(False, config, root / plant.name)]
-    if size.hidden_friction:  # the same runs (same seeds) recorded without the road_friction channel
-        variants.append((True, replace(config, hide_road_friction=True), root / plant.name / "hidden_friction"))
+    # every run twice, with the same seed: as simulated, and without the road_friction channel
+    variants = [(False, config, root / plant.name),
+                (True, replace(config, hide_road_friction=True), root / plant.name / "hidden_friction")]
     bags = []
     k = 0
     cells = [(family, cell) for family, in_family in size.families.items() for cell in in_family]
@@ -330,13 +326,13 @@ def _noise(plant: PlantCase) -> dict[str, float]:
 
 
 def train_fold(samples: Sequence[SampleSet], train: np.ndarray, model: Any, constants: Any,
-               train_config: Any, unmeasured: Sequence[str] = ()) -> Any:
+               train_config: Any) -> Any:
     """A LearnedFusion (in memory, as `tyre train` would save it: MF refit, then the network,
     `train.train_samples`) trained on the bags in `train` (bool per bag)."""
     from tyre_node.fusion.train import train_samples
 
     data = SampleSet.concat([s for s, t in zip(samples, train, strict=True) if t])
-    plan = plan_channels(fxfymz(data.reference), unmeasured)
+    plan = plan_channels(fxfymz(data.reference))
     config = replace(train_config, unmeasured=plan.unmeasured)
     return train_samples(data, model, constants, config).fusion
 
@@ -347,8 +343,8 @@ class Scored:
     predictions: dict[str, np.ndarray]
     reference: np.ndarray
     bag: np.ndarray
+    transient: np.ndarray           # (N, 3) `transient_states` of the rows
     std: np.ndarray | None = None   # (N, 3) the fused sigma of Fx, Fy, Mz (observed friction only)
-    transient: np.ndarray | None = None   # (N, 3) `transient_states` of the rows
 
 
 def score_fold(fusion: Any, samples: Sequence[SampleSet], bags: Sequence[Bag], train: np.ndarray, test: np.ndarray,
@@ -375,7 +371,7 @@ def score_fold(fusion: Any, samples: Sequence[SampleSet], bags: Sequence[Bag], t
                       [n for n, t in zip(names, train, strict=True) if t], len(held), metrics,
                       fold_ratios(metrics, noise), friction=friction, coverage=inside,
                       regimes=error_by_regime(predictions, reference, transient))
-    return Scored(fold, predictions, reference, held.bag, std if friction == "observed" else None, transient)
+    return Scored(fold, predictions, reference, held.bag, transient, std if friction == "observed" else None)
 
 
 def coverage_of(fused: np.ndarray, std: np.ndarray, reference: np.ndarray) -> dict[str, float]:
@@ -396,9 +392,7 @@ def _pooled(scored: Sequence[Scored], bags: Sequence[Bag], noise: Mapping[str, f
     ref, bag = np.concatenate([x.reference for x in scored]), np.concatenate([x.bag for x in scored])
     predictions = {m: np.concatenate([x.predictions[m] for x in scored]) for m in scored[0].predictions}
     metrics = fold_metrics(predictions, ref, bag, noise)
-    regimes = {}
-    if all(x.transient is not None for x in scored):
-        regimes = error_by_regime(predictions, ref, np.concatenate([x.transient for x in scored]))
+    regimes = error_by_regime(predictions, ref, np.concatenate([x.transient for x in scored]))
     tested = [n for x in scored for n in x.fold.test_bags]
     inside = {}
     if all(x.std is not None for x in scored):
@@ -467,9 +461,8 @@ def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[st
                     f"(refit {_fmt(fold.ratios[ch].get('refit_vs_best_single'))})" for ch in ("Fx", "Fy"))
                     + f", Mz fused/MF {_fmt(fold.ratios['Mz'].get('vs_pacejka'))}"
                     + "; ±2σ " + "/".join(f"{100 * c:.1f}" for c in fold.coverage.values()) + " %"
-                    + ("; without road_friction fused/MF " + ", ".join(
-                        f"{ch} {_fmt(runs['hidden'][-1].fold.ratios[ch].get('vs_pacejka'))}" for ch in OUTPUTS)
-                       if size.hidden_friction else ""))
+                    + "; without road_friction fused/MF " + ", ".join(
+                        f"{ch} {_fmt(runs['hidden'][-1].fold.ratios[ch].get('vs_pacejka'))}" for ch in OUTPUTS))
             folds += [x.fold for x in runs["observed"]]
             overall.append(_pooled(runs["observed"], bags, noise, name, kind, "observed"))
             if runs["hidden"]:
@@ -477,7 +470,7 @@ def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[st
                 hidden += [_pooled(runs["hidden"], bags, noise, name, kind, "hidden")]
     bar.close()
     return SuiteResult(size.name, seed, folds, overall, noise_by_plant, hidden=hidden,
-                       seconds=time.perf_counter() - start, extra={"train_on_hidden": size.train_on_hidden})
+                       seconds=time.perf_counter() - start, train_on_hidden=size.train_on_hidden)
 
 
 def _fmt(x: float | None, digits: int = 3) -> str:
@@ -623,7 +616,7 @@ def write_report(result: SuiteResult, out_dir: Path) -> Path:
     if result.hidden:
         lines += ["", "## Unknown road friction (the test bags carry no road_friction)", "",
                   "Each fold's network (trained on its training cells with road_friction observed"
-                  + (", plus the copies without it of half of them" if result.extra.get("train_on_hidden") else "")
+                  + (", plus the copies without it of half of them" if result.train_on_hidden else "")
                   + ") is scored here on the held-out cells' copies without "
                   "road_friction (the node then uses `defaults.road_friction`, 1). *network* is the learned "
                   "correction itself; *fused* is what the node serves: the Magic Formula for such a state "
@@ -663,7 +656,7 @@ def _as_json(result: SuiteResult) -> dict[str, Any]:
     return {"size": result.size, "seed": result.seed, "command": result.command, "seconds": round(result.seconds, 1),
             "noise": result.noise, "folds": [fold(f) for f in result.folds],
             "overall": [fold(f) for f in result.overall], "hidden_friction": [fold(f) for f in result.hidden],
-            "verdicts": verdicts(result), **result.extra}
+            "verdicts": verdicts(result), "train_on_hidden": result.train_on_hidden}
 
 
 def _json_safe(tree: Any) -> Any:

@@ -39,7 +39,7 @@ import torch
 from tqdm import tqdm
 
 from tyre_node.fusion.channels import ChannelPlan, blank_unmeasured, measured_mask, plan_channels
-from tyre_node.fusion.dataset import SampleSet, fxfymz
+from tyre_node.fusion.dataset import SampleSet
 from tyre_node.fusion.features import (
     DEFAULT_ASYMMETRY_PRIOR,
     DEFAULT_MEMBERS,
@@ -47,6 +47,7 @@ from tyre_node.fusion.features import (
     TyreConstants,
     build_features,
     force_scale,
+    fxfymz,
 )
 from tyre_node.fusion.network import DEFAULT_HIDDEN, FusionNet, guard_bounds
 from tyre_node.fusion.refit import DEFAULT_REFIT, DEFAULT_REFIT_KAPPA
@@ -99,7 +100,6 @@ class TrainResult:
     world_size: int
     device: str
     samples: int
-    extra: dict[str, Any] = field(default_factory=dict)
     shrinkage: tuple[float | None, ...] = (None, None, None)  # `uncertainty.fit_shrinkage`, on the validation split
 
 
@@ -386,8 +386,6 @@ class TrainJob:
     rules: Any  # fusion.dataset.StateRules: the node's state defaults and bad-input limits
     eval_bags: list[Path] = field(default_factory=list)
     config: TrainConfig = field(default_factory=TrainConfig)
-    val_fraction: float = 0.15
-    block_s: float = 1.0
     report: bool = True
     profile: str = ""
     unmeasured: tuple[str, ...] = ()  # reference channels declared unmeasured (`tyre train --unmeasured`)
@@ -479,8 +477,7 @@ def run_training(job: TrainJob) -> TrainOutcome:
         for line in plan.messages():
             print(f"tyre train: note: {line}", file=sys.stderr)
     config = replace(job.config, unmeasured=plan.unmeasured)
-    trained = train_samples(samples, job.model, constants, config, job.val_fraction, job.block_s,
-                            progress=show)
+    trained = train_samples(samples, job.model, constants, config, progress=show)
     result, fit_idx, val_idx = trained.result, trained.fit_idx, trained.val_idx
     if my_rank == 0 and trained.refit.note:
         print(f"tyre train: note: MF refit: {trained.refit.note}", file=sys.stderr)

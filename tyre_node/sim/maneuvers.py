@@ -286,12 +286,23 @@ class RandomExcitation(Maneuver):
     brake_share: float = 0.25       # probability a segment starts with a brake pulse
     throttle_share: float = 0.2     # probability a segment starts with a full-throttle burst
     spin_guard: float = 0.2         # rad body sideslip beyond which the driver catches the slide
+    # rad/s at the steering wheel, about 860 deg/s: a fast driver's hands (and a typical steering robot's
+    # limit). Why: the catch below is an on/off rule, and at the guard's edge it toggled the command
+    # between the random steer and the catch at every integration step (jumps of up to 7.5 rad, 129 of
+    # them in 8 s at seed 19 on dry): no driver does that, and the plant's force then follows slips that
+    # no 100 Hz sample can describe (the suite's dry-road Fy miss, docs/FUSION.md).
+    max_steer_rate: float = 15.0
+    # s for a foot to apply or release the whole brake or throttle. Why: the pulses began and ended as
+    # steps, and the brake let go at once at min_speed, into the speed controller's drive: the wheel
+    # went from locked to driven in one 10 ms sample and rang at 5 m/s.
+    pedal_time: float = 0.15
 
     def reset(self, vehicle: VehicleParams, rng: np.random.Generator) -> None:
         super().reset(vehicle, rng)
         self.segment_end = 0.0
         self.noise = 0.0
         self.noise_rate = 0.0
+        self.held: dict[str, float] = {}   # the last steering and pedal commands (`_slew`)
 
     def _new_segment(self, t: float) -> None:
         g = self.rng
@@ -329,7 +340,20 @@ class RandomExcitation(Maneuver):
             drive, brake = self.pulse_torque * self.vehicle.max_drive_torque, 0.0
         elif obs.speed < self.min_speed:
             brake = 0.0
-        return DriverCommand(self.sw(delta), drive, brake)
+        return DriverCommand(self._slew("steer", self.sw(delta), self.max_steer_rate, dt),
+                             self._pedal("drive", drive, self.vehicle.max_drive_torque, dt),
+                             self._pedal("brake", brake, self.vehicle.max_brake_torque, dt))
+
+    def _pedal(self, name: str, torque: float, full: float, dt: float) -> float:
+        """A pedal's torque, at most `full`, moving from none to full in `pedal_time`."""
+        return self._slew(name, min(torque, full), full / self.pedal_time, dt)
+
+    def _slew(self, name: str, target: float, rate: float, dt: float) -> float:
+        """`target`, reached at most at `rate` per second from the last command (the first is taken as is)."""
+        held = self.held.get(name, target)
+        held += min(max(target - held, -rate * dt), rate * dt)
+        self.held[name] = held
+        return held
 
 
 MANEUVERS: dict[str, type[Maneuver]] = {
