@@ -153,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
     except FitDataError as err:
         raise UserError(str(err)) from None
     config = FitConfig(max_samples=args.max_samples, loss=args.loss, seed=args.seed, passes=args.passes,
-                       force=args.fit_all, bootstrap=args.bootstrap, progress=not args.quiet,
+                       fit_all=args.fit_all, bootstrap=args.bootstrap, progress=not args.quiet,
                        max_nfev=args.max_nfev)
     outcome = fit(data, model.mf, model, chosen, config)
     clock.lap("fit")

@@ -9,9 +9,9 @@ one MF pass per parameter, and the MF runs at about 1 M points/s, so 1 M rows x 
 iteration would not fit in the time budget (bench/bench_fit.py); the Fx and Fy stages ask the MF for
 those forces only (`solve(moments=False)`, half the cost of a pass with Mz). The reported RMSE always
 uses all rows. A stage's values the data do not excite or cannot pin down are held at base, one at a
-time after the hopeless ones, and the stage refitted (`uncertainty.to_freeze`), unless `force`. The
-whole sequence runs `passes` times; before each pass after the first the samples are replayed with
-the fitted tyre, so the relaxed slips follow its relaxation lengths. Deterministic for a seed
+time after the hopeless ones, and the stage refitted (`uncertainty.to_freeze`), unless `fit_all`
+(`tyre fit --fit-all`). The whole sequence runs `passes` times; before each pass after the first the
+samples are replayed with the fitted tyre, so the relaxed slips follow its relaxation lengths. Deterministic for a seed
 (subsample, bootstrap draws; least_squares itself is deterministic).
 """
 from __future__ import annotations
@@ -46,7 +46,7 @@ class FitConfig:
     loss: str = "soft_l1"
     seed: int = 0
     passes: int = 2
-    force: bool = False            # keep unexcited / unidentified values fitted
+    fit_all: bool = False          # keep unexcited / unidentified values fitted (`tyre fit --fit-all`)
     max_nfev: int = 200            # per least_squares call
     bootstrap: int = 0             # block-bootstrap resamples (0: Jacobian CI only)
     progress: bool = True
@@ -202,7 +202,7 @@ class _StageJob:
                         for i, p in enumerate(free)]
                 if not held_now:
                     break
-                if self.config.force:
+                if self.config.fit_all:
                     for f, status in zip(fits, classify(analysis, typical), strict=True):
                         f.status = "fitted" if status == "fitted" else f"forced ({status})"
                     break
