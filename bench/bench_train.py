@@ -79,16 +79,17 @@ def bench_training() -> None:
 
 def bench_fuse() -> None:
     """The node's per-message learned fusion (numpy, one wheel) with the shipped checkpoint."""
+    from tyre_node.core.profiles import node_physics
     from tyre_node.fusion.inference import load_fusion
-    from tyre_node.physics.wheel import WheelInput, WheelModel, WheelState, step
-    from tyre_node.resources import default_tir_path, package_share
+    from tyre_node.physics.wheel import WheelInput, WheelState, step
+    from tyre_node.resources import package_share
 
-    model = WheelModel.from_tir(default_tir_path())
+    model = node_physics(None)[0]  # the default profile's wheel model: the one the checkpoint was trained with
     fusion = load_fusion(package_share() / "config" / "fusion" / "default.safetensors", model)
     inp = WheelInput(Fz=4000.0, kappa=-0.03, alpha=0.04, gamma=0.0, Vx=20.0, P=2.2e5, phit=0.0, road_friction=0.8)
-    out = step(model, WheelState(), inp, 0)
+    out = step(model, WheelState(), inp, 0, fusion.fusion_model)
     calls = 5000
-    per_call = _median_time(lambda: [fusion.fuse(inp, out.pacejka, out.brush, out.kappa_relaxed, out.alpha_relaxed)
+    per_call = _median_time(lambda: [fusion.fuse(inp, out.pacejka, out.brush, *out.fusion_slips)
                                        for _ in range(calls)], repeats=5) / calls
     floor = _median_time(lambda: [np.tanh(np.zeros(4)) for _ in range(calls)], repeats=5) / calls
     print(f"learned fuse (one wheel, numpy): {per_call * 1e6:.1f} us per call (median of 5 x {calls}); "

@@ -60,15 +60,20 @@ def scalar_latency(model: WheelModel, calls: int = 20_000) -> dict[str, float]:
     samples = [WheelInput(Fz=f, kappa=k, alpha=a, Vx=16.7) for f, k, a in zip(fz, kappa, alpha, strict=True)]
     mf = model.mf
 
-    def run_step(n: int, wheel: WheelModel = model) -> None:
+    def run_step(n: int, wheel: WheelModel = model, fusion: WheelModel | None = None) -> None:
         state = WheelState()
         for j in range(n):
-            step(wheel, state, samples[j], 1_000_000 * j)
+            step(wheel, state, samples[j], 1_000_000 * j, fusion)
 
     nonlinear = replace(model, relaxation="nonlinear")
+    # a learned checkpoint with a relaxation scale: the node carries a second slip state for the fused path
+    nonlinear_scaled = replace(nonlinear, relaxation_scale=(2.5, 0.9))
 
     def run_step_nonlinear(n: int) -> None:
         run_step(n, nonlinear)
+
+    def run_step_nonlinear_scaled(n: int) -> None:
+        run_step(n, nonlinear, nonlinear_scaled)
 
     def run_mf(n: int) -> None:
         for j in range(n):
@@ -89,6 +94,7 @@ def scalar_latency(model: WheelModel, calls: int = 20_000) -> dict[str, float]:
     run_step_nonlinear(2000)
     return {"step, relaxation linear": _per_call_us(run_step, calls),
             "step, relaxation nonlinear": _per_call_us(run_step_nonlinear, calls),
+            "step, nonlinear + fused path's scaled state": _per_call_us(run_step_nonlinear_scaled, calls),
             "MF evaluate_point alone": _per_call_us(run_mf, calls),
             "brush_point alone": _per_call_us(run_brush, calls),
             "floor (python 9-arg call)": _per_call_us(run_floor, calls)}

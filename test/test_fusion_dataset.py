@@ -129,7 +129,7 @@ def test_replay_is_the_wheel_evaluator_on_every_state_in_stamp_order(bag, model)
 def test_defaults_fill_absent_channels(model):
     stamps_rows = [(T0 + i * DT, WheelInput(3000.0, 0.0, 0.02, 0.0, 15.0, 2.0e5, 0.0, 0.5 + 0.1 * i, None))
                    for i in (2, 0, 1)]
-    stamps, cols, out = replay_stream(model, stamps_rows)
+    stamps, cols, _, out = replay_stream(model, stamps_rows)
     assert list(stamps) == [T0, T0 + DT, T0 + 2 * DT]
     np.testing.assert_array_equal(cols["road_friction"], [0.5, 0.6, 0.7])
     assert np.isnan(cols["omega"]).all()

@@ -64,11 +64,15 @@ def _states(rng: np.random.Generator, n: int) -> list[dict[str, float]]:
     return states
 
 
-def _expected(states, stamps):
+def _node_model() -> wheel.WheelModel:
+    return wheel.WheelModel(MagicFormula(read_tir(TIR), use_mode=111), brush="derived",
+                            pacejka_transient=False, max_gap_s=0.1, relaxation="nonlinear")  # the default profile's
+
+
+def _expected(states, stamps, checkpoint=CHECKPOINT):
     """What the node must publish, from the physics layer and the inference module directly."""
-    model = wheel.WheelModel(MagicFormula(read_tir(TIR), use_mode=111), brush="derived",
-                             pacejka_transient=False, max_gap_s=0.1, relaxation="nonlinear")  # the default profile's
-    fusion = load_fusion(CHECKPOINT, model)
+    model = _node_model()
+    fusion = load_fusion(checkpoint, model)
     state, out = wheel.WheelState(), []
     for ch, stamp in zip(states, stamps, strict=True):
         inp = wheel.WheelInput(
@@ -76,8 +80,8 @@ def _expected(states, stamps):
             Vx=ch.get("longitudinal_speed", model.default_vx),
             P=ch.get("pressure", model.default_pressure), phit=0.0,
             road_friction=ch.get("road_friction", 1.0), omega=None)
-        r = wheel.step(model, state, inp, stamp)
-        (fused,), (std,) = fusion.predict_many([(inp, r.pacejka, r.brush, r.kappa_relaxed, r.alpha_relaxed)])
+        r = wheel.step(model, state, inp, stamp, fusion.fusion_model)  # its own slips, at its relaxation scale
+        (fused,), (std,) = fusion.predict_many([(inp, r.pacejka, r.brush, *r.fusion_slips)])
         fx, fy, mz = fused
         p = r.pacejka
         # a state without road_friction gets the Magic Formula (issue 16 item 3: unknown friction), and
@@ -89,7 +93,7 @@ def _expected(states, stamps):
     return out
 
 
-def _publish_and_check(proc, client, seed: int, base_ns: int) -> None:
+def _publish_and_check(proc, client, seed: int, base_ns: int, checkpoint=CHECKPOINT) -> None:
     client.clear()
     rng = np.random.default_rng(seed)
     sent = {w: (_states(rng, N_STATES), [base_ns + i * 10**12 + k * DT_NS for k in range(N_STATES)])
@@ -102,7 +106,7 @@ def _publish_and_check(proc, client, seed: int, base_ns: int) -> None:
                                   for w in WHEELS for m in MODELS), 30, proc, "all outputs")
     got = client.snapshot()
     for w in WHEELS:
-        everything = _expected(*sent[w])
+        everything = _expected(*sent[w], checkpoint)
         for m in MODELS:
             published = [k for k in range(N_STATES) if everything[k][m] is not None]
             expected = [everything[k] for k in published]
@@ -179,3 +183,29 @@ def test_bad_checkpoints_are_refused_with_the_reason(node):
     assert client.set_parameters({"fusion.method": "learned"})[0].successful
     _publish_and_check(proc, client, 4, 1_750_000_000_000_000_000)
     assert proc.alive()
+
+
+@pytest.mark.timeout(90)
+def test_a_checkpoint_with_a_relaxation_scale_is_served_on_its_own_slip_state(node):
+    """The fused force of a checkpoint whose `relaxation_scale` is not 1 comes from a second slip state the
+    node carries at that scale (what `tyre train` replayed its features with), and force/pacejka and
+    force/brush stay at the tyre's relaxation lengths: every output equals `_expected` exactly as above."""
+    from tyre_node.fusion.checkpoint import save_checkpoint
+
+    proc, client = node
+    shipped = load_checkpoint(CHECKPOINT)
+    scaled = MODEL_DIR[0] / "scaled.safetensors"
+    save_checkpoint(scaled, shipped.tensors, shipped.hidden, {"tyre": shipped.info["tyre"]}, shipped.unmeasured,
+                    shipped.refit, shipped.shrinkage, shipped.refit_kappa, shipped.relaxation, (2.5, 0.8))
+    assert load_fusion(scaled, _node_model()).fusion_model.relaxation_scale == (2.5, 0.8)
+    try:
+        assert client.set_parameters({"fusion.checkpoint": str(scaled)})[0].successful
+        _publish_and_check(proc, client, 5, 1_800_000_000_000_000_000, scaled)
+        # the scale matters for these states: the fused force differs from the shipped checkpoint's
+        rng = np.random.default_rng(5)
+        states, stamps = _states(rng, N_STATES), [1_800_000_000_000_000_000 + k * DT_NS for k in range(N_STATES)]
+        a, b = _expected(states, stamps, scaled), _expected(states, stamps)
+        assert max(abs(x["fused"][0] - y["fused"][0]) for x, y in zip(a, b, strict=True)) > 1.0
+        assert all(x["pacejka"] == y["pacejka"] and x["brush"] == y["brush"] for x, y in zip(a, b, strict=True))
+    finally:
+        assert client.set_parameters({"fusion.checkpoint": str(CHECKPOINT)})[0].successful

@@ -84,7 +84,7 @@ def learned_fused(model, fusion, ch, out):
     inp = wheel.WheelInput(Fz=ch["vertical_load"], kappa=ch["slip_ratio"], alpha=ch["slip_angle"],
                            gamma=0.0, Vx=model.default_vx, P=model.default_pressure, phit=0.0,
                            road_friction=1.0, omega=None)
-    fx, fy, mz = fusion.fuse(inp, out.pacejka, out.brush, out.kappa_relaxed, out.alpha_relaxed)
+    fx, fy, mz = fusion.fuse(inp, out.pacejka, out.brush, *out.fusion_slips)
     p = out.pacejka
     return np.array((fx, fy, p[2], p[3], p[4], mz))
 

@@ -35,7 +35,7 @@ examples:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from tyre_node.cli.train import add_refit_kappa_argument
+    from tyre_node.cli.train import add_slip_arguments
     from tyre_node.fusion.evaluate import PLANTS, SIZES
     from tyre_node.fusion.refit import DEFAULT_REFIT, REFIT_CHOICES
     from tyre_node.physics.wheel import RELAXATIONS
@@ -53,7 +53,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--refit", choices=REFIT_CHOICES, default=DEFAULT_REFIT,
                         help="the Magic Formula refit each fold's network sits on, fitted on the fold's training "
                              "bags (`tyre fit` presets; none: the base MF; default %(default)s)")
-    add_refit_kappa_argument(parser)
+    add_slip_arguments(parser)
     parser.add_argument("--relaxation", choices=RELAXATIONS, default=None,
                         help="the wheel evaluator's slip relaxation the bags are replayed with: linear (sigma0 = "
                              "K/C) or nonlinear (chord relaxation length, low-speed fade, inputs ramped between "
@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     from tyre_node.fusion.evaluate import SIZES, run_suite, verdicts, write_report
 
     size = replace(SIZES[args.size], train_on_hidden=args.train_on_hidden, refit=args.refit,
-                   refit_kappa=args.refit_kappa, relaxation=args.relaxation)
+                   refit_kappa=args.refit_kappa, relaxation=args.relaxation, relaxation_scale=args.relaxation_scale)
     out = args.output
     if out.exists() and not out.is_dir():
         raise UserError(f"{out} exists and is not a folder")
@@ -78,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
     hidden = " --train-on-hidden" if args.train_on_hidden else ""
     result.command = (f"tyre eval --size {args.size} -o {shlex.quote(str(out))} --seed {args.seed}{plants}{hidden}"
                       f" --refit {args.refit} --refit-kappa {args.refit_kappa}"
+                      f" --relaxation-scale {args.relaxation_scale}"
                       + (f" --relaxation {args.relaxation}" if args.relaxation else ""))
     report = write_report(result, out)
     v = verdicts(result)

@@ -235,6 +235,14 @@ def _held_out(args: argparse.Namespace, model: Any, rules: Any, tyre: Any, writt
             print(f"tyre fit: warning: --checkpoint {args.checkpoint.name} was trained on the base tyre "
                   f"{tyre.name}: it corrects the base MF, so 'refit MF + fusion' is not the fusion a refit "
                   "would get (train one with `tyre train --profile` naming the fitted file)", file=sys.stderr)
+        if fusion.fusion_model is not None:  # its fused path's slips: the written tyre's lengths at its scale
+            from dataclasses import replace
+
+            from tyre_node.fusion.dataset import relaxed_by
+            from tyre_node.physics.mf import MagicFormula
+
+            written_mf = MagicFormula(written, use_mode=model.use_mode)
+            relaxed = relaxed_by(samples, replace(fusion.fusion_model, mf=written_mf))
         predictions["refit MF + fusion"] = fusion.fuse_batch(samples.op, pacejka, brush, relaxed)
     # scored where the MF applies: the fit's --min-speed (the low-speed slip damping is no MF's)
     rows = np.abs(samples.op["Vx"]) >= args.min_speed

@@ -25,13 +25,19 @@ examples:
 """ % (contract.state_topic("<w>", "<ns>"), contract.reference_topic("<w>", "<ns>"))
 
 
-def add_refit_kappa_argument(parser: argparse.ArgumentParser) -> None:
-    """`--refit-kappa`, for `tyre train` and `tyre eval` alike."""
+def add_slip_arguments(parser: argparse.ArgumentParser) -> None:
+    """`--refit-kappa` and `--relaxation-scale`, for `tyre train` and `tyre eval` alike."""
     from tyre_node.fusion.refit import DEFAULT_REFIT_KAPPA, REFIT_KAPPA_CHOICES
+    from tyre_node.fusion.relaxation_scale import DEFAULT_SCALE, SCALE_CHOICES
 
     parser.add_argument("--refit-kappa", choices=REFIT_KAPPA_CHOICES, default=DEFAULT_REFIT_KAPPA,
                         help="the slip ratio the refit MF is evaluated at: the state's kinematic kappa or the "
                              "relaxed kappa' the wheel evaluator carries (fusion/refit.py; default %(default)s)")
+    parser.add_argument("--relaxation-scale", choices=SCALE_CHOICES, default=DEFAULT_SCALE,
+                        help="fit: one factor per direction on the relaxation lengths of the slips the fused force "
+                             "sees, chosen on the training bags by the refit MF (the node then carries a second slip "
+                             "state for it; force/pacejka and force/brush keep the tyre's lengths); none: the tyre's "
+                             "lengths (fusion/relaxation_scale.py; default %(default)s)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -70,7 +76,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(identifiability rules: names the data do not pin down stay at base), then train the "
                              "network on top of the refit MF; the checkpoint carries the fitted values "
                              "(none: the network sits on the base MF; default %(default)s)")
-    add_refit_kappa_argument(parser)
+    add_slip_arguments(parser)
     parser.add_argument("--sim-default", action="store_true",
                         help="first write the default checkpoint's simulator bags (see tyre_node/fusion/"
                              "simbags.py DEFAULT_TRAINING/DEFAULT_EVALUATION) into --sim-dir and train on them")
@@ -143,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
                          batch_size=args.batch_size, learning_rate=args.lr, hidden=_hidden(args.hidden),
                          members=args.members, asymmetry_prior=args.asymmetry_prior,
                          device=args.device, progress=not args.quiet, refit=args.refit,
-                         refit_kappa=args.refit_kappa)
+                         refit_kappa=args.refit_kappa, relaxation_scale=args.relaxation_scale)
     job = TrainJob(train_bags=train_bags, output=args.output, model=model, tyre=tyre, rules=rules,
                    eval_bags=val_bags, config=config, report=not args.no_report, profile=profile,
                    unmeasured=tuple(args.unmeasured))

@@ -69,14 +69,16 @@ class ModelBundle:
     fuse: FuseFunction
     frame_ids: tuple[str, ...]
     info: ModelInfo                    # its version and checkpoint sha256 too
+    # the learned fusion's own slip relaxation (its checkpoint's `relaxation_scale`); None: the wheel model's
+    fusion_model: "wheel.WheelModel | None" = None
 
     def new_state(self) -> "wheel.WheelState":
         return wheel.WheelState()
 
     def step(self, state: "wheel.WheelState", v: StateValues, stamp_ns: int) -> "wheel.WheelOutput":
-        """The Magic Formula and brush outputs for one state; advances the wheel's transient state.
-        `fuse` then gives the fused wrenches of a batch of these."""
-        return wheel.step(self.physics.wheel_model, state, v, stamp_ns)
+        """The Magic Formula and brush outputs for one state, and the slips the fusion sees; advances the
+        wheel's transient state. `fuse` then gives the fused wrenches of a batch of these."""
+        return wheel.step(self.physics.wheel_model, state, v, stamp_ns, self.fusion_model)
 
 
 def fusion_function(cfg: NodeConfig, learned: "LearnedFusion | None" = None) -> FuseFunction:
@@ -117,8 +119,7 @@ def _learned_function(learned: "LearnedFusion", publish_std: bool = True) -> Fus
 
     def fused(pairs: Sequence[tuple[StateValues, "wheel.WheelOutput"]]
               ) -> tuple[list[Six], list[list[float]] | None]:
-        three, std = predict_many([(v, out.pacejka, out.brush, out.kappa_relaxed, out.alpha_relaxed)
-                                   for v, out in pairs])
+        three, std = predict_many([(v, out.pacejka, out.brush, *out.fusion_slips) for v, out in pairs])
         return [(fx, fy, out.pacejka[2], out.pacejka[3], out.pacejka[4], mz)
                 for (fx, fy, mz), (_, out) in zip(three, pairs, strict=True)], (std if publish_std else None)
     return fused
@@ -263,4 +264,5 @@ def build_bundle(cfg: NodeConfig, profile_dirs: Sequence[Path], version: int,
                      brush_mode=cfg.brush_mode, pacejka_transient=cfg.pacejka_transient,
                      checkpoint_sha256=ckpt, version=version)
     return ModelBundle(config=cfg, physics=physics, defaults=defaults, fuse=fuse,
-                       frame_ids=tuple(contract.frame_id(w, cfg.frame_prefix) for w in cfg.wheels), info=info)
+                       frame_ids=tuple(contract.frame_id(w, cfg.frame_prefix) for w in cfg.wheels), info=info,
+                       fusion_model=learned.fusion_model if learned is not None else None)

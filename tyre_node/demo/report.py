@@ -58,13 +58,16 @@ class OfflineResult:
 
 def offline_evaluation(bags: Sequence[Path], checkpoint: Path, profile: Path) -> OfflineResult:
     """Evaluate every model on `bags` with the trainer's replay and metrics (see the module docstring)."""
+    from tyre_node.fusion.dataset import with_fusion_slips
     from tyre_node.fusion.features import fxfymz
     from tyre_node.fusion.inference import load_fusion
     from tyre_node.fusion.metrics import as_json, compare_models, metrics_table
     from tyre_node.fusion.train import baseline_predictions
 
     samples, stats, model = replay(bags, profile)
-    predictions = baseline_predictions(samples, load_fusion(checkpoint, model))
+    fusion = load_fusion(checkpoint, model)
+    samples = with_fusion_slips(samples, fusion.fusion_model)  # its fused path's slips, as the node carries them
+    predictions = baseline_predictions(samples, fusion)
     reference = fxfymz(samples.reference)
     metrics = compare_models(predictions, reference)   # the models of OFFLINE_MODELS, in that order
     wheel = np.array([name.rsplit("/", 1)[-1] for name in samples.streams])[samples.stream]

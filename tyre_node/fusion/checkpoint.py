@@ -16,7 +16,10 @@ per output a prior std or null, `uncertainty.fit_shrinkage`) and the slip ratio 
 (`refit_kappa`: "kinematic", the state's kappa, or "relaxed", the node's kappa'; absent = kinematic, what
 every checkpoint before it used, `refit.py`) and the wheel evaluator's slip relaxation the features were
 replayed with (`relaxation`: "linear" or "nonlinear", `physics.wheel.WheelModel.relaxation`; absent =
-linear; the node refuses to serve a checkpoint with another relaxation than its own). So the file's
+linear; the node refuses to serve a checkpoint with another relaxation than its own) and the factors on
+the relaxation lengths of the fused path's slips (`relaxation_scale`, [s_kappa, s_alpha], fitted by
+`tyre train`, `relaxation_scale.py`; absent = [1, 1]; the node carries a second slip state at that
+scale for the fused force, `physics.wheel`). So the file's
 sha256 (which bags record as
 provenance) pins the model completely.
 
@@ -58,6 +61,7 @@ MAX_HEADER_BYTES = 1024 * 1024
 MAX_HIDDEN_WIDTH = 4096
 MAX_HIDDEN_LAYERS = 8
 MAX_MEMBERS = 64
+RELAXATION_SCALE_RANGE = (1 / 16, 16.0)  # a relaxation length 16x off the tyre's is not a tyre's
 MAX_REFIT_NAMES = 256
 MAX_REFIT_MAGNITUDE = 1.0e9
 _REFIT_NAME = re.compile(r"[A-Z][A-Z0-9_]{0,39}")
@@ -89,6 +93,7 @@ class Checkpoint:
     shrinkage: tuple[float | None, ...] = (None, None, None)
     refit_kappa: str = "kinematic"  # the slip ratio the refit MF is evaluated at (`refit.REFIT_KAPPA_CHOICES`)
     relaxation: str = "linear"      # the slip relaxation the features were replayed with (`physics.wheel.RELAXATIONS`)
+    relaxation_scale: tuple[float, float] = (1.0, 1.0)  # on the fused path's relaxation lengths (module docstring)
 
 
 def sidecar_path(path: Path | str) -> Path:
@@ -124,12 +129,12 @@ def save_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidden:
                     info: Mapping[str, Any], unmeasured: tuple[str, ...] = (),
                     refit: Mapping[str, float] | None = None,
                     shrinkage: tuple[float | None, ...] | None = None, refit_kappa: str = "kinematic",
-                    relaxation: str = "linear") -> Checkpoint:
+                    relaxation: str = "linear", relaxation_scale: tuple[float, float] = (1.0, 1.0)) -> Checkpoint:
     """Validate, then write NAME.safetensors and NAME.json; returns the checkpoint as `load_checkpoint`
     sees it. Raises `CheckpointError`, and writes nothing, when the loader would refuse it."""
     path = Path(path)
     checkpoint, blob, sidecar = encode_checkpoint(path, tensors, hidden, info, unmeasured, refit, shrinkage,
-                                                  refit_kappa, relaxation)
+                                                  refit_kappa, relaxation, relaxation_scale)
     write_checkpoint(path, blob, sidecar)
     return checkpoint
 
@@ -147,7 +152,8 @@ def encode_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidde
                       info: Mapping[str, Any], unmeasured: tuple[str, ...] = (),
                       refit: Mapping[str, float] | None = None,
                       shrinkage: tuple[float | None, ...] | None = None,
-                      refit_kappa: str = "kinematic", relaxation: str = "linear") -> tuple[Checkpoint, bytes, bytes]:
+                      refit_kappa: str = "kinematic", relaxation: str = "linear",
+                      relaxation_scale: tuple[float, float] = (1.0, 1.0)) -> tuple[Checkpoint, bytes, bytes]:
     """(checkpoint as the loader sees it, safetensors bytes, sidecar JSON bytes), validated by the loader's
     own checks, nothing written. Raises `CheckpointError` with the reason the loader would give."""
     from safetensors.numpy import save
@@ -166,8 +172,11 @@ def encode_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidde
     try:
         metadata["mf_refit"] = json.dumps(refit, allow_nan=False)
         metadata["shrinkage"] = json.dumps(shrink, allow_nan=False)
+        scale = [float(v) for v in relaxation_scale]
+        metadata["relaxation_scale"] = json.dumps(scale, allow_nan=False)
     except ValueError:
-        raise CheckpointError(f"{path}: the refit MF or the shrinkage holds a non-finite value") from None
+        raise CheckpointError(f"{path}: the refit MF, the shrinkage or the relaxation scale holds a non-finite "
+                              "value") from None
     for key, value in (("refit_kappa", refit_kappa), ("relaxation", relaxation)):
         metadata[key] = _parse_choice(path, key, value)
     blob = canonical_header(save(arrays, metadata=metadata))
@@ -175,7 +184,7 @@ def encode_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidde
     sidecar = {"format": FORMAT, "weights_file": path.name, "weights_sha256": digest,
                "features": list(FEATURES), "outputs": list(OUTPUTS), "hidden": list(hidden),
                "members": members, "unmeasured": list(unmeasured), "mf_refit": refit, "shrinkage": shrink,
-               "refit_kappa": refit_kappa, "relaxation": relaxation, **info}
+               "refit_kappa": refit_kappa, "relaxation": relaxation, "relaxation_scale": scale, **info}
     try:
         text = (json.dumps(sidecar, indent=2, sort_keys=False, allow_nan=False) + "\n").encode()
     except ValueError as err:  # NaN or inf: Python's json would read it back, but it is not JSON
@@ -221,6 +230,7 @@ def _decode(path: Path, blob: bytes, sidecar: Callable[[str], dict[str, Any]]) -
     refit = _parse_refit(path, metadata.get("mf_refit"))
     shrinkage = _parse_shrinkage(path, metadata.get("shrinkage"))
     refit_kappa, relaxation = (_parse_choice(path, key, metadata.get(key)) for key in ("refit_kappa", "relaxation"))
+    relaxation_scale = _parse_relaxation_scale(path, metadata.get("relaxation_scale"))
     tensors = _load_tensors(path, blob)
     _check_tensors(path, tensors, hidden, members)
     digest = hashlib.sha256(blob).hexdigest()
@@ -235,8 +245,11 @@ def _decode(path: Path, blob: bytes, sidecar: Callable[[str], dict[str, Any]]) -
     for key, value in (("refit_kappa", refit_kappa), ("relaxation", relaxation)):
         if info.get(key, CHOICES[key][0]) != value:
             raise CheckpointError(f"{sidecar_path(path)}: its {key} differs from the weights' {value!r}")
+    if info.get("relaxation_scale", [1.0, 1.0]) != list(relaxation_scale):
+        raise CheckpointError(f"{sidecar_path(path)}: its relaxation_scale differs from the weights' "
+                              f"{list(relaxation_scale)}")
     return Checkpoint(path, {k: v.astype(np.float64) for k, v in tensors.items()}, hidden, digest, info, unmeasured,
-                      refit, shrinkage, refit_kappa, relaxation)
+                      refit, shrinkage, refit_kappa, relaxation, relaxation_scale)
 
 
 # header entries that name one of a few choices; the first is what a checkpoint without the entry means
@@ -250,6 +263,20 @@ def _parse_choice(path: Path, key: str, text: Any) -> str:
     if text not in CHOICES[key]:
         raise CheckpointError(f"{path}: invalid {key} (one of {list(CHOICES[key])})")
     return str(text)
+
+
+def _parse_relaxation_scale(path: Path, text: Any) -> tuple[float, float]:
+    """The header's `relaxation_scale`: [s_kappa, s_alpha] within RELAXATION_SCALE_RANGE; absent = [1, 1]."""
+    if text is None:
+        return (1.0, 1.0)
+    values = _json(text)
+    low, high = RELAXATION_SCALE_RANGE
+    if (not isinstance(values, list) or len(values) != 2
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                       and low <= v <= high for v in values)):
+        raise CheckpointError(f"{path}: invalid relaxation_scale (two factors [s_kappa, s_alpha] within "
+                              f"{low:g}-{high:g})")
+    return float(values[0]), float(values[1])
 
 
 def _parse_shrinkage(path: Path, text: Any) -> tuple[float | None, ...]:

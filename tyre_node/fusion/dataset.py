@@ -28,6 +28,7 @@ serve it.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import gc
 import hashlib
 from collections import Counter
@@ -89,6 +90,10 @@ class SampleSet:
     stream: np.ndarray             # (N,) index into `streams`
     streams: list[str]             # "<bag name>:<ns>/wheels/<w>"
     bag: np.ndarray                # (N,) index into the list of bags read
+    # per stream, the whole stream as it was replayed (stamps, replay inputs: states without a reference
+    # too), and each row's position in it: what `relaxed_by` replays the slips again from, as the node saw them
+    stream_inputs: list[tuple[np.ndarray, dict[str, Any]]]
+    position: np.ndarray           # (N,) index into the row's stream_inputs
 
     def __len__(self) -> int:
         return len(self.stamp_ns)
@@ -96,22 +101,49 @@ class SampleSet:
     def subset(self, index: np.ndarray) -> "SampleSet":
         return SampleSet({k: v[index] for k, v in self.op.items()}, self.pacejka[index], self.brush[index],
                          self.relaxed[index], self.reference[index], self.stamp_ns[index], self.stream[index],
-                         self.streams, self.bag[index])
+                         self.streams, self.bag[index], self.stream_inputs, self.position[index])
 
     @staticmethod
     def concat(sets: Sequence["SampleSet"]) -> "SampleSet":
         if not sets:
             raise ValueError("no samples to concatenate")
         streams: list[str] = []
+        stream_inputs: list[tuple[np.ndarray, dict[str, Any]]] = []
         stream_parts = []
         for s in sets:
             stream_parts.append(s.stream + len(streams))
             streams += s.streams
+            stream_inputs += s.stream_inputs
         return SampleSet({k: np.concatenate([s.op[k] for s in sets]) for k in OPERATING_POINT},
                          np.concatenate([s.pacejka for s in sets]), np.concatenate([s.brush for s in sets]),
                          np.concatenate([s.relaxed for s in sets]), np.concatenate([s.reference for s in sets]),
                          np.concatenate([s.stamp_ns for s in sets]),
-                         np.concatenate(stream_parts), streams, np.concatenate([s.bag for s in sets]))
+                         np.concatenate(stream_parts), streams, np.concatenate([s.bag for s in sets]),
+                         stream_inputs, np.concatenate([s.position for s in sets]))
+
+
+def relaxed_by(samples: SampleSet, model: Any) -> np.ndarray:
+    """(N, 2) the rows' relaxed slips (kappa', alpha') replayed again by `model` (e.g. at another
+    relaxation scale) over their whole streams, states without a reference included: the slips the
+    node carries with that model."""
+    from tyre_node.physics.wheel import replay
+
+    relaxed = np.empty((len(samples), 2))
+    for s in np.unique(samples.stream):
+        rows = np.flatnonzero(samples.stream == s)
+        stamps, inputs = samples.stream_inputs[s]
+        out = replay(model, inputs, stamps)
+        at = samples.position[rows]
+        relaxed[rows, 0], relaxed[rows, 1] = out.kappa_relaxed[at], out.alpha_relaxed[at]
+    return relaxed
+
+
+def with_fusion_slips(samples: SampleSet, fusion_model: Any) -> SampleSet:
+    """`samples` with the relaxed slips the fused path sees: replayed by `fusion_model` (a learned
+    fusion's `fusion_model`, its checkpoint's relaxation scale); unchanged for None (the node's own)."""
+    if fusion_model is None:
+        return samples
+    return dataclasses.replace(samples, relaxed=relaxed_by(samples, fusion_model))
 
 
 def bag_sha256(path: Path | str) -> dict[str, Any]:
@@ -222,10 +254,11 @@ _N_RESOLVED = WheelInput._fields.index("omega")
 assert _N_RESOLVED == len(WheelInput._fields) - 1  # noqa: S101 — an import-time invariant
 
 
-def replay_stream(model: Any, states: list[tuple[int, WheelInput]]) -> tuple[np.ndarray, dict, Any]:
+def replay_stream(model: Any, states: list[tuple[int, WheelInput]]) -> tuple[np.ndarray, dict, dict, Any]:
     """Replay one wheel's states (any order) through the physics in stamp order.
 
-    Returns (stamps sorted, operating-point arrays, replay output with .pacejka/.brush (N, 6))."""
+    Returns (stamps sorted, operating-point arrays, the replay's inputs, replay output with .pacejka/.brush
+    (N, 6))."""
     from tyre_node.physics.wheel import replay
 
     order = sorted(range(len(states)), key=lambda i: states[i][0])
@@ -240,7 +273,7 @@ def replay_stream(model: Any, states: list[tuple[int, WheelInput]]) -> tuple[np.
     inputs = dict(cols)
     if any(w is None for w in omega):
         inputs["omega"] = None  # not every state carries it: the physics derives omega from kappa
-    return stamps, cols, replay(model, inputs, stamps)
+    return stamps, cols, inputs, replay(model, inputs, stamps)
 
 
 @contextlib.contextmanager
@@ -276,7 +309,7 @@ def _load_bag(path: Path, model: Any, rules: StateRules, bag_index: int,
             stats.orphan_references += len(references)
             continue
         stats.streams += 1
-        stamps, cols, out = replay_stream(model, [(stamp, values) for _, stamp, values in
+        stamps, cols, inputs, out = replay_stream(model, [(stamp, values) for _, stamp, values in
                                                   _in_log_order(stream.states)])
         unique = np.ones(len(stamps), bool)
         unique[1:] = stamps[1:] != stamps[:-1]
@@ -298,7 +331,7 @@ def _load_bag(path: Path, model: Any, rules: StateRules, bag_index: int,
                                np.asarray(out.pacejka, float)[idx], np.asarray(out.brush, float)[idx],
                                np.stack([out.kappa_relaxed, out.alpha_relaxed], axis=1)[idx], ref,
                                stamps[idx], np.zeros(len(idx), np.int64), [f"{path.name}:{name}"],
-                               np.full(len(idx), bag_index, np.int64)))
+                               np.full(len(idx), bag_index, np.int64), [(stamps, inputs)], idx))
     return (SampleSet.concat(parts) if parts else None), stats
 
 

@@ -52,11 +52,12 @@ import numpy as np
 from tyre_node.contract import FORCE_UNITS as UNITS
 from tyre_node.contract import WRENCH_CHANNELS
 from tyre_node.fusion.channels import blank_unmeasured, plan_channels
-from tyre_node.fusion.dataset import SampleSet, load_bag
+from tyre_node.fusion.dataset import SampleSet, load_bag, with_fusion_slips
 from tyre_node.fusion.features import OUTPUTS, fxfymz
 from tyre_node.fusion.inference import friction_fallback
 from tyre_node.fusion.metrics import DISSERTATION_LABEL, channel_metrics
 from tyre_node.fusion.refit import DEFAULT_REFIT_KAPPA
+from tyre_node.fusion.relaxation_scale import DEFAULT_SCALE
 
 MODELS: tuple[str, ...] = ("pacejka", "brush", "linear", "sigmoid", "refit", "fused")
 # the goal's "best single" candidates; "refit" (the fold's refit MF alone, what the fused force sits on) is
@@ -118,6 +119,7 @@ class SuiteSize:
     refit: str = "scaling"          # the MF refit under each fold's network (`refit.py`; "none": the base MF)
     refit_kappa: str = DEFAULT_REFIT_KAPPA  # the slip ratio that refit MF is evaluated at (`refit.REFIT_KAPPA_CHOICES`)
     relaxation: str | None = None   # the slip relaxation of the replay (`wheel.RELAXATIONS`); None: the profile's
+    relaxation_scale: str = DEFAULT_SCALE   # fit the fused path's relaxation lengths per fold, or "none"
 
 
 _FAMILIES_FULL: dict[str, tuple[Cell, ...]] = {
@@ -162,6 +164,7 @@ class FoldResult:
     friction: str = "observed"     # "hidden": the test bags carry no road_friction (the node's default is used)
     coverage: dict[str, float] = field(default_factory=dict)  # per learned channel: share within +-2 sigma
     regimes: dict[str, dict[str, dict[str, float | None]]] = field(default_factory=dict)  # `error_by_regime`
+    relaxation_scale: tuple[float, float] = (1.0, 1.0)  # the fused path's, fitted on the training bags
 
 
 @dataclass
@@ -352,7 +355,8 @@ def score_fold(fusion: Any, samples: Sequence[SampleSet], bags: Sequence[Bag], t
     """Every model on the bags in `test` (bool per bag): predictions, metrics and ratios."""
     from tyre_node.fusion.train import baseline_predictions
 
-    held = SampleSet.concat([s for s, t in zip(samples, test, strict=True) if t])
+    node_slips = SampleSet.concat([s for s, t in zip(samples, test, strict=True) if t])
+    held = with_fusion_slips(node_slips, fusion.fusion_model)  # the slips its fused path sees
     predictions = baseline_predictions(held, fusion)
     predictions["refit"] = fusion.mf_forces(held.op, held.pacejka, held.relaxed)
     if friction == "hidden":  # what the node serves for a state without road_friction
@@ -366,11 +370,12 @@ def score_fold(fusion: Any, samples: Sequence[SampleSet], bags: Sequence[Bag], t
     if friction == "observed":
         std = fusion.predict_batch(held.op, held.pacejka, held.brush, held.relaxed)[1][:, [0, 1, 5]]
         inside = coverage_of(predictions["fused"], std, reference)
-    transient = transient_states(held.op, held.relaxed)
+    transient = transient_states(held.op, node_slips.relaxed)
     fold = FoldResult(plant, kind, left_out, [n for n, t in zip(names, test, strict=True) if t],
                       [n for n, t in zip(names, train, strict=True) if t], len(held), metrics,
                       fold_ratios(metrics, noise), friction=friction, coverage=inside,
-                      regimes=error_by_regime(predictions, reference, transient))
+                      regimes=error_by_regime(predictions, reference, transient),
+                      relaxation_scale=fusion.relaxation_scale)
     return Scored(fold, predictions, reference, held.bag, transient, std if friction == "observed" else None)
 
 
@@ -417,7 +422,8 @@ def run_suite(out_dir: Path, size: SuiteSize, seed: int = 0, plants: Sequence[st
         model = replace(model, relaxation=size.relaxation)
     constants = TyreConstants.from_tir(tyre)
     train_config = TrainConfig(seed=seed, max_epochs=size.epochs, patience=size.patience, hidden=size.hidden,
-                               progress=False, refit=size.refit, refit_kappa=size.refit_kappa)
+                               progress=False, refit=size.refit, refit_kappa=size.refit_kappa,
+                               relaxation_scale=size.relaxation_scale)
     chosen = list(plants or size.plants)
     folds: list[FoldResult] = []
     overall: list[FoldResult] = []
@@ -641,6 +647,7 @@ def write_report(result: SuiteResult, out_dir: Path) -> Path:
     lines += ["", "## Folds", ""]
     for f in result.folds:
         lines.append(f"- {f.plant} / {f.kind} {f.left_out}: {f.samples} held-out samples, {f.seconds:.0f} s; "
+                     f"relaxation scale {f.relaxation_scale[0]:.2f} / {f.relaxation_scale[1]:.2f}; "
                      f"held out {', '.join(f.test_bags)}")
     report = out_dir / "eval.md"
     report.write_text("\n".join(lines) + "\n", encoding="utf-8")
@@ -652,6 +659,7 @@ def _as_json(result: SuiteResult) -> dict[str, Any]:
         return {"plant": f.plant, "kind": f.kind, "left_out": f.left_out, "test_bags": f.test_bags,
                 "train_bags": f.train_bags, "samples": f.samples, "seconds": round(f.seconds, 2),
                 "friction": f.friction, "coverage_2sigma": f.coverage, "regimes": _json_safe(f.regimes),
+                "relaxation_scale": list(f.relaxation_scale),
                 "metrics": f.metrics, "ratios": _json_safe(f.ratios)}
     return {"size": result.size, "seed": result.seed, "command": result.command, "seconds": round(result.seconds, 1),
             "noise": result.noise, "folds": [fold(f) for f in result.folds],

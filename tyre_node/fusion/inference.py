@@ -1,8 +1,8 @@
 """Serving a fusion checkpoint without torch: the numpy forward pass the node calls per message.
 
     fusion = load_fusion("config/fusion/default.safetensors")   # CheckpointError if unusable
-    out = tyre_node.physics.wheel.step(model, state, inp, stamp_ns)
-    Fx, Fy, Mz = fusion.fuse(inp, out.pacejka, out.brush, out.kappa_relaxed, out.alpha_relaxed)  # one sample
+    out = tyre_node.physics.wheel.step(model, state, inp, stamp_ns, fusion.fusion_model)
+    Fx, Fy, Mz = fusion.fuse(inp, out.pacejka, out.brush, *out.fusion_slips)  # one sample
     fused, std = fusion.predict_many([(inp, out.pacejka, out.brush, kr, ar), ...])  # one pass (the node)
     fused = fusion.fuse_batch(op, pacejka, brush, relaxed)       # (N, 3), the trainer / tests
     fused, std = fusion.predict_batch(op, pacejka, brush, relaxed)  # and the (N, 6) standard deviation
@@ -11,7 +11,9 @@
 `tyre_node.physics.wheel.WheelInput` with Vx and P resolved to floats, as the node's parsed
 states are). `pacejka` and `brush` are the models' outputs,
 either (Fx, Fy, Fz, Mx, My, Mz) or (Fx, Fy, Mz); kappa_relaxed / alpha_relaxed are the transient
-slip state the wheel evaluator carried to this sample (`WheelOutput.kappa_relaxed`, ...).
+slip state the wheel evaluator carried to this sample for the fused path (`WheelOutput.fusion_slips`:
+at the checkpoint's `relaxation_scale`, through `fusion_model`; the node's own relaxed slips when
+the scale is 1). `relaxed` in the batch calls is the same, replayed (`dataset.relaxed_by`).
 The fused force is exactly `network.FusionNet.forward` in float64 (same features, ensemble,
 mirror average, asymmetric head, guard); a test holds it equal to the torch forward. The standard
 deviation, one per wrench component (Fx, Fy, Fz, Mx, My, Mz), is `uncertainty.calibrated_std` of
@@ -32,6 +34,7 @@ MF's, exactly, unclamped.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -113,6 +116,13 @@ class LearnedFusion:
         if node_relaxation is not None and node_relaxation != self.relaxation:
             raise CheckpointError(f"{checkpoint.path}: trained on the slips of the {self.relaxation} relaxation, the "
                                   f"wheel model's is {node_relaxation} (set transient.relaxation: {self.relaxation})")
+        self.relaxation_scale: tuple[float, float] = checkpoint.relaxation_scale
+        self.fusion_model: Any = None  # the wheel model the fused path's slips relax by; None: the node's own
+        if self.relaxation_scale != (1.0, 1.0):
+            if model is None:
+                raise CheckpointError(f"{checkpoint.path}: it carries a relaxation scale "
+                                      f"{list(self.relaxation_scale)}; load it with the node's wheel model")
+            self.fusion_model = dataclasses.replace(model, relaxation_scale=self.relaxation_scale)
         self._transient = False
         if self.refit:
             if model is None:

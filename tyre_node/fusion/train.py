@@ -51,6 +51,7 @@ from tyre_node.fusion.features import (
 )
 from tyre_node.fusion.network import DEFAULT_HIDDEN, FusionNet, guard_bounds
 from tyre_node.fusion.refit import DEFAULT_REFIT, DEFAULT_REFIT_KAPPA
+from tyre_node.fusion.relaxation_scale import DEFAULT_SCALE, UNIT
 
 
 @dataclass
@@ -71,6 +72,7 @@ class TrainConfig:
     unmeasured: tuple[str, ...] = ()  # outputs without a reference (`channels.py`): no loss, MF fallback
     refit: str = DEFAULT_REFIT        # the MF refit under the network (`refit.py`): a `tyre fit` preset or "none"
     refit_kappa: str = DEFAULT_REFIT_KAPPA  # the slip ratio the refit MF is evaluated at (`refit.py`)
+    relaxation_scale: str = DEFAULT_SCALE   # "fit" the fused path's relaxation lengths or "none" (relaxation_scale.py)
 
 
 @dataclass
@@ -243,15 +245,17 @@ def fit(train: Arrays, val: Arrays, constants: TyreConstants, config: TrainConfi
 
 def _served(tensors: dict[str, np.ndarray], hidden: tuple[int, ...], unmeasured: tuple[str, ...],
             shrinkage: tuple[float | None, ...], refit: dict[str, float] | None = None, model: Any = None,
-            refit_kappa: str = "kinematic") -> Any:
+            refit_kappa: str = "kinematic", relaxation_scale: tuple[float, float] = UNIT) -> Any:
     """The served (numpy, float64) fusion of checkpoint tensors held in memory, not written: the refit MF
-    at `refit_kappa`, the features of `model`'s relaxation (as the checkpoint will record them)."""
+    at `refit_kappa`, the features of `model`'s relaxation at `relaxation_scale` (as the checkpoint will
+    record them)."""
     from tyre_node.fusion.checkpoint import Checkpoint
     from tyre_node.fusion.inference import LearnedFusion
 
     return LearnedFusion(Checkpoint(Path("draft.safetensors"), {k: np.asarray(v, float) for k, v in tensors.items()},
                                     hidden, "", unmeasured=unmeasured, refit=refit or {}, shrinkage=shrinkage,
-                                    refit_kappa=refit_kappa, relaxation=getattr(model, "relaxation", "linear")),
+                                    refit_kappa=refit_kappa, relaxation=getattr(model, "relaxation", "linear"),
+                                    relaxation_scale=relaxation_scale),
                          model)
 
 
@@ -349,14 +353,18 @@ class Trained:
     fit_idx: np.ndarray
     val_idx: np.ndarray
     fusion: Any           # inference.LearnedFusion (in memory, with the refit MF)
+    scale: Any = None     # relaxation_scale.ScaleOutcome; None: not fitted (the node's relaxation lengths)
 
 
 def train_samples(samples: SampleSet, model: Any, constants: TyreConstants, config: TrainConfig,
                   val_fraction: float = 0.15, block_s: float = 1.0, progress: bool = False) -> Trained:
     """Physics first, network second (`refit.py`): split, refit the MF (`config.refit`) on the fit
-    split, train the residual network on top of it, and build the fusion the checkpoint will serve.
+    split, fit the fused path's relaxation scale on it (`relaxation_scale.py`), train the residual
+    network on top of both, and build the fusion the checkpoint will serve.
     `tyre train` and every fold of `tyre eval` run exactly this."""
+    from tyre_node.fusion.dataset import relaxed_by
     from tyre_node.fusion.refit import fit_refit, refit_mf, relaxed_kappa
+    from tyre_node.fusion.relaxation_scale import fit_relaxation_scale, scaled
 
     # whole time blocks of every bag: measured against holding back whole bags (2026-12-18, the suite's
     # scaling plant with the dry road left out), training on all bags was far better (fused Fx, Fy RMSE
@@ -366,11 +374,17 @@ def train_samples(samples: SampleSet, model: Any, constants: TyreConstants, conf
     refit = fit_refit(train_part, model, config.refit, config.seed, config.unmeasured, progress)
     mf = refit_mf(model.mf.tp, refit.values, model.use_mode) if refit.values else None
     transient = relaxed_kappa(config.refit_kappa, model)
+    scale = None
+    if config.relaxation_scale == "fit":
+        scale = fit_relaxation_scale(train_part, model, mf or model.mf, transient, config.unmeasured)
+        if scale.scale != UNIT:  # the features and the refit MF see the slips the node's fused path will carry
+            samples = replace(samples, relaxed=relaxed_by(samples, scaled(model, scale.scale)))
+            train_part, val_part = samples.subset(fit_idx), samples.subset(val_idx)
     result = fit(prepare(train_part, constants, mf, transient), prepare(val_part, constants, mf, transient),
                  constants, config)
     fusion = _served(result.tensors, result.hidden, config.unmeasured, result.shrinkage, refit.values, model,
-                     refit_kappa=config.refit_kappa)
-    return Trained(refit, result, fit_idx, val_idx, fusion)
+                     refit_kappa=config.refit_kappa, relaxation_scale=scale.scale if scale else UNIT)
+    return Trained(refit, result, fit_idx, val_idx, fusion, scale)
 
 
 # --------------------------------------------------------------------------- the tyre train pipeline
@@ -460,7 +474,7 @@ def portable_path(path: str) -> str:
 def run_training(job: TrainJob) -> TrainOutcome:
     """Replay, split, fit, evaluate every model on held-out data, write checkpoint (+ report)."""
     from tyre_node.fusion.checkpoint import encode_checkpoint, write_checkpoint
-    from tyre_node.fusion.dataset import load_bags
+    from tyre_node.fusion.dataset import load_bags, with_fusion_slips
     from tyre_node.fusion.inference import LearnedFusion
     from tyre_node.fusion.metrics import as_json, compare_models
 
@@ -481,6 +495,8 @@ def run_training(job: TrainJob) -> TrainOutcome:
     result, fit_idx, val_idx = trained.result, trained.fit_idx, trained.val_idx
     if my_rank == 0 and trained.refit.note:
         print(f"tyre train: note: MF refit: {trained.refit.note}", file=sys.stderr)
+    if my_rank == 0 and trained.scale:
+        print(f"tyre train: {trained.scale.summary()}", file=sys.stderr)
     if job.eval_bags:
         held_out, eval_stats, eval_hashes = load_bags(job.eval_bags, job.model, job.rules, progress=show)
         label = "held-out bags: " + ", ".join(p.name for p in job.eval_bags)
@@ -488,6 +504,7 @@ def run_training(job: TrainJob) -> TrainOutcome:
         held_out, eval_stats, eval_hashes = samples.subset(val_idx), None, []
         label = "the early-stopping blocks of the training bags (no --val bags given)"
     draft = trained.fusion
+    held_out = with_fusion_slips(held_out, draft.fusion_model)
     predictions = baseline_predictions(held_out, draft)
     metrics = as_json(compare_models(predictions, blank_unmeasured(fxfymz(held_out.reference), plan.unmeasured)))
     uncertainty = held_out_coverage(held_out, draft)
@@ -509,6 +526,7 @@ def run_training(job: TrainJob) -> TrainOutcome:
                   "moment_bound": float(result.tensors["guard.bounds"][1])},
         "reference_channels": {"unmeasured": list(plan.unmeasured), "reasons": plan.reasons},
         "refit": {"preset": config.refit, "kappa": config.refit_kappa, **trained.refit.as_json()},
+        "relaxation_scale_fit": trained.scale.as_json() if trained.scale else {"scale": list(UNIT), "fitted": False},
         "metrics": {"data": label, "samples": len(held_out), "models": metrics},
         "uncertainty": uncertainty,
         "versions": _versions(),
@@ -518,7 +536,7 @@ def run_training(job: TrainJob) -> TrainOutcome:
         # validated and checked in memory first: a checkpoint the node would refuse is never written
         checkpoint, blob, sidecar = encode_checkpoint(job.output, result.tensors, result.hidden, info, plan.unmeasured,
                                                       trained.refit.values, result.shrinkage, config.refit_kappa,
-                                                      job.model.relaxation)
+                                                      job.model.relaxation, draft.relaxation_scale)
         served = LearnedFusion(checkpoint, job.model).fuse_batch(
             held_out.op, held_out.pacejka, held_out.brush, held_out.relaxed)
         if not np.allclose(served, predictions["fused"], rtol=1e-9, atol=1e-6):

@@ -32,6 +32,11 @@ suite's test bags (docs/FUSION.md, 2026-12-18, "The node's slip relaxation again
 (free, no MF point) lost up to 0.06 on the dry folds, and its lateral form made Fy 1.5-1.75x worse
 there. The plant's low-speed damping (k_Vlow) is not modelled: at the publish rate it made Fx worse on
 12 of those 16 groups, equal on 3.
+
+``relaxation_scale`` (s_kappa, s_alpha) multiplies sigma0: a learned fusion's checkpoint may name one,
+fitted on its training bags (`fusion.relaxation_scale`). The node then carries a second slip state at
+that scale for the fused path only (`step`'s `fusion_model`; `WheelOutput.fusion_slips`), while
+force/pacejka and force/brush stay at sigma0.
 """
 from __future__ import annotations
 
@@ -75,6 +80,7 @@ class WheelModel:
     static_ratio: static / sliding friction of the derived brush twin (1 = one coefficient).
     relaxation: "linear" (sigma0 as it is) or "nonlinear" (chord share and low-speed fade, module docstring).
     relaxation_fade_speed: m/s, below it sigma_kappa fades out (nonlinear only).
+    relaxation_scale: (s_kappa, s_alpha), factors on sigma0 (module docstring).
     """
 
     mf: Any
@@ -85,6 +91,7 @@ class WheelModel:
     static_ratio: float = 1.0
     relaxation: Literal["linear", "nonlinear"] = "linear"
     relaxation_fade_speed: float = DEFAULT_FADE_SPEED
+    relaxation_scale: tuple[float, float] = (1.0, 1.0)
     default_vx: float = field(init=False)
     default_pressure: float = field(init=False)
     _brush_point_params: tuple[float, ...] | None = field(init=False, repr=False)
@@ -120,6 +127,17 @@ class WheelModel:
         if not (math.isfinite(self.relaxation_fade_speed) and self.relaxation_fade_speed >= 0.0):
             raise ValueError("relaxation_fade_speed must be a finite speed >= 0 m/s, "
                              f"got {self.relaxation_fade_speed!r}")
+        scale = tuple(float(v) for v in self.relaxation_scale)
+        if len(scale) != 2 or not all(math.isfinite(v) and v > 0.0 for v in scale):
+            raise ValueError(f"relaxation_scale must be two finite factors > 0, got {self.relaxation_scale!r}")
+        object.__setattr__(self, "relaxation_scale", scale)
+
+    def sigma0(self, sigmax: Any, sigmay: Any) -> tuple[Any, Any]:
+        """(sigma_kappa, sigma_alpha) before the non-linear share: the explicit lengths or |MF sigma|, scaled."""
+        s_kappa, s_alpha = self.relaxation_scale
+        if self.relaxation_lengths is None:
+            return abs(sigmax) * s_kappa, abs(sigmay) * s_alpha
+        return self.relaxation_lengths[0] * s_kappa, self.relaxation_lengths[1] * s_alpha
 
     @property
     def use_mode(self) -> int:
@@ -163,14 +181,18 @@ class WheelState:
     tan_alpha_linear: float = 0.0
     kappa_input: float = 0.0        # the previous sample's inputs (the first-order hold of the non-linear form)
     tan_alpha_input: float = 0.0
+    fusion: "WheelState | None" = None   # the fused path's own slip state (`step`'s fusion_model)
+    fusion_model: Any = None             # the WheelModel `fusion` belongs to
 
     def reset(self) -> None:
         """The next sample restarts steady at its own input."""
         self.last_stamp_ns = None
+        self.fusion = None
 
 
 class WheelOutput(NamedTuple):
-    """One sample's results: wrenches (Fx, Fy, Fz, Mx, My, Mz), the MF limit flag, relaxed slips."""
+    """One sample's results: wrenches (Fx, Fy, Fz, Mx, My, Mz), the MF limit flag, relaxed slips, and
+    the relaxed (kappa, alpha) the fused path sees (the relaxed slips, or those at a `fusion_model`'s scale)."""
 
     pacejka: Wrench
     brush: Wrench
@@ -178,51 +200,33 @@ class WheelOutput(NamedTuple):
     kappa_relaxed: float
     alpha_relaxed: float
     restarted: bool
+    fusion_slips: tuple[float, float]
 
 
 def _wrench(r: Any) -> Wrench:
     return (float(r.Fx), float(r.Fy), float(r.Fz), float(r.Mx), float(r.My), float(r.Mz))
 
 
-def step(model: WheelModel, state: WheelState, inp: WheelInput, stamp_ns: int) -> WheelOutput:
-    """Evaluate one state sample of one wheel and advance its state (the node's hot path)."""
+def step(model: WheelModel, state: WheelState, inp: WheelInput, stamp_ns: int,
+         fusion_model: WheelModel | None = None) -> WheelOutput:
+    """Evaluate one state sample of one wheel and advance its state (the node's hot path). With
+    `fusion_model` (the same MF, another relaxation scale) `state.fusion` is relaxed by it as well,
+    for `fusion_slips`."""
     vx = model.default_vx if inp.Vx is None else inp.Vx
     pressure = model.default_pressure if inp.P is None else inp.P
     mf = model.mf
     r = mf.evaluate_point(inp.Fz, inp.kappa, inp.alpha, inp.gamma, inp.phit, vx, pressure,
                           inp.omega, inp.road_friction, outputs=WHEEL_OUTPUTS)
     tan_alpha = math.tan(inp.alpha)
-    last = state.last_stamp_ns
-    # restart steady: first sample, stamp backwards, or a gap longer than max_gap_s
-    restarted = last is None or stamp_ns < last or (stamp_ns - last) > model._max_gap_ns
-    if restarted or last is None:  # (restarted covers it; said again so the else knows `last` is set)
-        kappa_t, tan_t = inp.kappa, tan_alpha
-        state.kappa_linear, state.tan_alpha_linear = kappa_t, tan_t
-        state.kappa_input, state.tan_alpha_input = kappa_t, tan_t
-    else:
-        dt = (stamp_ns - last) * 1e-9
-        if model.relaxation_lengths is None:
-            sigma_kappa, sigma_alpha = abs(r.sigmax), abs(r.sigmay)
-        else:
-            sigma_kappa, sigma_alpha = model.relaxation_lengths
-        if model.relaxation == "nonlinear":  # the linear pass, then sigma0 scaled at its slips (module docstring)
-            k_in, t_in = state.kappa_input, state.tan_alpha_input
-            kappa_l = relax_point(state.kappa_linear, inp.kappa, vx, dt, sigma_kappa, k_in)
-            tan_l = relax_point(state.tan_alpha_linear, tan_alpha, vx, dt, sigma_alpha, t_in)
-            state.kappa_linear, state.tan_alpha_linear = kappa_l, tan_l
-            state.kappa_input, state.tan_alpha_input = inp.kappa, tan_alpha
-            c = mf.evaluate_point(inp.Fz, kappa_l, math.atan(tan_l), inp.gamma, inp.phit, vx, pressure,
-                                  inp.omega, inp.road_friction, outputs=CHORD_OUTPUTS)
-            sigma_kappa *= chord_share_point(c.Fx, c.Kxk, kappa_l) * low_speed_share_point(
-                vx, model.relaxation_fade_speed)
-            sigma_alpha *= chord_share_point(c.Fy, c.Kya, tan_l)
-            kappa_t = relax_point(state.kappa, inp.kappa, vx, dt, sigma_kappa, k_in)
-            tan_t = relax_point(state.tan_alpha, tan_alpha, vx, dt, sigma_alpha, t_in)
-        else:
-            kappa_t = relax_point(state.kappa, inp.kappa, vx, dt, sigma_kappa)
-            tan_t = relax_point(state.tan_alpha, tan_alpha, vx, dt, sigma_alpha)
-    state.kappa, state.tan_alpha, state.last_stamp_ns = kappa_t, tan_t, stamp_ns
+    kappa_t, tan_t, restarted = _relax(model, state, inp, tan_alpha, vx, pressure, r, stamp_ns)
     alpha_t = math.atan(tan_t)
+    if fusion_model is None:
+        fusion_slips = (kappa_t, alpha_t)
+    else:
+        if state.fusion is None or state.fusion_model is not fusion_model:
+            state.fusion, state.fusion_model = WheelState(), fusion_model
+        kappa_f, tan_f, _ = _relax(fusion_model, state.fusion, inp, tan_alpha, vx, pressure, r, stamp_ns)
+        fusion_slips = (kappa_f, math.atan(tan_f))
 
     if model._brush_point_params is None:
         cpx, cpy, a, mu_x, mu_y = twin_point(r.Kxk, r.Kya, r.a2, r.mux, r.muy)
@@ -238,7 +242,42 @@ def step(model: WheelModel, state: WheelState, inp: WheelInput, stamp_ns: int) -
                               inp.omega, inp.road_friction, outputs=WHEEL_OUTPUTS)
         limited = limited or bool(r.limited)
     return WheelOutput(pacejka=_wrench(r), brush=(bfx, bfy, load, 0.0, 0.0, bmz), limited=limited,
-                       kappa_relaxed=kappa_t, alpha_relaxed=alpha_t, restarted=restarted)
+                       kappa_relaxed=kappa_t, alpha_relaxed=alpha_t, restarted=restarted,
+                       fusion_slips=fusion_slips)
+
+
+def _relax(model: WheelModel, state: WheelState, inp: WheelInput, tan_alpha: float, vx: float, pressure: float,
+           r: Any, stamp_ns: int) -> tuple[float, float, bool]:
+    """Advance `state`'s relaxed slips to this sample (r: the MF at the input, for its sigma):
+    (kappa', tan alpha', whether the state restarted)."""
+    last = state.last_stamp_ns
+    # restart steady: first sample, stamp backwards, or a gap longer than max_gap_s
+    restarted = last is None or stamp_ns < last or (stamp_ns - last) > model._max_gap_ns
+    if restarted or last is None:  # (restarted covers it; said again so the else knows `last` is set)
+        kappa_t, tan_t = inp.kappa, tan_alpha
+        state.kappa_linear, state.tan_alpha_linear = kappa_t, tan_t
+        state.kappa_input, state.tan_alpha_input = kappa_t, tan_t
+    else:
+        dt = (stamp_ns - last) * 1e-9
+        sigma_kappa, sigma_alpha = model.sigma0(r.sigmax, r.sigmay)
+        if model.relaxation == "nonlinear":  # the linear pass, then sigma0 scaled at its slips (module docstring)
+            k_in, t_in = state.kappa_input, state.tan_alpha_input
+            kappa_l = relax_point(state.kappa_linear, inp.kappa, vx, dt, sigma_kappa, k_in)
+            tan_l = relax_point(state.tan_alpha_linear, tan_alpha, vx, dt, sigma_alpha, t_in)
+            state.kappa_linear, state.tan_alpha_linear = kappa_l, tan_l
+            state.kappa_input, state.tan_alpha_input = inp.kappa, tan_alpha
+            c = model.mf.evaluate_point(inp.Fz, kappa_l, math.atan(tan_l), inp.gamma, inp.phit, vx, pressure,
+                                        inp.omega, inp.road_friction, outputs=CHORD_OUTPUTS)
+            sigma_kappa *= chord_share_point(c.Fx, c.Kxk, kappa_l) * low_speed_share_point(
+                vx, model.relaxation_fade_speed)
+            sigma_alpha *= chord_share_point(c.Fy, c.Kya, tan_l)
+            kappa_t = relax_point(state.kappa, inp.kappa, vx, dt, sigma_kappa, k_in)
+            tan_t = relax_point(state.tan_alpha, tan_alpha, vx, dt, sigma_alpha, t_in)
+        else:
+            kappa_t = relax_point(state.kappa, inp.kappa, vx, dt, sigma_kappa)
+            tan_t = relax_point(state.tan_alpha, tan_alpha, vx, dt, sigma_alpha)
+    state.kappa, state.tan_alpha, state.last_stamp_ns = kappa_t, tan_t, stamp_ns
+    return kappa_t, tan_t, restarted
 
 
 @dataclass(frozen=True)
@@ -298,10 +337,7 @@ def replay(model: WheelModel, inputs: Mapping[str, Any], stamps_ns: Any) -> Repl
     restarted = (gaps < 0) | (gaps > model._max_gap_ns)
     restarted[0] = True
     dt = np.where(restarted, 0.0, gaps * 1e-9)
-    if model.relaxation_lengths is None:
-        sigma_kappa, sigma_alpha = np.abs(r.sigmax), np.abs(r.sigmay)
-    else:
-        sigma_kappa, sigma_alpha = model.relaxation_lengths
+    sigma_kappa, sigma_alpha = model.sigma0(r.sigmax, r.sigmay)
     if model.relaxation == "nonlinear":  # the linear pass, then sigma0 scaled at its slips (module docstring)
         kappa_l, alpha_l = relax_sequence(kappa, alpha, vx, dt, sigma_kappa, sigma_alpha, restart=restarted,
                                           first_order_hold=True)
