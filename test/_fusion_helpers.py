@@ -90,3 +90,25 @@ def net_from_tensors(tensors: dict[str, np.ndarray], hidden: tuple[int, ...], dt
         net.force_bound.fill_(fb)
         net.moment_bound.fill_(mb)
     return net
+
+
+def rewrite_header_entry(path: Any, original: bytes, key: str, value: str | None) -> None:
+    """Write the checkpoint bytes `original` to `path` with its header entry `key` set to `value` (None: the
+    entry removed, from the sidecar too, as in a checkpoint written before it existed) and the sidecar's
+    weights_sha256 updated, so that only the edited entry can make the loader refuse it."""
+    import hashlib
+    import json
+
+    from safetensors.numpy import load, save
+
+    header = json.loads(original[8:8 + int.from_bytes(original[:8], "little")])["__metadata__"]
+    metadata = {k: v for k, v in header.items() if k != key}
+    if value is not None:
+        metadata[key] = value
+    edited = save(load(original), metadata=metadata)
+    path.write_bytes(edited)
+    sidecar = json.loads(path.with_suffix(".json").read_text())
+    if value is None:
+        sidecar.pop(key, None)
+    sidecar["weights_sha256"] = hashlib.sha256(edited).hexdigest()
+    path.with_suffix(".json").write_text(json.dumps(sidecar))

@@ -7,7 +7,6 @@ per-state path
 equals the batch path; a malformed map is refused."""
 from __future__ import annotations
 
-import hashlib
 import json
 
 import numpy as np
@@ -20,7 +19,7 @@ from tyre_node.physics.tir import read_tir
 from tyre_node.physics.wheel import WheelModel
 from tyre_node.resources import default_tir_path
 
-from _fusion_helpers import random_operating_points, random_relaxed, random_tensors
+from _fusion_helpers import random_operating_points, random_relaxed, random_tensors, rewrite_header_entry
 
 HIDDEN = (16, 16)
 REFIT = {"LMUX": 1.07, "LKY": 0.85, "LTR": 1.2}
@@ -113,22 +112,11 @@ def test_a_malformed_refit_is_refused_and_nothing_written(tmp_path, refit, match
 
 def test_a_checkpoint_without_refit_kappa_reads_as_kinematic_and_a_bad_one_is_refused(tmp_path, tyre):
     """Backward compatible: the header of a checkpoint written before `refit_kappa` has no such entry."""
-    from safetensors.numpy import load, save
-
     path = tmp_path / "old.safetensors"
     save_checkpoint(path, _zero_correction(7), HIDDEN, {}, refit=REFIT, refit_kappa="relaxed")
     blob = path.read_bytes()
-    header = json.loads(blob[8:8 + int.from_bytes(blob[:8], "little")])["__metadata__"]
     for value, outcome in ((None, "kinematic"), ("steady", CheckpointError)):
-        metadata = {k: v for k, v in header.items() if k != "refit_kappa"}
-        if value is not None:
-            metadata["refit_kappa"] = value
-        old = save(load(blob), metadata=metadata)
-        path.write_bytes(old)
-        sidecar = json.loads(path.with_suffix(".json").read_text())
-        sidecar.pop("refit_kappa", None)
-        sidecar["weights_sha256"] = hashlib.sha256(old).hexdigest()
-        path.with_suffix(".json").write_text(json.dumps(sidecar))
+        rewrite_header_entry(path, blob, "refit_kappa", value)
         if outcome is CheckpointError:
             with pytest.raises(CheckpointError, match="invalid refit_kappa"):
                 load_checkpoint(path)

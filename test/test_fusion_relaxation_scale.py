@@ -4,8 +4,6 @@ against its closed form, the node's second slip state against the trainer's repl
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 
 import numpy as np
 import pytest
@@ -19,7 +17,7 @@ from tyre_node.physics.tir import read_tir
 from tyre_node.physics.wheel import WheelInput, WheelModel, WheelState, replay, step
 from tyre_node.resources import default_tir_path
 
-from _fusion_helpers import random_tensors
+from _fusion_helpers import random_tensors, rewrite_header_entry
 
 MS = 1_000_000
 
@@ -74,8 +72,6 @@ def test_the_fused_paths_second_slip_state_is_the_replay_at_its_scale(mf, relaxa
 
 
 def test_the_checkpoint_carries_the_scale_and_an_old_or_bad_one_is_handled(tmp_path, mf):
-    from safetensors.numpy import load, save
-
     path = tmp_path / "scaled.safetensors"
     save_checkpoint(path, random_tensors(3), (16, 16), {}, relaxation_scale=(2.25, 0.9))
     assert load_checkpoint(path).relaxation_scale == (2.25, 0.9)
@@ -87,18 +83,8 @@ def test_the_checkpoint_carries_the_scale_and_an_old_or_bad_one_is_handled(tmp_p
         save_checkpoint(tmp_path / "wild.safetensors", random_tensors(3), (16, 16), {}, relaxation_scale=(40.0, 1.0))
     assert not (tmp_path / "wild.safetensors").exists()
     blob = path.read_bytes()
-    header = json.loads(blob[8:8 + int.from_bytes(blob[:8], "little")])["__metadata__"]
     for value, outcome in ((None, (1.0, 1.0)), ("[1.0]", "invalid relaxation_scale"), ("[2.0, 0.9]", "differs")):
-        metadata = {k: v for k, v in header.items() if k != "relaxation_scale"}
-        if value is not None:
-            metadata["relaxation_scale"] = value
-        edited = save(load(blob), metadata=metadata)
-        path.write_bytes(edited)
-        sidecar = json.loads(path.with_suffix(".json").read_text())
-        if value is None:
-            sidecar.pop("relaxation_scale")   # a checkpoint from before the entry existed
-        sidecar["weights_sha256"] = hashlib.sha256(edited).hexdigest()
-        path.with_suffix(".json").write_text(json.dumps(sidecar))
+        rewrite_header_entry(path, blob, "relaxation_scale", value)   # None: a checkpoint from before the entry
         if isinstance(outcome, str):
             with pytest.raises(CheckpointError, match=outcome):
                 load_checkpoint(path)
