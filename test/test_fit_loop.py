@@ -164,11 +164,13 @@ def test_the_node_switches_to_the_fitted_file_at_run_time_and_serves_it(loop):
 
 # ------------------------------------------------------------------------------------------ 2: the fusion on the refit
 def test_the_fusion_trained_with_the_refit_profile_is_bound_to_the_fitted_tyre(loop):
+    from tyre_node.core.profiles import node_physics
     from tyre_node.fusion.inference import load_fusion
     info = json.loads(loop["checkpoint"].with_suffix(".json").read_text())
     assert info["tyre"]["sha256"] == _sha(loop["fitted"]) != _sha(BASE)
     assert info["tyre"]["name"] == "fitted.tir"
-    fusion = load_fusion(loop["checkpoint"])   # loadable: the node's own loader, every check it makes
+    model = node_physics(loop["profile"])[0]   # the wheel model a node with that profile builds
+    fusion = load_fusion(loop["checkpoint"], model)   # loadable: the node's own loader, every check it makes
     assert fusion.members == 2
 
 
