@@ -55,7 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the base .tir to refit (default: the profile's pacejka.tir_file)")
     parser.add_argument("-o", "--output", type=Path, required=True, metavar="FITTED.tir", help="the .tir to write")
     parser.add_argument("--params", default="scaling", metavar="PRESET|A,B,...",
-                        help="scaling (default), pure, combined, relaxation, presets joined by '+', or a "
+                        help="scaling (default), shifts, pure, combined, relaxation, presets joined by '+', or a "
                              "comma-separated list of names (e.g. LMUX,LKY,PDY1)")
     parser.add_argument("--fittyp", type=int, default=None, metavar="N",
                         help="refuse a base file of another FITTYP (e.g. 61 for a preset made for MF 6.1)")

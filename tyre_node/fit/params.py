@@ -54,6 +54,15 @@ PRESETS: dict[str, dict[str, tuple[str, ...]]] = {
         "Mz": _names("QBZ1 QBZ2 QBZ3 QBZ4 QBZ5 QBZ9 QBZ10 QCZ1 QDZ1 QDZ2 QDZ3 QDZ4 QDZ6 QDZ7 QDZ8 QDZ9 QDZ10 "
                      "QDZ11 QEZ1 QEZ2 QEZ3 QEZ4 QEZ5 QHZ1 QHZ2 QHZ3 QHZ4"),
     },
+    # The force shifts (Pacejka TVD 4.3.2, eqs. 4.E17-4.E18, 4.E27-4.E29 at zero camber): a tyre of another
+    # form often has them (the PAC2002 plant of `tyre eval`: PHX1, PHY1, PVY1 != 0) where the node's has none,
+    # and a scaling factor of a zero shift (LHX, LHY, LVY) has no effect; without them the refit's stiffness
+    # factors, right at large slip, are wrong near zero slip, where a shift decides the force (docs/FUSION.md,
+    # "The force shifts in the refit").
+    "shifts": {
+        "pure Fx": _names("PHX1 PVX1"),
+        "pure Fy": _names("PHY1 PVY1"),
+    },
     "combined": {
         "combined": _names("RBX1 RBX2 RBX3 RCX1 REX1 REX2 RHX1 RBY1 RBY2 RBY3 RBY4 RCY1 REY1 REY2 RHY1 RHY2 "
                            "RVY1 RVY2 RVY3 RVY4 RVY5 RVY6"),

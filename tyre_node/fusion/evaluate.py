@@ -56,7 +56,7 @@ from tyre_node.fusion.dataset import SampleSet, load_bag, with_fusion_slips
 from tyre_node.fusion.features import OUTPUTS, fxfymz
 from tyre_node.fusion.inference import friction_fallback
 from tyre_node.fusion.metrics import DISSERTATION_LABEL, channel_metrics
-from tyre_node.fusion.refit import DEFAULT_REFIT_KAPPA
+from tyre_node.fusion.refit import DEFAULT_REFIT, DEFAULT_REFIT_KAPPA
 from tyre_node.fusion.relaxation_scale import DEFAULT_SCALE
 
 MODELS: tuple[str, ...] = ("pacejka", "brush", "linear", "sigmoid", "refit", "fused")
@@ -116,7 +116,7 @@ class SuiteSize:
     hidden: tuple[int, ...]
     plants: tuple[str, ...] = tuple(PLANTS)
     train_on_hidden: bool = False   # and train on the copies of half the training cells (module docstring)
-    refit: str = "scaling"          # the MF refit under each fold's network (`refit.py`; "none": the base MF)
+    refit: str = DEFAULT_REFIT      # the MF refit under each fold's network (`refit.py`; "none": the base MF)
     refit_kappa: str = DEFAULT_REFIT_KAPPA  # the slip ratio that refit MF is evaluated at (`refit.REFIT_KAPPA_CHOICES`)
     relaxation: str | None = None   # the slip relaxation of the replay (`wheel.RELAXATIONS`); None: the profile's
     relaxation_scale: str = DEFAULT_SCALE   # fit the fused path's relaxation lengths per fold, or "none"

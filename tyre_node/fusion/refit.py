@@ -45,13 +45,17 @@ from tyre_node.fusion.checkpoint import CHOICES as CHECKPOINT_CHOICES
 from tyre_node.fusion.dataset import SampleSet
 
 # What `tyre train --refit` fits by default: the scaling factors (recover a plant's factors within 2 %,
-# test_fit_recovery) on at most REFIT_SAMPLES rows per stage, one pass (the relaxed slips are the base
-# tyre's, as the node carries them, so a second replay would change nothing the node serves).
+# test_fit_recovery) and the force shifts PHX1 PVX1 PHY1 PVY1 (`fit/params.py` PRESETS["shifts"]: recover the
+# different tyre's within 15 % and stay at zero on a scaling plant, test_refit_shifts) on at most REFIT_SAMPLES
+# rows per stage, one pass (the relaxed slips are the base tyre's, as the node carries them, so a second
+# replay would change nothing the node serves). The shifts were measured on the medium suite (docs/FUSION.md,
+# "The force shifts in the refit"): fold-channels not met 5 -> 2 and 4 -> 0 at seeds 0 and 1, the scaling
+# plants unchanged; `scaling` alone, the default before, stays a choice.
 # `scaling+pure` was measured on the medium suite (docs/FUSION.md, "The refit preset on the suite"): it
 # helps the other tyre on every fold but costs the scaling plants' Fy where a family is left out (pooled
 # up to 0.06 -> 0.30 of the best single) and takes 1-4 min a fold, so it is not the default.
-DEFAULT_REFIT = "scaling"
-REFIT_CHOICES = ("none", "scaling", "pure", "scaling+pure")
+DEFAULT_REFIT = "scaling+shifts"
+REFIT_CHOICES = ("none", "scaling", "scaling+shifts", "pure", "scaling+pure")
 REFIT_SAMPLES = 20_000
 REFIT_OUTPUTS: tuple[str, ...] = FORCE_CHANNELS
 # The slip ratio the refit MF is evaluated at (the checkpoint's `refit_kappa`): the state's kinematic kappa,

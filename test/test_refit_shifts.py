@@ -1,0 +1,90 @@
+"""The force shifts in the refit (issue 16; `fit/params.py` PRESETS["shifts"], `fusion/refit.py`).
+
+On real simulator bags (MCAP, replayed through the node's physics) of `tyre eval`'s different tyre (the
+PAC2002 file, whose PHX1, PHY1, PVY1 are not zero; the node's tyre has no shifts):
+- the `scaling+shifts` refit recovers the plant's shifts, read from its .tir (the independent reference);
+- fitted without the lateral manoeuvres, its MF carries Fx into them (below the base MF), where the
+  `scaling` refit alone makes Fx worse than the base MF (its LKX, right in braking, exposes the shift the
+  node's smaller slip stiffness partly hid); fitted without the longitudinal manoeuvres, Fy into braking.
+On a scaling plant (no shifts) the shifts stay at zero and the scaling factors are fitted as before.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("sensor_msgs.msg")
+
+from tyre_node.core.profiles import node_physics
+from tyre_node.fusion.dataset import SampleSet, load_bag
+from tyre_node.fusion.evaluate import PLANTS
+from tyre_node.fusion.features import fxfymz
+from tyre_node.fusion.refit import DEFAULT_REFIT, fit_refit, refit_forces, refit_mf
+from tyre_node.fusion.simbags import write_sim_bag
+from tyre_node.physics.tir import read_tir
+
+pytestmark = pytest.mark.timeout(600)  # about 30 s of CPU; the wall time is the shared machine's
+LONGITUDINAL = [("braking", 1, "dry"), ("braking", 2, "snow"), ("acceleration", 3, "wet")]
+LATERAL = [("step_steer", 4, "dry"), ("slalom", 5, "wet"), ("sine_with_dwell", 6, "snow")]
+COMBINED = [("random", 7, "dry"), ("random", 8, "snow")]
+SHIFTS = ("PHX1", "PHY1", "PVY1")
+
+
+def _samples(tmp: Path, plant: str, cells) -> SampleSet:
+    model, rules, _, _ = node_physics(None)
+    config = PLANTS[plant].config()
+    sets = []
+    for i, (maneuver, seed, road) in enumerate(cells):
+        duration = 8.0 if maneuver == "random" else 4.0
+        path = write_sim_bag(tmp / plant, maneuver, duration, seed=seed, road=road, plant=config, internal_rate=500.0)
+        sets.append(load_bag(path, model, rules, bag_index=i)[0])
+    return SampleSet.concat(sets)
+
+
+def _rmse(mf, samples: SampleSet, channel: int) -> float:
+    predicted = refit_forces(mf, samples.op, samples.relaxed, transient=True)
+    return float(np.sqrt(np.mean((predicted[:, channel] - fxfymz(samples.reference)[:, channel]) ** 2)))
+
+
+@pytest.fixture(scope="module")
+def other_tyre(tmp_path_factory) -> dict[str, SampleSet]:
+    tmp = tmp_path_factory.mktemp("other_tyre")
+    return {name: _samples(tmp, "other_tyre", cells) for name, cells in
+            (("longitudinal", LONGITUDINAL), ("lateral", LATERAL), ("combined", COMBINED))}
+
+
+def test_the_default_refit_fits_the_shifts():
+    assert DEFAULT_REFIT == "scaling+shifts"
+
+
+def test_the_refit_recovers_the_other_tyres_shifts_and_carries_them_across_families(other_tyre):
+    model = node_physics(None)[0]
+    plant = read_tir(PLANTS["other_tyre"].config().tir_path)
+    base = model.mf
+    for left_out, channel in (("lateral", 0), ("longitudinal", 1)):   # the family left out, the channel it misses
+        train = SampleSet.concat([s for family, s in other_tyre.items() if family != left_out])
+        shifts = fit_refit(train, model, "scaling+shifts", seed=0)
+        for name in SHIFTS:   # the plant's own values; 15 %: its FNOMIN (4850 N against 4000 N) and load terms
+            assert shifts.values[name] == pytest.approx(plant[name], rel=0.15), (left_out, name, shifts.values)
+        scaling = fit_refit(train, model, "scaling", seed=0)
+        test = other_tyre[left_out]
+        with_shifts = _rmse(refit_mf(base.tp, shifts.values, model.use_mode), test, channel)
+        without = _rmse(refit_mf(base.tp, scaling.values, model.use_mode), test, channel)
+        at_base = _rmse(base, test, channel)
+        # measured: lateral left out, Fx 78 N (shifts) / 114 N (scaling) / 104 N (base MF); longitudinal left
+        # out, Fy 26 / 63 / 51 N
+        assert with_shifts < 0.85 * at_base and with_shifts < 0.75 * without, (left_out, with_shifts, without, at_base)
+        assert without > at_base, (left_out, without, at_base)   # the miss the shifts remove
+
+
+def test_on_a_scaling_plant_the_shifts_stay_zero(tmp_path):
+    model = node_physics(None)[0]
+    samples = _samples(tmp_path, "scaling", LONGITUDINAL + LATERAL[:1] + COMBINED)
+    outcome = fit_refit(samples, model, "scaling+shifts", seed=0)
+    truth = PLANTS["scaling"].config().scaling
+    for name in ("LMUX", "LKX", "LKY"):
+        assert outcome.values[name] == pytest.approx(truth[name], rel=0.02), (name, outcome.values)
+    for name, bound in (("PHX1", 1e-4), ("PHY1", 1e-4), ("PVY1", 3e-3)):   # the plant's shifts are 0
+        assert abs(outcome.values.get(name, 0.0)) < bound, (name, outcome.values)
