@@ -49,7 +49,7 @@ from tyre_node.fusion.dataset import SampleSet
 # different tyre's within 15 % and stay at zero on a scaling plant, test_refit_shifts) on at most REFIT_SAMPLES
 # rows per stage, one pass (the relaxed slips are the base tyre's, as the node carries them, so a second
 # replay would change nothing the node serves). The shifts were measured on the medium suite (docs/FUSION.md,
-# "The force shifts in the refit"): fold-channels not met 5 -> 2 and 4 -> 0 at seeds 0 and 1, the scaling
+# "The force shifts in the refit"): fold-channels not met 5 -> 2, 4 -> 0 and 5 -> 2 at seeds 0, 1 and 2, the scaling
 # plants unchanged; `scaling` alone, the default before, stays a choice.
 # `scaling+pure` was measured on the medium suite (docs/FUSION.md, "The refit preset on the suite"): it
 # helps the other tyre on every fold but costs the scaling plants' Fy where a family is left out (pooled
