@@ -197,13 +197,14 @@ class _StageJob:
                 analysis = analyse(J, r, typical, self.clusters, x)
                 report.inflation = analysis.inflation
                 report.correlations = strong_pairs(analysis.correlation, names)
-                held_now = to_freeze(analysis, typical)
+                offset = x - np.array([p.base for p in free])
+                held_now = to_freeze(analysis, typical, offset)
                 fits = [_parameter_fit(p, x[i], analysis.std[i], analysis.sensitivity[i], "fitted")
                         for i, p in enumerate(free)]
                 if not held_now:
                     break
                 if self.config.fit_all:
-                    for f, status in zip(fits, classify(analysis, typical), strict=True):
+                    for f, status in zip(fits, classify(analysis, typical, offset), strict=True):
                         f.status = "fitted" if status == "fitted" else f"forced ({status})"
                     break
                 start = {**start, **dict(zip(names, x, strict=True))}

@@ -14,6 +14,15 @@
 - **Excitation**: a value the data do not excite is one whose typical change (10 %) moves the
   stage's channels by less than `EXCITATION_FLOOR` of their RMS.
 - **Identified**: excited, and a 95 % half-width under `IDENTIFIED_SHARE` of that typical change.
+- **The base rejected**: a value whose fit lies more than `REJECTION_MARGIN` 95 % half-widths from its
+  base is fitted whatever the two rules above say (a > 7.8 sigma rejection, with the resolution floor
+  in sigma). Both rules judge a value in the absolute (its RMS effect against the channel's whole RMS,
+  its CI against a 10 % change); data that excite a value on a few rows only can still pin it far from
+  the base, and holding it there then keeps a value the data refute. Measured (the generalisation
+  suite's different tyre, medium, seed 0, 2026-12-18): LXAL fitted 1.62-2.50 with 95 % CIs of
+  +-0.16-0.38 on every fold (its RBX1 20 against the node's 8.3: 2.41), held as "not excited" (the lateral
+  manoeuvres' small drive slip, 3.9e-4 of the Fx RMS) or "not identified"; on both scaling plants it
+  fits 0.99-1.02 +-0.03-0.05, inside the CI of the base, and stays held.
   A correlation with another value is not a reason of its own to hold one: the half-width comes from
   the whole covariance, so a strong correlation already widens it, and a pair that is still pinned
   down is fitted. Pairs above `CORRELATION_LIMIT` are reported. Why, measured (test_fit_tyre's
@@ -35,6 +44,7 @@ EXCITATION_FLOOR = 1e-3
 RESOLUTION = 0.005 / 1.959963984540054   # one standard error: a 95 % half-width of 0.5 %
 IDENTIFIED_SHARE = 1.0
 HOPELESS_SHARE = 2.0
+REJECTION_MARGIN = 2.0
 CORRELATION_LIMIT = 0.95
 Z95 = 1.959963984540054
 
@@ -91,11 +101,15 @@ def analyse(J: np.ndarray, residual: np.ndarray, typical: np.ndarray, clusters: 
     return Analysis(std, correlation, sensitivity, float(np.median(finite)) if finite.size else 1.0)
 
 
-def classify(analysis: Analysis, typical: np.ndarray) -> list[str]:
-    """Per value: "fitted", "not excited" or "not identified" (module docstring)."""
+def classify(analysis: Analysis, typical: np.ndarray, offset: np.ndarray | None = None) -> list[str]:
+    """Per value: "fitted", "not excited" or "not identified" (module docstring); `offset`: each
+    value minus its base (None: no value is judged by how far the data put it from its base)."""
     status = ["fitted"] * len(typical)
     share = Z95 * analysis.std / typical
+    rejected = rejects_base(analysis, offset) if offset is not None else np.zeros(len(typical), bool)
     for j in range(len(typical)):
+        if rejected[j]:
+            continue
         if analysis.sensitivity[j] < EXCITATION_FLOOR:
             status[j] = "not excited"
         elif share[j] > IDENTIFIED_SHARE:
@@ -103,13 +117,18 @@ def classify(analysis: Analysis, typical: np.ndarray) -> list[str]:
     return status
 
 
-def to_freeze(analysis: Analysis, typical: np.ndarray) -> list[tuple[int, str]]:
+def rejects_base(analysis: Analysis, offset: np.ndarray) -> np.ndarray:
+    """(p,) bool: the fit lies more than REJECTION_MARGIN 95 % half-widths from the base."""
+    return np.abs(np.asarray(offset, float)) > REJECTION_MARGIN * Z95 * analysis.std
+
+
+def to_freeze(analysis: Analysis, typical: np.ndarray, offset: np.ndarray | None = None) -> list[tuple[int, str]]:
     """The values to hold at base next, with why; [] when all are identified. Every value the data
     do not excite, or whose CI is wider than `HOPELESS_SHARE` typical changes, goes at once (refitting
     after each would cost one least-squares run per name, and with 20+ coefficients per stage that is
     the whole time budget); then the loosest of the rest, one at a time (holding one often pins down
     another)."""
-    status = classify(analysis, typical)
+    status = classify(analysis, typical, offset)
     share = Z95 * analysis.std / typical
     hopeless = [(j, s) for j, s in enumerate(status)
                 if s == "not excited" or (s == "not identified" and share[j] > HOPELESS_SHARE)]

@@ -6,7 +6,8 @@ family left out, fused Fx was 1.54x the best single model on the different-tyre 
 refit of the Magic Formula's own factors carries to slips and manoeuvres it was not fitted on,
 because it is the tyre's equations. So `tyre train` first refits the MF on the training bags
 (issue 15's `tyre fit`: `fit.solve.fit`, a preset such as `scaling`, a bounded subsample, and the
-fit's identifiability rules, which hold unexcited or unidentified names at the base value), and the
+fit's identifiability rules, which hold unexcited or unidentified names at the base value unless the
+data put a name far from it: `fit/uncertainty.py`, "The base rejected"), and the
 network then learns the residual on top of the refit MF (`docs/FUSION.md`, "Physics first").
 
 The refit MF is evaluated at the relaxed slip angle alpha' the node's wheel evaluator carries, and at
