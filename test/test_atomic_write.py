@@ -53,3 +53,26 @@ def test_each_writer_keeps_its_mode(tmp_path, umask):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ck.json", "ck.safetensors", "fitted.tir",
                                                           "metadata.yaml"]
     assert np.isclose(read_tir(fitted)["LMUX"], 1.1)
+
+
+def test_the_rename_is_flushed_with_a_folder_fsync_after_it(tmp_path, monkeypatch):
+    """The rename lives in the folder's entry: write_atomic fsyncs the file, renames, then fsyncs the
+    folder (files.py). The real calls run; the wrappers only record what they were given, in order."""
+    import tyre_node.files as files
+
+    calls: list[str] = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd: int) -> None:
+        calls.append("fsync folder" if stat.S_ISDIR(os.fstat(fd).st_mode) else "fsync file")
+        real_fsync(fd)
+
+    def replace(src, dst) -> None:
+        calls.append("rename")
+        real_replace(src, dst)
+
+    monkeypatch.setattr(files.os, "fsync", fsync)
+    monkeypatch.setattr(files.os, "replace", replace)
+    write_atomic(tmp_path / "f.bin", b"new")
+    assert calls == ["fsync file", "rename", "fsync folder"]
+    assert (tmp_path / "f.bin").read_bytes() == b"new"

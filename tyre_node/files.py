@@ -9,7 +9,10 @@ can be swapped in between. Only a regular file within the size cap is read, and 
 is bounded too, in case the file grows after the check.
 
 `write_atomic` writes a temporary file in the target's folder, fsyncs it and renames it over the
-target, so a reader sees the old file or the new one, never half of either.
+target, so a reader sees the old file or the new one, never half of either. It then fsyncs the folder
+(`fsync_folder`): the rename lives in the folder's entry, and until that is on disk a power cut can
+leave the old file, or on some filesystems no file, after the call returned (POSIX rename(2) and fsync(2)
+promise nothing about the entry otherwise).
 
 Pure standard library: importable from every layer.
 """
@@ -71,7 +74,24 @@ def write_atomic(path: str | os.PathLike[str], data: bytes, mode: int = 0o666) -
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+    fsync_folder(path.parent)
     return path
+
+
+def fsync_folder(folder: str | os.PathLike[str]) -> None:
+    """Flush `folder`'s entries (a rename into it) to disk (module docstring). A platform or filesystem
+    that cannot open or fsync a folder (Windows; some network mounts) keeps what it has: the file's own
+    data were fsynced already."""
+    try:
+        fd = os.open(Path(folder), os.O_RDONLY | getattr(os, "O_DIRECTORY", 0) | getattr(os, "O_CLOEXEC", 0))
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def _why(err: BaseException) -> str:

@@ -21,6 +21,7 @@ from mcap.writer import CompressionType, Writer
 from tyre_node.bag import metadata_yaml
 from tyre_node.bag.reader import RECORD_SIZE_LIMIT, BagReader, resolve_files
 from tyre_node.contract import PROVENANCE_RECORD
+from tyre_node.files import fsync_folder
 
 BACKUP_SUFFIX = ".truncated"
 
@@ -51,6 +52,7 @@ def repair_file(source: Path, output: Path | None = None, keep_backup: bool = Tr
         os.replace(tmp, target)
     finally:
         tmp.unlink(missing_ok=True)
+    fsync_folder(target.parent)
     return RepairResult(source, target, messages, stopped_at)
 
 
