@@ -1,7 +1,8 @@
 """Learned fusion figures: the node's per-wake-up call (`LearnedFusion.predict_many`: features, the
 folded ensemble, guard, calibrated standard deviation) per state, for 1 and 4 states per call
 (one wheel alone, a 4-wheel wake-up), for ensembles of K = 1, 2, 4 and 8 members of the default
-width, for K = 4 on a refit MF (one more compiled MF point per state) and for the shipped
+width, for K = 4 on a refit MF (one more compiled MF point per state), the same with two unexcited
+names in `refit_sigma` (the parameter term of sigma: two more MF points per state) and for the shipped
 checkpoint; against a floor measured in the same run (one tiny numpy call). Also the hidden layer's
 product three ways (block diagonal, K separate products, stacked matmul), the choice
 `inference._FoldedEnsemble` documents. Medians of repeated runs; one core.
@@ -36,9 +37,10 @@ def _per_call_us(fn: Callable[[], object], calls: int = 2000, repeats: int = 7) 
     return 1e6 * _median_time(fn, repeats=repeats, number=calls)
 
 
-def random_fusion(members: int, seed: int = 0, refit_model: object = None) -> LearnedFusion:
+def random_fusion(members: int, seed: int = 0, refit_model: object = None,
+                  refit_sigma: dict[str, float] | None = None) -> LearnedFusion:
     """Random weights; with `refit_model` (a WheelModel) the checkpoint carries a refit MF too, so each
-    state costs one more compiled MF point (`refit.py`)."""
+    state costs one more compiled MF point (`refit.py`), and one more per name of `refit_sigma`."""
     rng = np.random.default_rng(seed)
     t = {k: rng.normal(0, 0.3, s) for k, s in mlp_shapes(HIDDEN, members).items()}
     t.update({"norm.center": np.zeros(len(FEATURES)), "norm.scale": np.ones(len(FEATURES)),
@@ -46,7 +48,8 @@ def random_fusion(members: int, seed: int = 0, refit_model: object = None) -> Le
               "calibration.std": np.tile([2.0, 20.0], (6, 1))})
     if refit_model is None:
         return LearnedFusion(Checkpoint(None, t, HIDDEN, ""))
-    return LearnedFusion(Checkpoint(None, t, HIDDEN, "", refit={"LMUX": 1.05, "LKY": 0.9, "LTR": 1.1}), refit_model)
+    return LearnedFusion(Checkpoint(None, t, HIDDEN, "", refit={"LMUX": 1.05, "LKY": 0.9, "LTR": 1.1},
+                                    refit_sigma=refit_sigma or {}), refit_model)
 
 
 def _samples(n: int) -> list:
@@ -81,10 +84,15 @@ def main() -> None:
     small = np.ones(4)
     floor = _per_call_us(lambda: small.dot(small), calls=20000)
     print(f"floor: one tiny numpy call (4-vector dot) {floor:.2f} us")
-    wheel_model = WheelModel.from_tir(default_tir_path())
-    shipped = load_fusion(package_share() / "config" / "fusion" / "default.safetensors", wheel_model)
+    from tyre_node.core.profiles import node_physics
+
+    wheel_model = WheelModel.from_tir(default_tir_path())   # the random checkpoints' (linear) relaxation
+    # the shipped checkpoint was trained on the default profile's relaxation, and is refused by another
+    shipped = load_fusion(package_share() / "config" / "fusion" / "default.safetensors", node_physics(None)[0])
     fusions = [(f"K = {k} members", random_fusion(k)) for k in (1, 2, 4, 8)]
     fusions.append(("K = 4 members + refit MF", random_fusion(4, refit_model=wheel_model)))
+    fusions.append(("  + 2 unexcited names", random_fusion(4, refit_model=wheel_model,
+                                                          refit_sigma={"LYKA": 0.8, "LXAL": 0.5})))
     fusions.append((f"shipped default (K = {shipped.members})", shipped))
     print("predict_many (fused force + std), median us per state:")
     for label, fusion in fusions:

@@ -209,3 +209,32 @@ def test_a_checkpoint_with_a_relaxation_scale_is_served_on_its_own_slip_state(no
         assert all(x["pacejka"] == y["pacejka"] and x["brush"] == y["brush"] for x, y in zip(a, b, strict=True))
     finally:
         assert client.set_parameters({"fusion.checkpoint": str(CHECKPOINT)})[0].successful
+
+
+@pytest.mark.timeout(90)
+def test_a_checkpoint_with_unexcited_names_publishes_the_parameter_term_in_its_std(node):
+    """A checkpoint whose `refit_sigma` names unexcited refit names (`uncertainty.py`, the parameter term)
+    is served with that term in force/fused_std: every output equals `_expected` (the offline
+    `predict_many`, itself held to the closed form in test_fusion_parameter_sigma), and the term is
+    there: the published std differs from the shipped checkpoint's by more than 1 N."""
+    from tyre_node.fusion.checkpoint import save_checkpoint
+
+    proc, client = node
+    shipped = load_checkpoint(CHECKPOINT)
+    widened = MODEL_DIR[0] / "widened.safetensors"
+    sigma = {"RBY1": 3.0, "RBX2": -2.0}   # combined-slip coefficients the shipped refit does not name
+    save_checkpoint(widened, shipped.tensors, shipped.hidden, {"tyre": shipped.info["tyre"]}, shipped.unmeasured,
+                    shipped.refit, shipped.shrinkage, shipped.refit_kappa, shipped.relaxation,
+                    shipped.relaxation_scale, sigma)
+    assert load_fusion(widened, _node_model()).refit_sigma == sigma
+    try:
+        assert client.set_parameters({"fusion.checkpoint": str(widened)})[0].successful
+        _publish_and_check(proc, client, 6, 1_850_000_000_000_000_000, widened)
+        rng = np.random.default_rng(6)
+        states, stamps = _states(rng, N_STATES), [1_850_000_000_000_000_000 + k * DT_NS for k in range(N_STATES)]
+        a, b = _expected(states, stamps, widened), _expected(states, stamps)
+        assert all(x["fused"] == y["fused"] for x, y in zip(a, b, strict=True))   # sigma only
+        gaps = [abs(x["fused_std"][1] - y["fused_std"][1]) for x, y in zip(a, b, strict=True) if x["fused_std"]]
+        assert gaps and max(gaps) > 1.0, gaps
+    finally:
+        assert client.set_parameters({"fusion.checkpoint": str(CHECKPOINT)})[0].successful

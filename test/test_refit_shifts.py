@@ -143,3 +143,24 @@ def _weighting_error(node: MagicFormula, plant: MagicFormula) -> float:
         return fx(alpha) / fx(np.zeros_like(alpha))
 
     return float(np.sqrt(np.mean((weighting(node) - weighting(plant)) ** 2)))
+
+
+def test_an_unexcited_name_carries_a_sigma_that_moves_the_force_only_where_the_training_data_were_not(other_tyre):
+    """The parameter term of the fused sigma (`uncertainty.py`): fitted on the pure-slip families, LYKA (the
+    weighting of Fy by kappa) is "not excited"; its one-sigma offset points the plant's way (its RBY1 10
+    against the node's 4.9: a steeper weighting, LYKA > 1) and moves Fy on the combined manoeuvres, not on
+    the training bags (measured: 96 N against 2.6 N RMS here; 118 N against 2.8 N on the suite's seed-0 bags)."""
+    model = node_physics(None)[0]
+    pure = SampleSet.concat([other_tyre["longitudinal"], other_tyre["lateral"]])
+    fitted = fit_refit(pure, model, "scaling+shifts", seed=0)
+    assert fitted.held.get("LYKA") == "not excited" and fitted.sigma.get("LYKA", 0.0) > 0.2, (fitted.held, fitted.sigma)
+    node = model.mf.tp
+    served = refit_mf(node, fitted.values, model.use_mode)
+    moved = refit_mf(node, {**fitted.values, "LYKA": node["LYKA"] + fitted.sigma["LYKA"]}, model.use_mode)
+
+    def shift(samples: SampleSet) -> float:
+        d = refit_forces(moved, samples.op, samples.relaxed, True) - refit_forces(served, samples.op, samples.relaxed,
+                                                                                 True)
+        return float(np.sqrt(np.mean(d[:, 1] ** 2)))
+
+    assert shift(other_tyre["combined"]) > 10.0 * shift(pure), (shift(other_tyre["combined"]), shift(pure))

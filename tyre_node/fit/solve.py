@@ -67,6 +67,7 @@ class ParameterFit:
     method: str = "jacobian"
     sensitivity: float = float("nan")
     at_bound: bool = False
+    estimate: float = float("nan")  # a held value: where the fit that held it had put it
 
     @property
     def fitted(self) -> bool:
@@ -211,7 +212,7 @@ class _StageJob:
                 for j, why in held_now:
                     p = free[j]
                     frozen[p.name] = _parameter_fit(p, p.base, float(analysis.std[j]),
-                                                    float(analysis.sensitivity[j]), why)
+                                                    float(analysis.sensitivity[j]), why, estimate=float(x[j]))
                     start[p.name] = p.base
                     held[p.name] = p.base
                 gone = {j for j, _ in held_now}
@@ -233,12 +234,13 @@ class _StageJob:
         return res.x, bool(res.status > 0), str(res.message), int(res.nfev)
 
 
-def _parameter_fit(p: FitParameter, value: float, std: float, sensitivity: float, status: str) -> ParameterFit:
+def _parameter_fit(p: FitParameter, value: float, std: float, sensitivity: float, status: str,
+                   estimate: float = float("nan")) -> ParameterFit:
     value, std = float(value), float(std)
     half = Z95 * std
     at_bound = bool(np.isclose(value, p.lower) or np.isclose(value, p.upper))
     return ParameterFit(p.name, p.stage, p.base, value, std, (value - half, value + half), status,
-                        sensitivity=float(sensitivity), at_bound=at_bound)
+                        sensitivity=float(sensitivity), at_bound=at_bound, estimate=estimate)
 
 
 def _stream_rows(data: FitData, limit: int, seed: int) -> np.ndarray:

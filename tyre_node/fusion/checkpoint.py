@@ -19,7 +19,10 @@ replayed with (`relaxation`: "linear" or "nonlinear", `physics.wheel.WheelModel.
 linear; the node refuses to serve a checkpoint with another relaxation than its own) and the factors on
 the relaxation lengths of the fused path's slips (`relaxation_scale`, [s_kappa, s_alpha], fitted by
 `tyre train`, `relaxation_scale.py`; absent = [1, 1]; the node carries a second slip state at that
-scale for the fused force, `physics.wheel`). So the file's
+scale for the fused force, `physics.wheel`) and the refit's unexcited names (`refit_sigma`, a JSON map of
+parameter names to a signed offset from the base value: one standard uncertainty of each name the refit held
+because its training data did not excite it, `refit.unexcited_sigma`; absent = none; they add the
+parameter term to the fused sigma, `uncertainty.py`). So the file's
 sha256 (which bags record as
 provenance) pins the model completely.
 
@@ -94,6 +97,7 @@ class Checkpoint:
     refit_kappa: str = "kinematic"  # the slip ratio the refit MF is evaluated at (`refit.REFIT_KAPPA_CHOICES`)
     relaxation: str = "linear"      # the slip relaxation the features were replayed with (`physics.wheel.RELAXATIONS`)
     relaxation_scale: tuple[float, float] = (1.0, 1.0)  # on the fused path's relaxation lengths (module docstring)
+    refit_sigma: dict[str, float] = field(default_factory=dict)  # unexcited names' one-sigma offsets (module docstring)
 
 
 def sidecar_path(path: Path | str) -> Path:
@@ -129,12 +133,13 @@ def save_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidden:
                     info: Mapping[str, Any], unmeasured: tuple[str, ...] = (),
                     refit: Mapping[str, float] | None = None,
                     shrinkage: tuple[float | None, ...] | None = None, refit_kappa: str = "kinematic",
-                    relaxation: str = "linear", relaxation_scale: tuple[float, float] = (1.0, 1.0)) -> Checkpoint:
+                    relaxation: str = "linear", relaxation_scale: tuple[float, float] = (1.0, 1.0),
+                    refit_sigma: Mapping[str, float] | None = None) -> Checkpoint:
     """Validate, then write NAME.safetensors and NAME.json; returns the checkpoint as `load_checkpoint`
     sees it. Raises `CheckpointError`, and writes nothing, when the loader would refuse it."""
     path = Path(path)
     checkpoint, blob, sidecar = encode_checkpoint(path, tensors, hidden, info, unmeasured, refit, shrinkage,
-                                                  refit_kappa, relaxation, relaxation_scale)
+                                                  refit_kappa, relaxation, relaxation_scale, refit_sigma)
     write_checkpoint(path, blob, sidecar)
     return checkpoint
 
@@ -153,7 +158,8 @@ def encode_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidde
                       refit: Mapping[str, float] | None = None,
                       shrinkage: tuple[float | None, ...] | None = None,
                       refit_kappa: str = "kinematic", relaxation: str = "linear",
-                      relaxation_scale: tuple[float, float] = (1.0, 1.0)) -> tuple[Checkpoint, bytes, bytes]:
+                      relaxation_scale: tuple[float, float] = (1.0, 1.0),
+                      refit_sigma: Mapping[str, float] | None = None) -> tuple[Checkpoint, bytes, bytes]:
     """(checkpoint as the loader sees it, safetensors bytes, sidecar JSON bytes), validated by the loader's
     own checks, nothing written. Raises `CheckpointError` with the reason the loader would give."""
     from safetensors.numpy import save
@@ -168,9 +174,12 @@ def encode_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidde
                 "outputs": json.dumps(list(OUTPUTS)), "hidden": json.dumps(list(hidden)),
                 "members": json.dumps(members), "unmeasured": json.dumps(list(unmeasured))}
     refit = {str(k): float(v) for k, v in (refit or {}).items()}
+    sigma = {str(k): float(v) for k, v in (refit_sigma or {}).items()}
     shrink = [None if t is None else float(t) for t in (shrinkage or (None,) * len(OUTPUTS))]
     try:
         metadata["mf_refit"] = json.dumps(refit, allow_nan=False)
+        if sigma:
+            metadata["refit_sigma"] = json.dumps(sigma, allow_nan=False)
         metadata["shrinkage"] = json.dumps(shrink, allow_nan=False)
         scale = [float(v) for v in relaxation_scale]
         metadata["relaxation_scale"] = json.dumps(scale, allow_nan=False)
@@ -184,7 +193,8 @@ def encode_checkpoint(path: Path | str, tensors: Mapping[str, np.ndarray], hidde
     sidecar = {"format": FORMAT, "weights_file": path.name, "weights_sha256": digest,
                "features": list(FEATURES), "outputs": list(OUTPUTS), "hidden": list(hidden),
                "members": members, "unmeasured": list(unmeasured), "mf_refit": refit, "shrinkage": shrink,
-               "refit_kappa": refit_kappa, "relaxation": relaxation, "relaxation_scale": scale, **info}
+               "refit_kappa": refit_kappa, "relaxation": relaxation, "relaxation_scale": scale,
+               **({"refit_sigma": sigma} if sigma else {}), **info}
     try:
         text = (json.dumps(sidecar, indent=2, sort_keys=False, allow_nan=False) + "\n").encode()
     except ValueError as err:  # NaN or inf: Python's json would read it back, but it is not JSON
@@ -228,6 +238,10 @@ def _decode(path: Path, blob: bytes, sidecar: Callable[[str], dict[str, Any]]) -
     members = _parse_members(path, metadata.get("members"))
     unmeasured = _parse_unmeasured(path, metadata.get("unmeasured"))
     refit = _parse_refit(path, metadata.get("mf_refit"))
+    refit_sigma = _parse_refit(path, metadata.get("refit_sigma"), "refit_sigma")
+    if refit_sigma and (not refit or set(refit_sigma) & set(refit)):
+        raise CheckpointError(f"{path}: invalid refit_sigma (names the refit held: it needs an mf_refit "
+                              "and none of its names)")
     shrinkage = _parse_shrinkage(path, metadata.get("shrinkage"))
     refit_kappa, relaxation = (_parse_choice(path, key, metadata.get(key)) for key in ("refit_kappa", "relaxation"))
     relaxation_scale = _parse_relaxation_scale(path, metadata.get("relaxation_scale"))
@@ -248,8 +262,10 @@ def _decode(path: Path, blob: bytes, sidecar: Callable[[str], dict[str, Any]]) -
     if info.get("relaxation_scale", [1.0, 1.0]) != list(relaxation_scale):
         raise CheckpointError(f"{sidecar_path(path)}: its relaxation_scale differs from the weights' "
                               f"{list(relaxation_scale)}")
+    if info.get("refit_sigma", {}) != refit_sigma:
+        raise CheckpointError(f"{sidecar_path(path)}: its refit_sigma differs from the weights' {refit_sigma}")
     return Checkpoint(path, {k: v.astype(np.float64) for k, v in tensors.items()}, hidden, digest, info, unmeasured,
-                      refit, shrinkage, refit_kappa, relaxation, relaxation_scale)
+                      refit, shrinkage, refit_kappa, relaxation, relaxation_scale, refit_sigma)
 
 
 # header entries that name one of a few choices; the first is what a checkpoint without the entry means
@@ -291,9 +307,10 @@ def _parse_shrinkage(path: Path, text: Any) -> tuple[float | None, ...]:
     return tuple(None if v is None else float(v) for v in values)
 
 
-def _parse_refit(path: Path, text: Any) -> dict[str, float]:
-    """The header's `mf_refit` map: at most MAX_REFIT_NAMES parameter names (TNO spelling) to finite
-    numbers; absent = none. Whether the tyre has those names is checked when the refit MF is built."""
+def _parse_refit(path: Path, text: Any, key: str = "mf_refit") -> dict[str, float]:
+    """The header's `mf_refit` (or `refit_sigma`) map: at most MAX_REFIT_NAMES parameter names (TNO
+    spelling) to finite numbers; absent = none. Whether the tyre has those names is checked when the
+    refit MF is built."""
     if text is None:
         return {}
     values = _json(text)
@@ -301,7 +318,7 @@ def _parse_refit(path: Path, text: Any) -> dict[str, float]:
             or not all(isinstance(k, str) and _REFIT_NAME.fullmatch(k) for k in values)
             or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
                        and abs(v) <= MAX_REFIT_MAGNITUDE for v in values.values())):
-        raise CheckpointError(f"{path}: invalid mf_refit (a map of at most {MAX_REFIT_NAMES} upper-case "
+        raise CheckpointError(f"{path}: invalid {key} (a map of at most {MAX_REFIT_NAMES} upper-case "
                               f"parameter names to finite numbers within +-{MAX_REFIT_MAGNITUDE:g})")
     return {k: float(v) for k, v in values.items()}
 

@@ -17,7 +17,8 @@ the scale is 1). `relaxed` in the batch calls is the same, replayed (`dataset.re
 The fused force is exactly `network.FusionNet.forward` in float64 (same features, ensemble,
 mirror average, asymmetric head, guard); a test holds it equal to the torch forward. The standard
 deviation, one per wrench component (Fx, Fy, Fz, Mx, My, Mz), is `uncertainty.calibrated_std` of
-the members' spread.
+the members' spread, with the refit's parameter term when the checkpoint names unexcited names
+(`refit_sigma`: one more refit MF point per name, `uncertainty.with_parameter_term`).
 
 Unknown road friction (issue 16 item 3): when a state carries no `road_friction`, the features are
 relative to the profile's `defaults.road_friction` (1), which may be far from the road's. The network
@@ -55,7 +56,7 @@ from tyre_node.fusion.features import (
     force_scale,
     fxfymz,
 )
-from tyre_node.fusion.uncertainty import LEARNED_COMPONENTS, calibrated_std
+from tyre_node.fusion.uncertainty import LEARNED_COMPONENTS, calibrated_std, with_parameter_term
 from tyre_node.physics.state import FIELD_CHANNELS
 
 __all__ = ["CheckpointError", "LearnedFusion", "load_fusion"]
@@ -137,6 +138,16 @@ class LearnedFusion:
             except ValueError as err:
                 raise CheckpointError(f"{checkpoint.path}: {err}") from None
             self._refit_point = self._refit_mf.point_kernel(REFIT_OUTPUTS)
+        # the parameter term of sigma (`uncertainty.py`): the refit MF with each unexcited name one sigma away
+        self.refit_sigma: dict[str, float] = dict(checkpoint.refit_sigma)
+        self._sigma_mfs: list[Any] = []
+        if self.refit_sigma:
+            try:
+                self._sigma_mfs = [refit_mf(model.mf.tp, {**self.refit, name: model.mf.tp[name] + offset},
+                                            model.use_mode) for name, offset in self.refit_sigma.items()]
+            except (KeyError, ValueError) as err:
+                raise CheckpointError(f"{checkpoint.path}: refit_sigma: {err}") from None
+        self._sigma_points = [m.point_kernel(REFIT_OUTPUTS) for m in self._sigma_mfs]
 
     def correction(self, features: np.ndarray) -> np.ndarray:
         """(d, raw gain)(x) of every member for raw features (N, F): (N, K, 6), the mirror average
@@ -151,9 +162,11 @@ class LearnedFusion:
         return (symmetric + asymmetric).transpose(1, 0, 2)
 
     def combine(self, pacejka: np.ndarray, S: np.ndarray, correction: np.ndarray,
-                fallback: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                fallback: np.ndarray | None = None,
+                parameter: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(fused (N, 3), std (N, 6)) from the (refit) MF's (Fx, Fy, Mz) (N, 3), the force scale (N,) and
-        the members' corrections (N, K, 6): each member's force, their guarded mean and calibrated spread.
+        the members' corrections (N, K, 6): each member's force, their guarded mean and calibrated spread
+        (with the parameter variance `parameter` (N, 3) of `parameter_variance`, if given).
         An unmeasured channel serves `fallback` (the base MF's; default `pacejka`)."""
         forces = self.member_forces(pacejka, S, correction)
         variance = forces.var(axis=1)
@@ -161,6 +174,8 @@ class LearnedFusion:
         spread = np.zeros((len(S), 6))   # Fz, Mx, My (the MF's) have no spread: their std is the floor b
         spread[:, self._learned] = variance
         std = calibrated_std(spread, self.calibration)
+        if parameter is not None:
+            std[:, self._learned] = with_parameter_term(std[:, self._learned], parameter * self._measured)
         return np.where(self._measured, self._guard(mean, S), pacejka if fallback is None else fallback), std
 
     def shrunk(self, pacejka: np.ndarray, mean: np.ndarray, variance: np.ndarray) -> np.ndarray:
@@ -186,6 +201,20 @@ class LearnedFusion:
                                                                             "Vx", "P", "road_friction")}
         return refit_forces(self._refit_mf, full, relaxed, self._transient)
 
+    def parameter_variance(self, op: Mapping[str, np.ndarray], pac: np.ndarray, relaxed: np.ndarray) -> np.ndarray:
+        """(N, 3) sum over the unexcited names of (F at the name one sigma away - F)^2, F the refit MF's
+        (Fx, Fy, Mz) `pac` at these inputs (`uncertainty.py`, the parameter term); zeros without any."""
+        out = np.zeros_like(pac)
+        if self._sigma_mfs:
+            from tyre_node.fusion.refit import refit_forces
+
+            n = len(pac)
+            full = {k: np.broadcast_to(np.asarray(op[k], float), (n,)) for k in ("Fz", "kappa", "alpha", "gamma",
+                                                                                "phit", "Vx", "P", "road_friction")}
+            for mf in self._sigma_mfs:
+                out += (refit_forces(mf, full, relaxed, self._transient) - pac) ** 2
+        return out
+
     def member_forces(self, pacejka: np.ndarray, S: np.ndarray, correction: np.ndarray) -> np.ndarray:
         """Each member's unguarded (Fx, Fy, Mz), (N, K, 3), as `network.FusionNet.member_forces`."""
         gain = 1.0 + GAIN_LIMIT * np.tanh(correction[..., 3:] / GAIN_LIMIT)
@@ -206,7 +235,9 @@ class LearnedFusion:
         pac = self.mf_forces(op, base, relaxed)
         x = build_features(op, pac, bru, relaxed, self.constants)
         S = force_scale(op["Fz"], op["road_friction"]) * np.ones(len(pac))
-        return self.combine(pac, S, self.correction(x), base)
+        rel = np.asarray(relaxed, float).reshape(-1, 2)
+        parameter = self.parameter_variance(op, pac, rel) if self._sigma_mfs else None
+        return self.combine(pac, S, self.correction(x), base, parameter)
 
     def fuse_batch(self, op: Mapping[str, np.ndarray], pacejka: np.ndarray, brush: np.ndarray,
                    relaxed: np.ndarray) -> np.ndarray:
@@ -242,8 +273,9 @@ class LearnedFusion:
         """`combine` for one sample on python floats: at the node's few samples per call a numpy
         pass over (N, K, 6) measured 3-4x slower than this loop (`bench_fusion`), because every numpy
         call costs more than its arithmetic. `correction` is the sample's K x 6 values, member-major;
-        `scales` is (S, the (refit) MF's Fx, Fy, Mz, the base MF's Fx, Fy, Mz)."""
-        S, pfx, pfy, pmz, bfx, bfy, bmz = scales
+        `scales` is (S, the (refit) MF's Fx, Fy, Mz, the base MF's Fx, Fy, Mz, the parameter variance of
+        Fx, Fy, Mz)."""
+        S, pfx, pfy, pmz, bfx, bfy, bmz, vfx, vfy, vmz = scales
         tanh = math.tanh
         unit = (S, S, S * self.constants.R0)
         pac = (pfx, pfy, pmz)
@@ -273,14 +305,17 @@ class LearnedFusion:
             fused = (bfx if fx else fused[0], bfy if fy else fused[1], bmz if fm else fused[2])
         (ax, bx), (ay, by), (_, bz), (_, bmx), (_, bmy), (am, bm) = self._calibration_rows
         sqrt = math.sqrt
-        std = [sqrt(ax * ax * var[0] + bx * bx), sqrt(ay * ay * var[1] + by * by), bz, bmx, bmy,
-               sqrt(am * am * var[2] + bm * bm)]
+        if True in self._fallback:   # the parameter term is the refit MF's: not on an MF fallback
+            vfx, vfy, vmz = (0.0 if f else v for f, v in zip(self._fallback, (vfx, vfy, vmz), strict=True))
+        std = [sqrt(ax * ax * var[0] + bx * bx + vfx), sqrt(ay * ay * var[1] + by * by + vfy), bz, bmx, bmy,
+               sqrt(am * am * var[2] + bm * bm + vmz)]
         return fused, std
 
     def _features(self, inp: Any, pacejka: Sequence[float], brush: Sequence[float], kappa_relaxed: float,
                   alpha_relaxed: float) -> tuple[list[float], tuple[float, ...]]:
         """The raw features in FEATURES order (as build_features) and the constant 1 that carries the
-        bias; and (S, the (refit) MF's Fx, Fy, Mz, the base MF's Fx, Fy, Mz)."""
+        bias; and (S, the (refit) MF's Fx, Fy, Mz, the base MF's Fx, Fy, Mz, the parameter variance of
+        Fx, Fy, Mz)."""
         base = _three(pacejka)
         bfx, bfy, bmz = _three(brush)
         c = self.constants
@@ -290,6 +325,11 @@ class LearnedFusion:
         else:  # one compiled MF point at (kappa or kappa', alpha'): `refit.refit_forces` for a batch
             pfx, pfy, pmz = self._refit_point(Fz, kappa_relaxed if self._transient else inp.kappa, alpha_relaxed,
                                               inp.gamma, inp.phit, inp.Vx, inp.P, None, mu)
+        vfx = vfy = vmz = 0.0
+        for point in self._sigma_points:   # `parameter_variance`, one point per unexcited name
+            qfx, qfy, qmz = point(Fz, kappa_relaxed if self._transient else inp.kappa, alpha_relaxed,
+                                  inp.gamma, inp.phit, inp.Vx, inp.P, None, mu)
+            vfx, vfy, vmz = vfx + (qfx - pfx) ** 2, vfy + (qfy - pfy) ** 2, vmz + (qmz - pmz) ** 2
         # Conditional expressions instead of max()/min(): a builtin max costs ~0.3 us here, more than
         # the arithmetic; each is written to return exactly what max/min would (NaN included).
         S = mu * Fz
@@ -303,7 +343,7 @@ class LearnedFusion:
                     inp.gamma, inp.phit, Fz / c.FNOMIN, inp.P / c.NOMPRES,
                     pfx / S, pfy / S, pmz / ms, bfx / S, bfy / S, bmz / ms,
                     atan((inp.kappa - kappa_relaxed) / slip_unit), atan((tan_alpha - tan_relaxed) / slip_unit), 1.0]
-        return features, (S, pfx, pfy, pmz, *base)
+        return features, (S, pfx, pfy, pmz, *base, vfx, vfy, vmz)
 
 
 class _FoldedEnsemble:

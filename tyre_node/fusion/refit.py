@@ -36,6 +36,7 @@ from the base tyre and that map, in the trainer and in the node alike.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
@@ -75,14 +76,18 @@ def relaxed_kappa(refit_kappa: str, model: Any) -> bool:
 
 @dataclass
 class RefitOutcome:
-    """The fitted values (name -> value; empty: the base MF) and what was held, with why."""
+    """The fitted values (name -> value; empty: the base MF), what was held, with why, and `sigma`:
+    for each name held because the training data do not excite it, its one standard uncertainty as a
+    signed offset from the base value (`unexcited_sigma`; the fused sigma's parameter term,
+    `uncertainty.py`)."""
     values: dict[str, float]
     held: dict[str, str]
     note: str = ""
     seconds: float = 0.0
+    sigma: dict[str, float] = dataclasses.field(default_factory=dict)
 
     def as_json(self) -> dict[str, Any]:
-        return {"values": dict(self.values), "held": dict(self.held), "note": self.note,
+        return {"values": dict(self.values), "held": dict(self.held), "sigma": dict(self.sigma), "note": self.note,
                 "seconds": round(self.seconds, 2)}
 
 
@@ -141,7 +146,28 @@ def fit_refit(samples: SampleSet, model: Any, preset: str, seed: int = 0, unmeas
     note = "" if outcome.converged else "a refit stage did not converge; its values are kept as fitted"
     if skipped:
         note = (note + "; " if note else "") + f"stages without a measured reference left at base: {sorted(skipped)}"
-    return RefitOutcome(dict(outcome.values), held, note, time.perf_counter() - start)
+    sigma = unexcited_sigma(outcome.parameters) if outcome.values else {}
+    return RefitOutcome(dict(outcome.values), held, note, time.perf_counter() - start, sigma)
+
+
+def unexcited_sigma(parameters: Sequence[Any]) -> dict[str, float]:
+    """name -> signed offset from the base of one standard uncertainty, for each value held as "not
+    excited": sqrt((estimate - base)^2 + std^2), with the estimate and std of the fit that held it, in the
+    estimate's direction, kept within the name's bounds. The root-mean-square error of serving the base
+    when the truth is N(estimate, std^2); the data excite the name too little to fit it, but where they
+    do not go (a combined slip no training bag had) the name decides the force (`uncertainty.py`)."""
+    from tyre_node.fit.params import bounds_of
+
+    out = {}
+    for p in parameters:
+        if p.status != "not excited" or not (math.isfinite(p.estimate) and math.isfinite(p.std)):
+            continue
+        width = math.hypot(p.estimate - p.base, p.std)
+        low, high = bounds_of(p.name, p.base)
+        value = min(max(p.base + math.copysign(width, p.estimate - p.base), low), high)
+        if value != p.base:
+            out[p.name] = value - p.base
+    return out
 
 
 def _with_mf_reference(samples: SampleSet, model: Any, unmeasured: Sequence[str]) -> SampleSet:

@@ -245,17 +245,18 @@ def fit(train: Arrays, val: Arrays, constants: TyreConstants, config: TrainConfi
 
 def _served(tensors: dict[str, np.ndarray], hidden: tuple[int, ...], unmeasured: tuple[str, ...],
             shrinkage: tuple[float | None, ...], refit: dict[str, float] | None = None, model: Any = None,
-            refit_kappa: str = "kinematic", relaxation_scale: tuple[float, float] = UNIT) -> Any:
+            refit_kappa: str = "kinematic", relaxation_scale: tuple[float, float] = UNIT,
+            refit_sigma: dict[str, float] | None = None) -> Any:
     """The served (numpy, float64) fusion of checkpoint tensors held in memory, not written: the refit MF
-    at `refit_kappa`, the features of `model`'s relaxation at `relaxation_scale` (as the checkpoint will
-    record them)."""
+    at `refit_kappa`, the features of `model`'s relaxation at `relaxation_scale`, the refit's unexcited
+    names `refit_sigma` (as the checkpoint will record them)."""
     from tyre_node.fusion.checkpoint import Checkpoint
     from tyre_node.fusion.inference import LearnedFusion
 
     return LearnedFusion(Checkpoint(Path("draft.safetensors"), {k: np.asarray(v, float) for k, v in tensors.items()},
                                     hidden, "", unmeasured=unmeasured, refit=refit or {}, shrinkage=shrinkage,
                                     refit_kappa=refit_kappa, relaxation=getattr(model, "relaxation", "linear"),
-                                    relaxation_scale=relaxation_scale),
+                                    relaxation_scale=relaxation_scale, refit_sigma=refit_sigma or {}),
                          model)
 
 
@@ -383,7 +384,8 @@ def train_samples(samples: SampleSet, model: Any, constants: TyreConstants, conf
     result = fit(prepare(train_part, constants, mf, transient), prepare(val_part, constants, mf, transient),
                  constants, config)
     fusion = _served(result.tensors, result.hidden, config.unmeasured, result.shrinkage, refit.values, model,
-                     refit_kappa=config.refit_kappa, relaxation_scale=scale.scale if scale else UNIT)
+                     refit_kappa=config.refit_kappa, relaxation_scale=scale.scale if scale else UNIT,
+                     refit_sigma=refit.sigma)
     return Trained(refit, result, fit_idx, val_idx, fusion, scale)
 
 
@@ -536,7 +538,7 @@ def run_training(job: TrainJob) -> TrainOutcome:
         # validated and checked in memory first: a checkpoint the node would refuse is never written
         checkpoint, blob, sidecar = encode_checkpoint(job.output, result.tensors, result.hidden, info, plan.unmeasured,
                                                       trained.refit.values, result.shrinkage, config.refit_kappa,
-                                                      job.model.relaxation, draft.relaxation_scale)
+                                                      job.model.relaxation, draft.relaxation_scale, draft.refit_sigma)
         served = LearnedFusion(checkpoint, job.model).fuse_batch(
             held_out.op, held_out.pacejka, held_out.brush, held_out.relaxed)
         if not np.allclose(served, predictions["fused"], rtol=1e-9, atol=1e-6):

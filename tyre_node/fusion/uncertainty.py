@@ -28,6 +28,25 @@ scatter, which is the same at every input. That is b_c, an input-independent flo
 remains for Fz, Mx and My). Two numbers per channel keep the calibration from fitting the
 validation set's idiosyncrasies. The held-out coverage (the share of samples whose reference lies
 within +-2 sigma; 95.4 % for a calibrated Gaussian) is the check, and the trainer reports it.
+
+**The parameter term.** The members all sit on one refit MF, so they cannot disagree about what
+it got wrong, and a name the refit held because the training data did not excite it (`refit.py`,
+"not excited": e.g. LYKA, the weighting of Fy by kappa, when no training bag had combined slip) is
+wrong by an unknown amount exactly where a fold's test data go and the training data did not. The
+fit that held it still measured where the data pointed and how well: `refit.unexcited_sigma` gives
+one standard uncertainty d_j of each such name (the checkpoint's `refit_sigma`), and
+
+    sigma_c(x)^2 = a_c^2 var_k F_c,k(x) + b_c^2 + sum_j (F_c^MF(x; theta + d_j e_j) - F_c^MF(x; theta))^2
+
+(first-order propagation of independent parameter errors, the finite difference over one sigma;
+GUM, JCGM 100:2008, 5.1.2). Where the training data were, the name moves the force by little (that
+is why it was not excited), so the term is near zero there and (a, b) are fitted without it;
+where they were not, it is the size of the name's effect. Measured on the generalisation suite
+(docs/FUSION.md, "The parameter term of sigma"): the other tyre's combined family left out, the
+Fy coverage went 72.6 -> 90.5 %, 89.1 -> 96.4 % and 86.1 -> 91.8 % (seeds 0, 1, 2); in distribution
+(the early-stopping blocks) it moved by at most 0.2 point. Only "not excited" names count: a name
+held as "not identified" moves the force in distribution too, and its term there widened the
+early-stopping blocks' coverage to 97 % (the network has already learnt that residual).
 """
 from __future__ import annotations
 
@@ -107,6 +126,11 @@ def calibrated_std(variance: np.ndarray, calibration: np.ndarray) -> np.ndarray:
     """sigma (N, C) for member variances (N, C) and the (C, 2) calibration rows (a, b)."""
     a, b = calibration[:, 0], calibration[:, 1]
     return np.sqrt(a * a * np.asarray(variance, float) + b * b)
+
+
+def with_parameter_term(std: np.ndarray, parameter_variance: np.ndarray) -> np.ndarray:
+    """sqrt(std^2 + the parameter variance) (module docstring, the parameter term), elementwise."""
+    return np.sqrt(np.asarray(std, float) ** 2 + np.asarray(parameter_variance, float))
 
 
 def coverage(residual: np.ndarray, std: np.ndarray, sigmas: float = COVERAGE_SIGMAS) -> np.ndarray:
