@@ -105,3 +105,13 @@ def test_the_served_sigma_is_the_calibrated_one_plus_the_parameter_term_in_both_
     fused_many, std_many = a.predict_many(rows)
     np.testing.assert_allclose(np.array(std_many), std_a[::7], rtol=1e-9)
     np.testing.assert_allclose(np.array(fused_many), fused_a[::7], rtol=1e-9, atol=1e-9)
+
+
+def test_tyre_train_says_what_the_refit_held_and_what_widens_sigma():
+    from tyre_node.fusion.refit import RefitOutcome
+
+    line = RefitOutcome({"LMUX": 1.1, "LKX": 1.2}, {"LYKA": "not excited", "LKZC": "not identified"},
+                        sigma={"LYKA": 0.794}).summary()
+    assert line == ("MF refit: 2 values fitted; held at base: LYKA (not excited), LKZC (not identified); "
+                    "in the fused sigma's parameter term: LYKA +0.794")
+    assert RefitOutcome({}, {}).summary() == "MF refit: none (the network sits on the base MF)"

@@ -86,6 +86,15 @@ class RefitOutcome:
     seconds: float = 0.0
     sigma: dict[str, float] = dataclasses.field(default_factory=dict)
 
+    def summary(self) -> str:
+        """One line for people: how many values were fitted, which were held and why, and the sigma term."""
+        if not self.values:
+            return "MF refit: none (the network sits on the base MF)"
+        held = ", ".join(f"{name} ({why})" for name, why in self.held.items()) or "none"
+        sigma = ", ".join(f"{name} {offset:+.3g}" for name, offset in self.sigma.items())
+        return (f"MF refit: {len(self.values)} values fitted; held at base: {held}"
+                + (f"; in the fused sigma's parameter term: {sigma}" if sigma else ""))
+
     def as_json(self) -> dict[str, Any]:
         return {"values": dict(self.values), "held": dict(self.held), "sigma": dict(self.sigma), "note": self.note,
                 "seconds": round(self.seconds, 2)}

@@ -495,6 +495,8 @@ def run_training(job: TrainJob) -> TrainOutcome:
     config = replace(job.config, unmeasured=plan.unmeasured)
     trained = train_samples(samples, job.model, constants, config, progress=show)
     result, fit_idx, val_idx = trained.result, trained.fit_idx, trained.val_idx
+    if my_rank == 0:
+        print(f"tyre train: {trained.refit.summary()}", file=sys.stderr)
     if my_rank == 0 and trained.refit.note:
         print(f"tyre train: note: MF refit: {trained.refit.note}", file=sys.stderr)
     if my_rank == 0 and trained.scale:
