@@ -196,9 +196,7 @@ class LearnedFusion:
             return fxfymz(pacejka).reshape(-1, 3)
         from tyre_node.fusion.refit import refit_forces
 
-        n = len(fxfymz(pacejka).reshape(-1, 3))
-        full = {k: np.broadcast_to(np.asarray(op[k], float), (n,)) for k in ("Fz", "kappa", "alpha", "gamma", "phit",
-                                                                            "Vx", "P", "road_friction")}
+        full = _broadcast(op, len(fxfymz(pacejka).reshape(-1, 3)))
         return refit_forces(self._refit_mf, full, relaxed, self._transient)
 
     def parameter_variance(self, op: Mapping[str, np.ndarray], pac: np.ndarray, relaxed: np.ndarray) -> np.ndarray:
@@ -208,9 +206,7 @@ class LearnedFusion:
         if self._sigma_mfs:
             from tyre_node.fusion.refit import refit_forces
 
-            n = len(pac)
-            full = {k: np.broadcast_to(np.asarray(op[k], float), (n,)) for k in ("Fz", "kappa", "alpha", "gamma",
-                                                                                "phit", "Vx", "P", "road_friction")}
+            full = _broadcast(op, len(pac))
             for mf in self._sigma_mfs:
                 out += (refit_forces(mf, full, relaxed, self._transient) - pac) ** 2
         return out
@@ -420,6 +416,12 @@ def _affine(w: np.ndarray, b: np.ndarray, bias_unit: bool) -> np.ndarray:
 
 
 ROAD_FRICTION_CHANNEL = FIELD_CHANNELS["road_friction"]  # the state channel; without it, friction is unknown
+
+
+def _broadcast(op: Mapping[str, np.ndarray], n: int) -> dict[str, np.ndarray]:
+    """The MF's inputs of `op` as (n,) arrays (a scalar entry, e.g. one pressure, broadcast)."""
+    return {k: np.broadcast_to(np.asarray(op[k], float), (n,))
+            for k in ("Fz", "kappa", "alpha", "gamma", "phit", "Vx", "P", "road_friction")}
 
 
 def friction_fallback(fused: Sequence[Any], pacejka: Sequence[Any], observed: Sequence[bool]) -> list[Any]:
