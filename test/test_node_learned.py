@@ -185,30 +185,38 @@ def test_bad_checkpoints_are_refused_with_the_reason(node):
     assert proc.alive()
 
 
+def _serve_variant(proc, client, name: str, seed: int, start_ns: int, relaxation_scale=None, refit_sigma=None):
+    """Serve the shipped checkpoint with another `relaxation_scale` or `refit_sigma`, check every output against
+    `_expected` (as above) and return (its expected outputs, the shipped checkpoint's) for the same states; the
+    node is switched back to the shipped checkpoint afterwards."""
+    from tyre_node.fusion.checkpoint import save_checkpoint
+
+    shipped = load_checkpoint(CHECKPOINT)
+    variant = MODEL_DIR[0] / f"{name}.safetensors"
+    save_checkpoint(variant, shipped.tensors, shipped.hidden, {"tyre": shipped.info["tyre"]}, shipped.unmeasured,
+                    shipped.refit, shipped.shrinkage, shipped.refit_kappa, shipped.relaxation,
+                    relaxation_scale or shipped.relaxation_scale, refit_sigma)
+    try:
+        assert client.set_parameters({"fusion.checkpoint": str(variant)})[0].successful
+        _publish_and_check(proc, client, seed, start_ns, variant)
+        rng = np.random.default_rng(seed)
+        states, stamps = _states(rng, N_STATES), [start_ns + k * DT_NS for k in range(N_STATES)]
+        return _expected(states, stamps, variant), _expected(states, stamps)
+    finally:
+        assert client.set_parameters({"fusion.checkpoint": str(CHECKPOINT)})[0].successful
+
+
 @pytest.mark.timeout(90)
 def test_a_checkpoint_with_a_relaxation_scale_is_served_on_its_own_slip_state(node):
     """The fused force of a checkpoint whose `relaxation_scale` is not 1 comes from a second slip state the
     node carries at that scale (what `tyre train` replayed its features with), and force/pacejka and
     force/brush stay at the tyre's relaxation lengths: every output equals `_expected` exactly as above."""
-    from tyre_node.fusion.checkpoint import save_checkpoint
-
     proc, client = node
-    shipped = load_checkpoint(CHECKPOINT)
-    scaled = MODEL_DIR[0] / "scaled.safetensors"
-    save_checkpoint(scaled, shipped.tensors, shipped.hidden, {"tyre": shipped.info["tyre"]}, shipped.unmeasured,
-                    shipped.refit, shipped.shrinkage, shipped.refit_kappa, shipped.relaxation, (2.5, 0.8))
-    assert load_fusion(scaled, _node_model()).fusion_model.relaxation_scale == (2.5, 0.8)
-    try:
-        assert client.set_parameters({"fusion.checkpoint": str(scaled)})[0].successful
-        _publish_and_check(proc, client, 5, 1_800_000_000_000_000_000, scaled)
-        # the scale matters for these states: the fused force differs from the shipped checkpoint's
-        rng = np.random.default_rng(5)
-        states, stamps = _states(rng, N_STATES), [1_800_000_000_000_000_000 + k * DT_NS for k in range(N_STATES)]
-        a, b = _expected(states, stamps, scaled), _expected(states, stamps)
-        assert max(abs(x["fused"][0] - y["fused"][0]) for x, y in zip(a, b, strict=True)) > 1.0
-        assert all(x["pacejka"] == y["pacejka"] and x["brush"] == y["brush"] for x, y in zip(a, b, strict=True))
-    finally:
-        assert client.set_parameters({"fusion.checkpoint": str(CHECKPOINT)})[0].successful
+    a, b = _serve_variant(proc, client, "scaled", 5, 1_800_000_000_000_000_000, relaxation_scale=(2.5, 0.8))
+    assert load_fusion(MODEL_DIR[0] / "scaled.safetensors", _node_model()).fusion_model.relaxation_scale == (2.5, 0.8)
+    # the scale matters for these states: the fused force differs from the shipped checkpoint's
+    assert max(abs(x["fused"][0] - y["fused"][0]) for x, y in zip(a, b, strict=True)) > 1.0
+    assert all(x["pacejka"] == y["pacejka"] and x["brush"] == y["brush"] for x, y in zip(a, b, strict=True))
 
 
 @pytest.mark.timeout(90)
@@ -217,24 +225,10 @@ def test_a_checkpoint_with_unexcited_names_publishes_the_parameter_term_in_its_s
     is served with that term in force/fused_std: every output equals `_expected` (the offline
     `predict_many`, itself held to the closed form in test_fusion_parameter_sigma), and the term is
     there: the published std differs from the shipped checkpoint's by more than 1 N."""
-    from tyre_node.fusion.checkpoint import save_checkpoint
-
     proc, client = node
-    shipped = load_checkpoint(CHECKPOINT)
-    widened = MODEL_DIR[0] / "widened.safetensors"
     sigma = {"RBY1": 3.0, "RBX2": -2.0}   # combined-slip coefficients the shipped refit does not name
-    save_checkpoint(widened, shipped.tensors, shipped.hidden, {"tyre": shipped.info["tyre"]}, shipped.unmeasured,
-                    shipped.refit, shipped.shrinkage, shipped.refit_kappa, shipped.relaxation,
-                    shipped.relaxation_scale, sigma)
-    assert load_fusion(widened, _node_model()).refit_sigma == sigma
-    try:
-        assert client.set_parameters({"fusion.checkpoint": str(widened)})[0].successful
-        _publish_and_check(proc, client, 6, 1_850_000_000_000_000_000, widened)
-        rng = np.random.default_rng(6)
-        states, stamps = _states(rng, N_STATES), [1_850_000_000_000_000_000 + k * DT_NS for k in range(N_STATES)]
-        a, b = _expected(states, stamps, widened), _expected(states, stamps)
-        assert all(x["fused"] == y["fused"] for x, y in zip(a, b, strict=True))   # sigma only
-        gaps = [abs(x["fused_std"][1] - y["fused_std"][1]) for x, y in zip(a, b, strict=True) if x["fused_std"]]
-        assert gaps and max(gaps) > 1.0, gaps
-    finally:
-        assert client.set_parameters({"fusion.checkpoint": str(CHECKPOINT)})[0].successful
+    a, b = _serve_variant(proc, client, "widened", 6, 1_850_000_000_000_000_000, refit_sigma=sigma)
+    assert load_fusion(MODEL_DIR[0] / "widened.safetensors", _node_model()).refit_sigma == sigma
+    assert all(x["fused"] == y["fused"] for x, y in zip(a, b, strict=True))   # sigma only
+    gaps = [abs(x["fused_std"][1] - y["fused_std"][1]) for x, y in zip(a, b, strict=True) if x["fused_std"]]
+    assert gaps and max(gaps) > 1.0, gaps
