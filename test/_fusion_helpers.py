@@ -112,3 +112,24 @@ def rewrite_header_entry(path: Any, original: bytes, key: str, value: str | None
         sidecar.pop(key, None)
     sidecar["weights_sha256"] = hashlib.sha256(edited).hexdigest()
     path.with_suffix(".json").write_text(json.dumps(sidecar))
+
+
+class Refused(str):
+    """A `check_header_entry` outcome: the loader refuses the checkpoint with a message matching this."""
+
+
+def check_header_entry(path: Any, original: bytes, key: str, cases: Any, read: Any) -> None:
+    """For each (value, outcome) of `cases`: the checkpoint bytes `original` written to `path` with header entry
+    `key` set to value (`rewrite_header_entry`; None: removed); the loader must refuse it for a `Refused`
+    outcome, and `read(path)` must equal any other."""
+    import pytest
+
+    from tyre_node.fusion.checkpoint import CheckpointError, load_checkpoint
+
+    for value, outcome in cases:
+        rewrite_header_entry(path, original, key, value)
+        if isinstance(outcome, Refused):
+            with pytest.raises(CheckpointError, match=str(outcome)):
+                load_checkpoint(path)
+        else:
+            assert read(path) == outcome, (key, value)

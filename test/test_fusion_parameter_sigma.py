@@ -19,11 +19,12 @@ from tyre_node.physics.wheel import WheelInput, WheelModel
 from tyre_node.resources import default_tir_path
 
 from _fusion_helpers import (
+    Refused,
+    check_header_entry,
     random_model_outputs,
     random_operating_points,
     random_relaxed,
     random_tensors,
-    rewrite_header_entry,
 )
 
 REFIT = {"LMUX": 1.05, "LKY": 0.9}
@@ -65,15 +66,11 @@ def test_the_checkpoint_keeps_the_entry_and_refuses_a_bad_one(tmp_path, model):
         save_checkpoint(tmp_path / "n.safetensors", random_tensors(3), (16, 16), {}, refit=REFIT,
                         refit_sigma={"NOSUCH": 0.1})
         load_fusion(tmp_path / "n.safetensors", model)   # the tyre has no such name
-    blob = path.read_bytes()
-    for value, outcome in ((None, {}), ('{"LYKA": "x"}', "invalid refit_sigma"), ('{"LYKA": 0.5}', "differs")):
-        rewrite_header_entry(path, blob, "refit_sigma", value)   # None: a checkpoint from before the entry
-        if isinstance(outcome, str):
-            with pytest.raises(CheckpointError, match=outcome):
-                load_checkpoint(path)
-        else:
-            assert load_checkpoint(path).refit_sigma == outcome
-
+    # None: a checkpoint from before the entry
+    check_header_entry(path, path.read_bytes(), "refit_sigma",
+                       ((None, {}), ('{"LYKA": "x"}', Refused("invalid refit_sigma")),
+                        ('{"LYKA": 0.5}', Refused("differs"))),
+                       lambda p: load_checkpoint(p).refit_sigma)
 
 def test_the_served_sigma_is_the_calibrated_one_plus_the_parameter_term_in_both_paths(tmp_path, model):
     with_term, without = tmp_path / "with.safetensors", tmp_path / "without.safetensors"

@@ -19,7 +19,7 @@ from tyre_node.physics.tir import read_tir
 from tyre_node.physics.wheel import WheelModel
 from tyre_node.resources import default_tir_path
 
-from _fusion_helpers import random_operating_points, random_relaxed, random_tensors, rewrite_header_entry
+from _fusion_helpers import Refused, check_header_entry, random_operating_points, random_relaxed, random_tensors
 
 HIDDEN = (16, 16)
 REFIT = {"LMUX": 1.07, "LKY": 0.85, "LTR": 1.2}
@@ -114,14 +114,9 @@ def test_a_checkpoint_without_refit_kappa_reads_as_kinematic_and_a_bad_one_is_re
     """Backward compatible: the header of a checkpoint written before `refit_kappa` has no such entry."""
     path = tmp_path / "old.safetensors"
     save_checkpoint(path, _zero_correction(7), HIDDEN, {}, refit=REFIT, refit_kappa="relaxed")
-    blob = path.read_bytes()
-    for value, outcome in ((None, "kinematic"), ("steady", CheckpointError)):
-        rewrite_header_entry(path, blob, "refit_kappa", value)
-        if outcome is CheckpointError:
-            with pytest.raises(CheckpointError, match="invalid refit_kappa"):
-                load_checkpoint(path)
-        else:
-            assert load_checkpoint(path).refit_kappa == outcome
+    check_header_entry(path, path.read_bytes(), "refit_kappa",
+                       ((None, "kinematic"), ("steady", Refused("invalid refit_kappa"))),
+                       lambda p: load_checkpoint(p).refit_kappa)
 
 
 def test_the_node_refuses_a_checkpoint_of_another_slip_relaxation(tmp_path, tyre):

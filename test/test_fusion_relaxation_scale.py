@@ -17,7 +17,7 @@ from tyre_node.physics.tir import read_tir
 from tyre_node.physics.wheel import WheelInput, WheelModel, WheelState, replay, step
 from tyre_node.resources import default_tir_path
 
-from _fusion_helpers import random_tensors, rewrite_header_entry
+from _fusion_helpers import Refused, check_header_entry, random_tensors
 
 MS = 1_000_000
 
@@ -82,15 +82,11 @@ def test_the_checkpoint_carries_the_scale_and_an_old_or_bad_one_is_handled(tmp_p
     with pytest.raises(CheckpointError, match="relaxation_scale"):
         save_checkpoint(tmp_path / "wild.safetensors", random_tensors(3), (16, 16), {}, relaxation_scale=(40.0, 1.0))
     assert not (tmp_path / "wild.safetensors").exists()
-    blob = path.read_bytes()
-    for value, outcome in ((None, (1.0, 1.0)), ("[1.0]", "invalid relaxation_scale"), ("[2.0, 0.9]", "differs")):
-        rewrite_header_entry(path, blob, "relaxation_scale", value)   # None: a checkpoint from before the entry
-        if isinstance(outcome, str):
-            with pytest.raises(CheckpointError, match=outcome):
-                load_checkpoint(path)
-        else:
-            assert load_checkpoint(path).relaxation_scale == outcome
-            assert load_fusion(path, WheelModel(mf)).fusion_model is None   # served on the node's own slips
+    # None: a checkpoint from before the entry; it is then served on the node's own slips (fusion_model None)
+    check_header_entry(path, path.read_bytes(), "relaxation_scale",
+                       ((None, ((1.0, 1.0), None)), ("[1.0]", Refused("invalid relaxation_scale")),
+                        ("[2.0, 0.9]", Refused("differs"))),
+                       lambda p: (load_checkpoint(p).relaxation_scale, load_fusion(p, WheelModel(mf)).fusion_model))
 
 
 def _samples(model: WheelModel, true_scale: tuple[float, float], seed: int) -> SampleSet:
