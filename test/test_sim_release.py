@@ -72,3 +72,47 @@ def test_no_ringing_after_brake_release(maneuver, road):
 def test_the_old_model_rang():
     got = after_release("braking", "dry", PlantConfig(relaxation_fade_speed=0.0))
     assert got["slip_ratio"] > 5 * AMPLITUDE["slip_ratio"] and got["Fx"] > 3 * AMPLITUDE["Fx"], got
+
+
+def _slalom_kappa(tir: str, internal_rate: float) -> np.ndarray:
+    from tyre_node.resources import package_share
+
+    plant = PlantConfig(tir_path=str(package_share() / "config" / "tyres" / tir), scaling={})
+    return simulate("slalom", duration=4.0, rate=100.0, seed=5, road_name="wet", plant=plant,
+                    internal_rate=internal_rate).channel("slip_ratio")
+
+
+def _sample_to_sample(kappa: np.ndarray) -> float:
+    """RMS change of kappa from one 100 Hz sample to the next: a limit cycle's signature."""
+    return float(np.sqrt(np.mean(np.diff(kappa, axis=0) ** 2)))
+
+
+# tyres with a zero-slip Fx (rolling resistance, PHX1/PVX1): about -50 N and +110 N at 4 kN
+WITH_ZERO_SLIP_FX = ("audi__json__audi_Pac02Tire.tir", "MagicFormula61_Paramerters.tir")
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("tir", WITH_ZERO_SLIP_FX)
+def test_a_tyre_with_a_zero_slip_force_does_not_ring_at_constant_speed(tir):
+    """The plant's sigma_kappa takes the chord from the force at zero slip (`physics.transient`, "centred
+    chord"). From the origin, the chord fell to the floor where Fx crosses zero beside kappa' = 0, the relaxed
+    slip jumped to the input, and these two tyres fell into a sample-to-sample slip limit cycle in a 16.6 m/s
+    wet slalom: max |kappa| 0.069 and 0.137 at the medium suite's 500 Hz against 0.006 and 0.004 at 4000 Hz
+    (docs/FUSION.md, "Out of the suite"). Now 500 and 1000 Hz agree with 4000 Hz within 0.002, and the RMS
+    change from sample to sample (0.0005 at 4000 Hz) within 25 %."""
+    fine = _slalom_kappa(tir, 4000.0)
+    for rate in (500.0, 1000.0):
+        kappa = _slalom_kappa(tir, rate)
+        assert abs(np.abs(kappa).max() - np.abs(fine).max()) < 0.002, (tir, rate, np.abs(kappa).max())
+        assert _sample_to_sample(kappa) < 1.25 * _sample_to_sample(fine), (tir, rate)
+
+
+@pytest.mark.timeout(300)
+def test_with_the_chord_from_the_origin_the_slalom_rang(monkeypatch):
+    import tyre_node.sim.plant as plant
+
+    from_origin = plant.chord_share_point
+    monkeypatch.setattr(plant, "chord_share_point", lambda force, stiffness, slip, _=0.0: from_origin(
+        force, stiffness, slip))
+    kappa = _slalom_kappa(WITH_ZERO_SLIP_FX[1], 500.0)
+    assert np.abs(kappa).max() > 0.05 and _sample_to_sample(kappa) > 5 * 0.0005, _sample_to_sample(kappa)

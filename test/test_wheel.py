@@ -307,3 +307,39 @@ def test_the_node_parameter_selects_the_relaxation(relaxation: str) -> None:
     assert physics.wheel_model.relaxation == relaxation
     with pytest.raises(ConfigError, match="transient.relaxation"):
         config_from_values({"transient.relaxation": "chord"})
+
+
+OFFSET_TIR = "audi__json__audi_Pac02Tire.tir"   # PHX1 != 0: Fx(kappa = 0) about +110 N at 4 kN
+
+
+def test_the_centred_chord_keeps_sigma_kappa_where_fx_crosses_zero_beside_zero_slip() -> None:
+    """Pacejka's chord sigma0 |F| / (K |kappa'|) assumes F(0) = 0. On a tyre with a zero-slip Fx the chord from
+    the origin falls to the floor where Fx crosses zero (kappa' about -0.0012 here); the chord from F(0)
+    (`physics.transient`, "centred chord") stays at its zero-slip value (1, or Gxa's share in combined slip)
+    within the curvature of Fx."""
+    from tyre_node.physics.transient import CHORD_SHARE_FLOOR, chord_share
+
+    mf = MagicFormula(read_tir(package_share() / "config" / "tyres" / OFFSET_TIR))
+    kappa = np.r_[np.linspace(-0.004, -1e-4, 40), np.linspace(1e-4, 0.004, 40)]
+    for alpha in (0.0, 0.03):
+        r = mf.evaluate(4000.0, kappa, alpha, 0.0, 0.0, 20.0, outputs=("Fx", "Kxk"))
+        f0 = mf.evaluate(4000.0, 0.0, alpha, 0.0, 0.0, 20.0, outputs=("Fx",)).Fx
+        assert abs(f0) > 50.0                                     # the tyre has a zero-slip force
+        centred = chord_share(r.Fx, r.Kxk, kappa, f0)
+        slope_share = np.gradient(r.Fx, kappa)[[39, 40]].mean() / r.Kxk[0]   # dFx/dkappa at 0 over K
+        assert np.abs(centred - slope_share).max() < 0.03, (alpha, slope_share, centred.min(), centred.max())
+        assert slope_share > 0.8
+        assert chord_share(r.Fx, r.Kxk, kappa).min() < 2 * CHORD_SHARE_FLOOR   # from the origin: collapsed
+
+
+def test_step_equals_replay_on_a_tyre_with_a_zero_slip_force() -> None:
+    rng = np.random.default_rng(7)
+    n = 1500
+    samples, stamps = random_samples(rng, n), random_stamps(rng, n)
+    model = WheelModel(MagicFormula(read_tir(package_share() / "config" / "tyres" / OFFSET_TIR)),
+                       relaxation="nonlinear")
+    stepped = run_steps(model, samples, stamps)
+    replayed = replay(model, inputs_as_arrays(samples, model), stamps)
+    np.testing.assert_allclose(replayed.kappa_relaxed, stepped["kappa"], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(replayed.alpha_relaxed, stepped["alpha"], rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_less(np.abs(replayed.pacejka - stepped["pacejka"]) / 4000.0, 1e-11)

@@ -48,7 +48,16 @@ simulator's plant, `sim/plant.py`, and as an option by the node's wheel evaluato
 - **non-linear relaxation length** (Pacejka, TVD 3rd ed., ch. 7-8, the chord form): the carcass
   deflection sigma * slip' must equal F / C, so sigma = |F| / (C |slip'|) = sigma0 |F(slip')| / (|K| |slip'|):
   sigma0 in the linear range, shrinking in sliding, where the deflection saturates at mu Fz / C
-  (:func:`chord_share`, floored at CHORD_SHARE_FLOOR so the length never reaches 0);
+  (:func:`chord_share`, floored at CHORD_SHARE_FLOOR so the length never reaches 0).
+  **Centred chord** for sigma_kappa: the chord runs from the force at zero slip, sigma0 |Fx(kappa') - Fx(0)| /
+  (|K| |kappa'|), Fx(0) at the same slip angle, load and camber. A real tyre has a zero-slip Fx (rolling
+  resistance, PHX1/PVX1 shifts: 40-220 N on the PAC2002 and MF 6.1 files in `config/tyres`), so Fx crosses
+  zero beside kappa' = 0, and the chord from the origin fell to the floor there: the relaxed slip jumped to
+  the input in one step. In the simulator that fed the wheel's spin and held lightly loaded tyres in a
+  sample-to-sample slip limit cycle (max |kappa| 0.069 and 0.137 in a wet slalom at 500 Hz, 0.006 and
+  0.004 centred; `test/test_sim_release.py`). sigma_alpha keeps the chord from the origin: centring it on
+  Fy(alpha = 0) (camber thrust, ply steer) was measured to make the 500 Hz ring after a lock release worse
+  (median 0.047 -> 0.072 on the node's tyre), and Fy feeds no wheel state that could cycle;
 - **low-speed fade** of sigma_kappa (this package's low-speed slip model, after MF-Tyre's treatment of
   transient slip near standstill, TVD 3rd ed. ch. 8: the slip becomes steady-state there): the share
   (1 - cos(pi (2|Vx|/V_fade - 1))) / 2 between V_fade/2 and V_fade, 0
@@ -211,23 +220,28 @@ def relax_sequence(kappa: ArrayLike, alpha: ArrayLike, Vx: ArrayLike, dt: ArrayL
 RELAXATIONS = ("linear", "nonlinear")  # the relaxation lengths' models: sigma0, or chord share and fade
 CHORD_SHARE_FLOOR = 0.05      # the non-linear relaxation length never falls below 5 % of sigma0
 DEFAULT_FADE_SPEED = 5.0      # m/s, V_fade: sigma_kappa fades to 0 below it (the plant's and the node's default)
+ZERO_SLIP_OUTPUTS = ("Fx",)   # what the centred chord needs of the MF at kappa = 0 (one tuple object: cheapest)
 _CHORD_SLIP_EPS = 1e-9        # |K slip| below this (N) is the linear range: share 1
 
 
-def chord_share_point(force: float, stiffness: float, slip: float) -> float:
-    """|F| / (|K| |slip|) clipped to [CHORD_SHARE_FLOOR, 1]: sigma / sigma0 of the non-linear relaxation
-    length (chord stiffness over slip stiffness); 1 in the linear range."""
+def chord_share_point(force: float, stiffness: float, slip: float, force_at_zero_slip: float = 0.0) -> float:
+    """|F - F(0)| / (|K| |slip|) clipped to [CHORD_SHARE_FLOOR, 1]: sigma / sigma0 of the non-linear relaxation
+    length (chord stiffness over slip stiffness); 1 in the linear range. The chord runs from the force at
+    zero slip (module docstring, "centred chord"): from the origin instead, a tyre with a zero-slip force
+    would see sigma collapse to the floor where F crosses zero beside slip 0."""
     denom = abs(stiffness * slip)
     if denom < _CHORD_SLIP_EPS:
         return 1.0
-    return min(max(abs(force) / denom, CHORD_SHARE_FLOOR), 1.0)
+    return min(max(abs(force - force_at_zero_slip) / denom, CHORD_SHARE_FLOOR), 1.0)
 
 
-def chord_share(force: ArrayLike, stiffness: ArrayLike, slip: ArrayLike) -> np.ndarray:
+def chord_share(force: ArrayLike, stiffness: ArrayLike, slip: ArrayLike,
+                force_at_zero_slip: ArrayLike = 0.0) -> np.ndarray:
     """:func:`chord_share_point` on arrays."""
     denom = np.abs(np.asarray(stiffness, dtype=float) * np.asarray(slip, dtype=float))
     linear = denom < _CHORD_SLIP_EPS
-    share = np.abs(np.asarray(force, dtype=float)) / np.where(linear, 1.0, denom)
+    chord = np.asarray(force, dtype=float) - np.asarray(force_at_zero_slip, dtype=float)
+    share = np.abs(chord) / np.where(linear, 1.0, denom)
     return np.where(linear, 1.0, np.clip(share, CHORD_SHARE_FLOOR, 1.0))
 
 

@@ -25,7 +25,8 @@ the simulator plant's class of model (`physics.transient`, module docstring): Pa
 this one (first-order hold, `physics.transient`: the plant's inputs move between the published
 samples). The chord share belongs to the relaxed state; to keep the trainer's replay
 one vectorised scan it is taken at the slips of the *linear* relaxation (carried alongside, its own
-state), through one more MF point (Fx, Fy, Kxk, Kya) there: two passes of the same exact step. Measured
+state), through one more MF point (Fx, Fy, Kxk, Kya) there, and one at zero slip for the centred chord of
+sigma_kappa (`physics.transient`, module docstring): two passes of the same exact step. Measured
 against the plant's sequential form (share at the previous relaxed state, a python loop) on the medium
 suite's test bags (docs/FUSION.md, 2026-12-18, "The node's slip relaxation against the plant's"): within
 0.03 of its Fx excess ratio on 15 of 16 fold groups (0.045 on one); the share at the input slip instead
@@ -52,6 +53,7 @@ from .mf import WHEEL_OUTPUTS
 from .transient import (
     DEFAULT_FADE_SPEED,
     RELAXATIONS,
+    ZERO_SLIP_OUTPUTS,
     chord_share,
     chord_share_point,
     low_speed_share,
@@ -266,9 +268,12 @@ def _relax(model: WheelModel, state: WheelState, inp: WheelInput, tan_alpha: flo
             tan_l = relax_point(state.tan_alpha_linear, tan_alpha, vx, dt, sigma_alpha, t_in)
             state.kappa_linear, state.tan_alpha_linear = kappa_l, tan_l
             state.kappa_input, state.tan_alpha_input = inp.kappa, tan_alpha
-            c = model.mf.evaluate_point(inp.Fz, kappa_l, math.atan(tan_l), inp.gamma, inp.phit, vx, pressure,
+            alpha_l = math.atan(tan_l)
+            c = model.mf.evaluate_point(inp.Fz, kappa_l, alpha_l, inp.gamma, inp.phit, vx, pressure,
                                         inp.omega, inp.road_friction, outputs=CHORD_OUTPUTS)
-            sigma_kappa *= chord_share_point(c.Fx, c.Kxk, kappa_l) * low_speed_share_point(
+            c0 = model.mf.evaluate_point(inp.Fz, 0.0, alpha_l, inp.gamma, inp.phit, vx, pressure,
+                                         inp.omega, inp.road_friction, outputs=ZERO_SLIP_OUTPUTS)
+            sigma_kappa *= chord_share_point(c.Fx, c.Kxk, kappa_l, c0.Fx) * low_speed_share_point(
                 vx, model.relaxation_fade_speed)
             sigma_alpha *= chord_share_point(c.Fy, c.Kya, tan_l)
             kappa_t = relax_point(state.kappa, inp.kappa, vx, dt, sigma_kappa, k_in)
@@ -342,7 +347,9 @@ def replay(model: WheelModel, inputs: Mapping[str, Any], stamps_ns: Any) -> Repl
         kappa_l, alpha_l = relax_sequence(kappa, alpha, vx, dt, sigma_kappa, sigma_alpha, restart=restarted,
                                           first_order_hold=True)
         c = mf.evaluate(Fz, kappa_l, alpha_l, gamma, phit, vx, pressure, omega, mu_road, outputs=CHORD_OUTPUTS)
-        sigma_kappa = sigma_kappa * chord_share(c.Fx, c.Kxk, kappa_l) * low_speed_share(vx, model.relaxation_fade_speed)
+        c0 = mf.evaluate(Fz, np.zeros(n), alpha_l, gamma, phit, vx, pressure, omega, mu_road, outputs=ZERO_SLIP_OUTPUTS)
+        sigma_kappa = (sigma_kappa * chord_share(c.Fx, c.Kxk, kappa_l, c0.Fx)
+                       * low_speed_share(vx, model.relaxation_fade_speed))
         sigma_alpha = sigma_alpha * chord_share(c.Fy, c.Kya, np.tan(alpha_l))
     kappa_t, alpha_t = relax_sequence(kappa, alpha, vx, dt, sigma_kappa, sigma_alpha, restart=restarted,
                                       first_order_hold=model.relaxation == "nonlinear")

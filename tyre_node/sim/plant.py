@@ -42,6 +42,7 @@ from tyre_node.physics.mf import MagicFormula
 from tyre_node.physics.tir import read_tir
 from tyre_node.physics.transient import (
     DEFAULT_FADE_SPEED,
+    ZERO_SLIP_OUTPUTS,
     chord_share_point,
     decay_point,
     low_speed_share_point,
@@ -178,6 +179,7 @@ class TyrePlant:
         self._sigma_kappa = [0.0] * n_wheels
         self._sigma_alpha = [0.0] * n_wheels
         self._kxk = [0.0] * n_wheels              # zero-slip stiffness of the previous evaluation, N
+        self._fx_point = self.mf.point_kernel(ZERO_SLIP_OUTPUTS)
 
     def evaluate(self, fz, kappa, alpha, gamma, vx, omega, mu, dt: float, re=None, dkappa_domega=None,
                  advance: bool = True) -> TyreOutput:
@@ -221,8 +223,11 @@ class TyrePlant:
             rows.append((r.Fx, r.Fy, r.Fz, r.Mx, r.My, r.Mz))
             re_out[i], rl[i] = r.Re, r.Rl
             self._kxk[i] = abs(r.Kxk)
-            # non-linear relaxation length (`physics.transient.chord_share_point`), at this step's relaxed slips
-            self._sigma_kappa[i] = abs(r.sigmax) * chord_share_point(r.Fx, r.Kxk, k_i)
+            # non-linear relaxation length (`physics.transient.chord_share_point`), at this step's relaxed slips,
+            # the longitudinal chord from the force at zero slip
+            fx_at_zero_slip = self._fx_point(float(fz[i]), 0.0, a_i, float(gamma[i]), 0.0, vx_i, self.pressure,
+                                             om_i, float(mu[i])).Fx
+            self._sigma_kappa[i] = abs(r.sigmax) * chord_share_point(r.Fx, r.Kxk, k_i, fx_at_zero_slip)
             self._sigma_alpha[i] = abs(r.sigmay) * chord_share_point(r.Fy, r.Kya, math.tan(a_i))
             if dkappa_domega is not None:
                 gain[i] = self._kxk[i] * lag_share * float(dkappa_domega[i]) + damping * float(re[i])
