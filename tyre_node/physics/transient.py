@@ -55,9 +55,10 @@ simulator's plant, `sim/plant.py`, and as an option by the node's wheel evaluato
   zero beside kappa' = 0, and the chord from the origin fell to the floor there: the relaxed slip jumped to
   the input in one step. In the simulator that fed the wheel's spin and held lightly loaded tyres in a
   sample-to-sample slip limit cycle (max |kappa| 0.069 and 0.137 in a wet slalom at 500 Hz, 0.006 and
-  0.004 centred; `test/test_sim_release.py`). sigma_alpha keeps the chord from the origin: centring it on
-  Fy(alpha = 0) (camber thrust, ply steer) was measured to make the 500 Hz ring after a lock release worse
-  (median 0.047 -> 0.072 on the node's tyre), and Fy feeds no wheel state that could cycle;
+  0.004 centred; `test/test_sim_release.py`). sigma_alpha keeps the chord from the origin: Fy feeds no wheel
+  state that could cycle, and centring it on Fy(alpha = 0) (camber thrust, ply steer) moved the plant's Fy in
+  lateral manoeuvres by under 1 N RMS (wet slalom, 500 against 4000 Hz: 1.6 -> 0.9 N), while it would change
+  the node's own tyre's Fy under camber, and with it the shipped checkpoint's inputs;
 - **low-speed fade** of sigma_kappa (this package's low-speed slip model, after MF-Tyre's treatment of
   transient slip near standstill, TVD 3rd ed. ch. 8: the slip becomes steady-state there): the share
   (1 - cos(pi (2|Vx|/V_fade - 1))) / 2 between V_fade/2 and V_fade, 0
