@@ -116,3 +116,20 @@ def test_with_the_chord_from_the_origin_the_slalom_rang(monkeypatch):
         force, stiffness, slip))
     kappa = _slalom_kappa(WITH_ZERO_SLIP_FX[1], 500.0)
     assert np.abs(kappa).max() > 0.05 and _sample_to_sample(kappa) > 5 * 0.0005, _sample_to_sample(kappa)
+
+
+@pytest.mark.timeout(300)
+def test_the_suites_integration_rate_has_converged_the_braking_reference():
+    """`fusion.evaluate.CONVERGED_RATE`: the reference Fx of a braking run (lock and release on dry) converges at
+    second order in the step, and at the suite's rate it is within a quarter of the plant's 25 N noise of the
+    16 kHz solution (measured 46 / 14 / 3.5 N at 1 / 2 / 4 kHz)."""
+    from tyre_node.fusion.evaluate import CONVERGED_RATE
+
+    def fx(rate: float) -> np.ndarray:
+        return simulate("braking", rate=100.0, duration=4.0, seed=3, road_name="dry", plant=PlantConfig(),
+                        internal_rate=rate).force("Fx", clean=True)
+
+    fine = fx(4 * CONVERGED_RATE)
+    error = {rate: float(np.sqrt(np.mean((fx(rate) - fine) ** 2))) for rate in (1000.0, 2000.0, CONVERGED_RATE)}
+    assert error[CONVERGED_RATE] < 25.0 / 4, error
+    assert error[1000.0] > 2.5 * error[2000.0] > 2.5 ** 2 * error[CONVERGED_RATE], error

@@ -35,8 +35,14 @@ and Fy on every fold where the best single model's excess is above 2 x the noise
 both blends, and fused Mz no worse than the MF's (unless the excess of both is below 2 x the floor:
 such a fold does not excite Mz and says nothing).
 
-`tyre eval` (cli/eval.py) runs it; `make eval` runs the "full" size. Sizes differ only in the grid,
-the bag length and the training budget (`SIZES`).
+`tyre eval` (cli/eval.py) runs it; `make eval` runs the "full" size. Sizes differ in the grid, the bag
+length, the training budget and the simulator's integration rate (`SIZES`). The reference must be right
+where it is scored (issue 16 item 4), so the full and medium sizes integrate at `CONVERGED_RATE`: the
+simulator converges at second order in the step, and in braking its 100 Hz Fx is 50-120 N RMS from the
+16 kHz solution at 500 Hz, 16-46 N at 1 kHz, 5-14 N at 2 kHz and 1-4 N at 4 kHz (under the plant's 25 N
+noise; docs/FUSION.md, "The suite on a converged simulator"). The medium suite took 498-510 s against
+347-356 s at 500 Hz (two seeds side by side on 2 cores each time). The small size, a smoke test of the
+machinery, keeps 500 Hz.
 """
 from __future__ import annotations
 
@@ -127,10 +133,11 @@ _FAMILIES_FULL: dict[str, tuple[Cell, ...]] = {
     "lateral": (Cell("step_steer"), Cell("slalom"), Cell("sine_with_dwell")),
     "combined": (Cell("random"),),
 }
+CONVERGED_RATE = 4000.0   # Hz: the simulator's integration rate where its reference has converged (docstring)
 SIZES: dict[str, SuiteSize] = {s.name: s for s in (
-    SuiteSize("full", _FAMILIES_FULL, ("dry", "wet", "snow"), duration=8.0, internal_rate=1000.0,
+    SuiteSize("full", _FAMILIES_FULL, ("dry", "wet", "snow"), duration=8.0, internal_rate=CONVERGED_RATE,
               epochs=60, patience=8, hidden=(32, 32)),
-    SuiteSize("medium", _FAMILIES_FULL, ("dry", "wet", "snow"), duration=4.0, internal_rate=500.0,
+    SuiteSize("medium", _FAMILIES_FULL, ("dry", "wet", "snow"), duration=4.0, internal_rate=CONVERGED_RATE,
               epochs=30, patience=6, hidden=(32, 32)),
     SuiteSize("small", {"longitudinal": (Cell("braking"),), "lateral": (Cell("step_steer"),)}, ("dry", "snow"),
               duration=2.5, internal_rate=500.0, epochs=2, patience=2, hidden=(8, 8),
