@@ -51,7 +51,7 @@ simulator's plant, `sim/plant.py`, and as an option by the node's wheel evaluato
   (:func:`chord_share`, floored at CHORD_SHARE_FLOOR so the length never reaches 0).
   **Centred chord** for sigma_kappa: the chord runs from the force at zero slip, sigma0 |Fx(kappa') - Fx(0)| /
   (|K| |kappa'|), Fx(0) at the same slip angle, load and camber. A real tyre has a zero-slip Fx (rolling
-  resistance, PHX1/PVX1 shifts: 40-220 N on the PAC2002 and MF 6.1 files in `config/tyres`), so Fx crosses
+  resistance, PHX1/PVX1 shifts: 24-220 N at 2-6 kN on the PAC2002, MF 6.1 and VW files in `config/tyres`), so Fx crosses
   zero beside kappa' = 0, and the chord from the origin fell to the floor there: the relaxed slip jumped to
   the input in one step. In the simulator that fed the wheel's spin and held lightly loaded tyres in a
   sample-to-sample slip limit cycle (max |kappa| 0.069 and 0.137 in a wet slalom at 500 Hz, 0.006 and
