@@ -223,12 +223,13 @@ class TyrePlant:
             rows.append((r.Fx, r.Fy, r.Fz, r.Mx, r.My, r.Mz))
             re_out[i], rl[i] = r.Re, r.Rl
             self._kxk[i] = abs(r.Kxk)
-            # non-linear relaxation length (`physics.transient.chord_share_point`), at this step's relaxed slips,
-            # the longitudinal chord from the force at zero slip
-            fx_at_zero_slip = self._fx_point(float(fz[i]), 0.0, a_i, float(gamma[i]), 0.0, vx_i, self.pressure,
-                                             om_i, float(mu[i])).Fx
-            self._sigma_kappa[i] = abs(r.sigmax) * chord_share_point(r.Fx, r.Kxk, k_i, fx_at_zero_slip)
-            self._sigma_alpha[i] = abs(r.sigmay) * chord_share_point(r.Fy, r.Kya, math.tan(a_i))
+            if self.transient:  # only a relaxing plant uses the lengths: the zero-slip point costs an MF point
+                # non-linear relaxation length (`physics.transient.chord_share_point`), at this step's relaxed
+                # slips, the longitudinal chord from the force at zero slip
+                fx_at_zero_slip = self._fx_point(float(fz[i]), 0.0, a_i, float(gamma[i]), 0.0, vx_i, self.pressure,
+                                                 om_i, float(mu[i])).Fx
+                self._sigma_kappa[i] = abs(r.sigmax) * chord_share_point(r.Fx, r.Kxk, k_i, fx_at_zero_slip)
+                self._sigma_alpha[i] = abs(r.sigmay) * chord_share_point(r.Fy, r.Kya, math.tan(a_i))
             if dkappa_domega is not None:
                 gain[i] = self._kxk[i] * lag_share * float(dkappa_domega[i]) + damping * float(re[i])
         if relax:
